@@ -1,0 +1,245 @@
+"""The engine's Python layer: a simulation state over contiguous arrays, and `advance`.
+
+`EngineState` owns the particle arrays (kept in the engine's locality order; `ids` maps
+each slot back to the caller's particle index), the Verlet list and the scratch arrays
+of the kernels. It grows the list when a kernel reports overflow and turns kernel status
+codes into exceptions; it never loops over particles itself.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import integrate as it
+from .forces import contact_pairs, virial_and_energy
+from .neighbors import LIST_OK, grid_capacity
+
+
+class EngineError(RuntimeError):
+    """The integration became unstable (non-finite values)."""
+
+
+@dataclass(frozen=True)
+class Model:
+    """Contact model and numerics: kappa, gamma_n, gamma_b (absolute), time step dt, Verlet skin."""
+
+    dt: float
+    kappa: float = 1.0
+    gamma_n: float = 0.038
+    gamma_b: float = 0.038
+    skin: float = 0.1
+
+    def __post_init__(self):
+        for name in ("dt", "kappa", "skin"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"{name}: must be > 0, got {getattr(self, name)}")
+        for name in ("gamma_n", "gamma_b"):
+            if not getattr(self, name) >= 0.0:
+                raise ValueError(f"{name}: must be >= 0, got {getattr(self, name)}")
+
+
+@dataclass
+class EngineState:
+    """Arrays of one packing in the engine's order. Build with `make_state`."""
+
+    pos: np.ndarray  # (N, 3) float64
+    vel: np.ndarray  # (N, 3) float64, peculiar velocity
+    force: np.ndarray  # (N, 3) float64, force of the last completed step
+    radius: np.ndarray  # (N,) float64
+    inv_mass: np.ndarray  # (N,) float64
+    species: np.ndarray  # (N,) int8
+    ids: np.ndarray  # (N,) int64, caller's index of each slot
+    model: Model
+    box_state: np.ndarray  # [box, box at last build]
+    counters: np.ndarray = field(default_factory=lambda: np.zeros(it.N_COUNTERS, np.int64))
+    start: np.ndarray = None
+    neighbors: np.ndarray = None
+    ref: np.ndarray = None
+    work: tuple = None
+    sim: np.ndarray = None
+    grid_sides: tuple = (1, 1)
+
+    @property
+    def n(self) -> int:
+        return self.pos.shape[0]
+
+    @property
+    def box(self) -> float:
+        return float(self.box_state[it.BOX])
+
+    @property
+    def steps(self) -> int:
+        return int(self.counters[it.STEPS])
+
+    @property
+    def rebuilds(self) -> int:
+        return int(self.counters[it.REBUILDS])
+
+    @property
+    def mass(self) -> np.ndarray:
+        return 1.0 / self.inv_mass
+
+    @property
+    def volume(self) -> float:
+        return float(self.sim[it.VOLUME])
+
+    @property
+    def phi(self) -> float:
+        """Packing fraction sum(4/3 pi r^3) / L^3."""
+        return self.volume / self.box**3
+
+    def in_caller_order(self, array: np.ndarray) -> np.ndarray:
+        """Return a per-slot array re-ordered to the caller's particle order."""
+        out = np.empty_like(array)
+        out[self.ids] = array
+        return out
+
+
+def _species_radii(radius: np.ndarray, species: np.ndarray) -> tuple[float, float]:
+    r_large = float(radius[species == 0].max()) if np.any(species == 0) else float(radius.max())
+    r_small = float(radius[species == 1].max()) if np.any(species == 1) else r_large
+    return r_large, r_small
+
+
+def make_state(pos, vel, radius, box: float, model: Model, species=None, force=None, ids=None,
+               box_max: float | None = None) -> EngineState:
+    """Copy the arrays into a fresh engine state (the list is built on the first step).
+
+    pos, vel : (N, 3) in r_L and r_L per time unit; radius : (N,); box : cubic edge L.
+    species : (N,) int8, 0 large / 1 small; default: 1 where radius < max(radius).
+    box_max : largest box edge the state will see (sizes the cell grids; default 1.5 L).
+    """
+    pos = np.ascontiguousarray(pos, dtype=np.float64).copy()
+    n = pos.shape[0]
+    if pos.ndim != 2 or pos.shape[1] != 3:
+        raise ValueError(f"pos: expected shape (N, 3), got {pos.shape}")
+    vel = np.ascontiguousarray(vel, dtype=np.float64).copy()
+    if vel.shape != pos.shape:
+        raise ValueError(f"vel: expected shape {pos.shape}, got {vel.shape}")
+    radius = np.ascontiguousarray(radius, dtype=np.float64).copy()
+    if radius.shape != (n,):
+        raise ValueError(f"radius: expected shape ({n},), got {radius.shape}")
+    if np.any(radius <= 0.0):
+        raise ValueError("radius: all radii must be > 0")
+    if species is None:
+        species = np.where(radius < radius.max(), 1, 0)
+    species = np.ascontiguousarray(species, dtype=np.int8).copy()
+    if species.shape != (n,) or np.any((species != 0) & (species != 1)):
+        raise ValueError("species: expected (N,) values 0 (large) or 1 (small)")
+    if not (box > 0.0 and math.isfinite(box)):
+        raise ValueError(f"box: must be a positive finite edge length, got {box}")
+    if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel))):
+        raise ValueError("pos, vel: must be finite")
+    r_large, r_small = _species_radii(radius, species)
+    r_max = float(radius.max())
+    if 2.0 * r_max + model.skin >= 0.5 * box:
+        raise ValueError(
+            f"box: edge {box:.4g} is too small for the minimum image with cut-off 2 r_max + skin = "
+            f"{2 * r_max + model.skin:.4g} (need box > {2 * (2 * r_max + model.skin):.4g}: more particles)")
+    force = np.zeros_like(pos) if force is None else np.ascontiguousarray(force, dtype=np.float64).copy()
+    ids = np.arange(n, dtype=np.int64) if ids is None else np.ascontiguousarray(ids, dtype=np.int64).copy()
+    volume = float(np.sum(4.0 / 3.0 * math.pi * radius**3))
+    sim = np.zeros(it.N_SIM)
+    sim[it.DT] = model.dt
+    sim[it.KAPPA] = model.kappa
+    sim[it.GAMMA_N] = model.gamma_n
+    sim[it.GAMMA_B] = model.gamma_b
+    sim[it.SKIN] = model.skin
+    sim[it.R_LARGE] = r_large
+    sim[it.R_SMALL] = r_small
+    sim[it.VOLUME] = volume
+    sim[it.SORT_WIDTH] = 2.0 * min(r_large, r_small) + model.skin
+    sim[it.R_MAX] = r_max
+    state = EngineState(pos=pos, vel=vel, force=force, radius=radius, inv_mass=1.0 / (4.0 / 3.0 * math.pi * radius**3),
+                        species=species, ids=ids, model=model, box_state=np.array([box, box]), sim=sim)
+    state.counters[it.NEED_REBUILD] = 1
+    _allocate(state, box_max if box_max is not None else 1.5 * box)
+    return state
+
+
+def _allocate(state: EngineState, box_max: float, pairs_per_particle: float = 8.0) -> None:
+    n = state.n
+    side_l, side_s = grid_capacity(box_max, state.sim[it.R_LARGE], state.sim[it.R_SMALL], state.model.skin)
+    sort_side = max(1, int(box_max / state.sim[it.SORT_WIDTH]))
+    sort_side = min(sort_side, 128)
+    state.grid_sides = (side_l, side_s)
+    state.start = np.zeros(n + 1, np.int64)
+    state.neighbors = np.zeros(max(16, int(pairs_per_particle * n)), np.int64)
+    state.ref = np.zeros((n, 3))
+    state.work = (
+        np.zeros(n, np.int64),  # keys
+        np.zeros(n, np.int64),  # order
+        np.zeros(sort_side**3 + 1, np.int64),  # counts
+        np.zeros(side_l**3 + 1, np.int64),
+        np.zeros(n, np.int64),
+        np.zeros(side_s**3 + 1, np.int64),
+        np.zeros(n, np.int64),
+        np.zeros(n, np.int64),  # cell_of
+        np.zeros((n, 3)),
+        np.zeros(n),
+        np.zeros(n, np.int64),
+        np.zeros(n, np.int8),
+    )
+
+
+def _particles(state: EngineState) -> tuple:
+    return (state.pos, state.vel, state.force, state.radius, state.inv_mass, state.species, state.ids)
+
+
+def _grow_list(state: EngineState) -> None:
+    state.neighbors = np.zeros(int(state.neighbors.shape[0] * 1.6) + 16, np.int64)
+
+
+def run(state: EngineState, n_steps: int, phi_start: float | None = None, dphi: float = 0.0, first: int = 0) -> None:
+    """Advance global steps first .. first+n_steps-1 of the ramp phi_k = phi_start + (k+1) dphi.
+
+    dphi = 0 (default) holds the box fixed. Raises EngineError on non-finite values.
+    """
+    if phi_start is None:
+        phi_start = state.phi
+    last = first + int(n_steps)
+    while first < last:
+        status, done = it.run_steps(_particles(state), (state.start, state.neighbors, state.ref), state.work,
+                                    state.sim, state.box_state, state.counters, float(phi_start), float(dphi),
+                                    first, last)
+        first += done
+        if status == it.STEPS_LIST_OVERFLOW:
+            _grow_list(state)
+        elif status == it.STEPS_NOT_FINITE:
+            raise EngineError(f"non-finite positions or velocities at step {state.steps}")
+
+
+def rebuild_now(state: EngineState) -> None:
+    """Force a list rebuild (wrap + locality sort) now; used at checkpoint boundaries."""
+    if state.counters[it.PENDING]:
+        raise RuntimeError("cannot rebuild in the middle of a step")
+    state.counters[it.NEED_REBUILD] = 1
+    while it.rebuild(_particles(state), (state.start, state.neighbors, state.ref), state.work, state.sim,
+                     state.box_state, state.counters) != LIST_OK:
+        _grow_list(state)
+
+
+def contacts(state: EngineState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(pair_i, pair_j, overlap) of all overlapping pairs, in engine slot indices (i < j)."""
+    if state.counters[it.NEED_REBUILD]:
+        rebuild_now(state)
+    capacity = max(16, state.n * 4)
+    while True:
+        pair_i = np.empty(capacity, np.int64)
+        pair_j = np.empty(capacity, np.int64)
+        overlap = np.empty(capacity)
+        m = contact_pairs(state.pos, state.radius, state.box, state.start, state.neighbors, pair_i, pair_j, overlap)
+        if m >= 0:
+            return pair_i[:m], pair_j[:m], overlap[:m]
+        capacity *= 2
+
+
+def energies_and_pressure(state: EngineState, pair_i, pair_j) -> dict:
+    """Kinetic and elastic energy and the virial pressure P = (2 E_kin + sum r_ij . F_ij) / (3 V)."""
+    virial, kinetic, elastic = virial_and_energy(state.pos, state.vel, state.radius, state.mass, state.box,
+                                                 pair_i, pair_j, state.model.kappa)
+    volume = state.box**3
+    return {"kinetic_energy": kinetic, "elastic_energy": elastic, "pressure": (2.0 * kinetic + virial) / (3.0 * volume)}

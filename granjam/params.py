@@ -1,0 +1,315 @@
+"""Run parameters and the model's small pure functions (paper section 2, DESIGN.md "Model").
+
+Everything is dimensionless: length in r_L (large radius = 1), mass in rho r_L^3 with
+density 1, stiffness kappa = 1, time in sqrt(m_u / kappa).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+#: species codes used everywhere (arrays of int8)
+LARGE = 0
+SMALL = 1
+
+#: pair configurations whose contact times and restitution the model defines
+PAIR_TYPES = ("LL", "SS", "LS")
+
+#: monodisperse random-close-packing density used by the Furnas model (paper section 3)
+PHI_MONO = 0.64
+
+#: the largest time-step fraction of the smallest contact time that is accepted; the
+#: linear spring alone goes unstable at dt = t_c * 2/pi, and accuracy is lost long before
+DT_FRACTION_LIMIT = 0.1
+
+
+class ParameterError(ValueError):
+    """A run parameter is out of range; the message names the field."""
+
+    def __init__(self, field_name: str, message: str):
+        self.field = field_name
+        super().__init__(f"{field_name}: {message}")
+
+
+def particle_counts(n: int, delta: float, x_s: float) -> tuple[int, int]:
+    """(n_large, n_small) for N particles at size ratio delta and small volume fraction x_s.
+
+    N_S / N_L = x_s / ((1 - x_s) delta^3), N_L + N_S = N (paper section 2); N_S is
+    rounded to the nearest integer. x_s = 1 gives only small particles.
+    """
+    if x_s >= 1.0:
+        return 0, n
+    if x_s <= 0.0:
+        return n, 0
+    ratio = x_s / ((1.0 - x_s) * delta**3)
+    n_small = int(round(n * ratio / (1.0 + ratio)))
+    return n - n_small, n_small
+
+
+def sphere_mass(radius):
+    """Mass 4/3 pi r^3 of a sphere of density 1 (radius: scalar or array, in r_L)."""
+    return 4.0 / 3.0 * math.pi * np.asarray(radius, dtype=np.float64) ** 3
+
+
+def effective_mass(m_i: float, m_j: float) -> float:
+    """m_ij = m_i m_j / (m_i + m_j)."""
+    return m_i * m_j / (m_i + m_j)
+
+
+def contact_time(m_ij: float, kappa: float = 1.0, gamma_n: float = 0.038) -> float:
+    """Contact duration t_c = pi / sqrt(kappa/m_ij - eta^2), eta = gamma_n / (2 m_ij).
+
+    Raises ValueError when the contact is overdamped (no rebound).
+    """
+    eta = gamma_n / (2.0 * m_ij)
+    omega_sq = kappa / m_ij - eta * eta
+    if omega_sq <= 0.0:
+        raise ValueError(f"overdamped contact: kappa/m_ij = {kappa / m_ij:.4g} <= eta^2 = {eta * eta:.4g}")
+    return math.pi / math.sqrt(omega_sq)
+
+
+def restitution(m_ij: float, kappa: float = 1.0, gamma_n: float = 0.038) -> float:
+    """Normal coefficient of restitution e_ij = exp(-eta t_c) (paper section 2)."""
+    eta = gamma_n / (2.0 * m_ij)
+    return math.exp(-eta * contact_time(m_ij, kappa, gamma_n))
+
+
+def pair_masses(delta: float) -> dict[str, float]:
+    """Effective masses m_LL, m_SS, m_LS for size ratio delta."""
+    m_large = 4.0 / 3.0 * math.pi
+    m_small = m_large * delta**3
+    return {
+        "LL": effective_mass(m_large, m_large),
+        "SS": effective_mass(m_small, m_small),
+        "LS": effective_mass(m_large, m_small),
+    }
+
+
+def pair_types_present(n_large: int, n_small: int) -> tuple[str, ...]:
+    """The pair configurations that can occur with these particle counts."""
+    present = []
+    if n_large >= 2:
+        present.append("LL")
+    if n_small >= 2:
+        present.append("SS")
+    if n_large >= 1 and n_small >= 1:
+        present.append("LS")
+    return tuple(present)
+
+
+def min_contact_time(delta: float, n_large: int, n_small: int, kappa: float = 1.0, gamma_n: float = 0.038) -> float:
+    """Smallest t_c among the pair types present (sets the time step)."""
+    masses = pair_masses(delta)
+    return min(contact_time(masses[p], kappa, gamma_n) for p in pair_types_present(n_large, n_small))
+
+
+# --------------------------------------------------------------------------- Furnas model
+
+
+def furnas_x_star(phi_mono: float = PHI_MONO) -> float:
+    """X*_S = (1 - phi_m) / (2 - phi_m), where the Furnas branches meet (paper section 3)."""
+    return (1.0 - phi_mono) / (2.0 - phi_mono)
+
+
+def furnas_lower(x_s, phi_mono: float = PHI_MONO):
+    """Large-dominated branch phi_J = phi_m / (1 - X_S), valid for X_S < X*_S."""
+    return phi_mono / (1.0 - np.asarray(x_s, dtype=np.float64))
+
+
+def furnas_upper(x_s, phi_mono: float = PHI_MONO):
+    """Both-species branch phi_J = phi_m / (phi_m + (1 - phi_m) X_S)."""
+    return phi_mono / (phi_mono + (1.0 - phi_mono) * np.asarray(x_s, dtype=np.float64))
+
+
+def furnas_phi_j(x_s, phi_mono: float = PHI_MONO):
+    """First-transition Furnas line: lower branch below X*_S, upper branch above."""
+    x_s = np.asarray(x_s, dtype=np.float64)
+    return np.where(x_s < furnas_x_star(phi_mono), furnas_lower(np.minimum(x_s, 0.999), phi_mono), furnas_upper(x_s, phi_mono))
+
+
+def furnas_second_line(x_s, phi_mono: float = PHI_MONO):
+    """The additional line from (X*_S, phi_J(X*_S)) to density one at X_S = 0 (paper section 3)."""
+    x_star = furnas_x_star(phi_mono)
+    top = phi_mono * (2.0 - phi_mono)
+    x_s = np.asarray(x_s, dtype=np.float64)
+    return np.where(x_s <= x_star, 1.0 - (1.0 - top) * x_s / x_star, np.nan)
+
+
+def default_phi_bounds(delta: float, x_s: float) -> tuple[float, float]:
+    """Default (phi_0, phi_max) bracketing the expected transitions.
+
+    Rule: for delta >= 0.5 the packing behaves nearly monodisperse (phi_J ~ 0.64-0.66):
+    (0.60, 0.70). For smaller delta the Furnas first line sets phi_0 = phi_F - 0.08
+    (at least 0.58) and phi_max = 0.92 below X*_S (to catch the second transition of the
+    small particles) or phi_F + 0.06 above it.
+    """
+    if delta >= 0.5 or x_s <= 0.0 or x_s >= 1.0:
+        return 0.60, 0.70
+    phi_f = float(furnas_phi_j(x_s))
+    phi_0 = max(0.58, phi_f - 0.08)
+    phi_max = 0.92 if x_s < furnas_x_star() else min(0.92, phi_f + 0.06)
+    return round(phi_0, 3), round(phi_max, 3)
+
+
+# --------------------------------------------------------------------------- run parameters
+
+
+@dataclass(frozen=True)
+class RunParams:
+    """All parameters of one (delta, x_s, seed) compression run, validated on creation.
+
+    Rates are packing-fraction changes per unit (dimensionless) time. phi_0 and phi_max
+    default to `default_phi_bounds(delta, x_s)`; rate_unload defaults to rate_load / 10.
+    """
+
+    n: int = 6000
+    delta: float = 1.0
+    x_s: float = 0.0
+    seed: int = 0
+    kappa: float = 1.0
+    gamma_n: float = 0.038
+    gamma_b: float = 0.038
+    dt_fraction: float = 0.02
+    phi_ini: float = 0.3
+    phi_0: float | None = None
+    phi_max: float | None = None
+    rate_compress: float = 1e-3
+    rate_load: float = 1e-4
+    rate_unload: float | None = None
+    phi_step: float = 1e-3
+    v_ini: float = 1.0
+    relax_ke: float = 1e-8
+    relax_max_time: float = 2000.0
+    skin: float = 0.1
+    overlap_limit: float = 1.0
+    keep_every: float = 0.01
+    steps_per_call: int = 0  # 0: chosen from phi_step
+
+    def __post_init__(self):
+        set_ = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name in ("n", "seed", "steps_per_call"):
+                if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+                    raise ParameterError(f.name, f"must be an integer, got {value!r}")
+                set_(f.name, int(value))
+            elif value is not None:
+                if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+                    raise ParameterError(f.name, f"must be a number, got {value!r}")
+                value = float(value)
+                if not math.isfinite(value):
+                    raise ParameterError(f.name, f"must be finite, got {value!r}")
+                set_(f.name, value)
+        if not 0.0 < self.delta <= 1.0:
+            raise ParameterError("delta", f"size ratio must be in (0, 1], got {self.delta}")
+        if not 0.0 <= self.x_s <= 1.0:
+            raise ParameterError("x_s", f"small-particle volume concentration must be in [0, 1], got {self.x_s}")
+        if self.n < 2:
+            raise ParameterError("n", f"need at least 2 particles, got {self.n}")
+        if self.seed < 0:
+            raise ParameterError("seed", f"must be >= 0, got {self.seed}")
+        for name in ("kappa", "rate_compress", "rate_load", "phi_step", "skin", "overlap_limit", "keep_every", "relax_max_time"):
+            if getattr(self, name) <= 0.0:
+                raise ParameterError(name, f"must be > 0, got {getattr(self, name)}")
+        for name in ("gamma_n", "gamma_b", "v_ini", "relax_ke"):
+            if getattr(self, name) < 0.0:
+                raise ParameterError(name, f"must be >= 0, got {getattr(self, name)}")
+        if self.steps_per_call < 0:
+            raise ParameterError("steps_per_call", f"must be >= 0, got {self.steps_per_call}")
+        if not 0.0 < self.dt_fraction <= DT_FRACTION_LIMIT:
+            t_c = self._contact_time_min_or_nan()
+            raise ParameterError(
+                "dt_fraction",
+                f"time step must be in (0, {DT_FRACTION_LIMIT}] of the smallest contact time "
+                f"t_c,min = {t_c:.4g}; {self.dt_fraction} gives dt = {self.dt_fraction * t_c:.4g}, "
+                f"the limit is dt = {DT_FRACTION_LIMIT * t_c:.4g}",
+            )
+        phi_0, phi_max = default_phi_bounds(self.delta, self.x_s)
+        if self.phi_0 is None:
+            set_("phi_0", phi_0)
+        if self.phi_max is None:
+            set_("phi_max", phi_max)
+        if self.rate_unload is None:
+            set_("rate_unload", self.rate_load / 10.0)
+        if self.rate_unload <= 0.0:
+            raise ParameterError("rate_unload", f"must be > 0, got {self.rate_unload}")
+        if not 0.0 < self.phi_ini < 1.0:
+            raise ParameterError("phi_ini", f"must be in (0, 1), got {self.phi_ini}")
+        if not self.phi_ini < self.phi_0:
+            raise ParameterError("phi_0", f"must exceed phi_ini = {self.phi_ini}, got {self.phi_0}")
+        if not self.phi_0 < self.phi_max:
+            raise ParameterError("phi_0", f"must be below phi_max = {self.phi_max}, got {self.phi_0}")
+        if self.phi_max >= 1.0:
+            raise ParameterError("phi_max", f"must be < 1, got {self.phi_max}")
+        if self.phi_step > (self.phi_max - self.phi_0) / 4:
+            raise ParameterError("phi_step", f"{self.phi_step} leaves fewer than 4 samples between phi_0 and phi_max")
+        n_large, n_small = self.counts
+        try:
+            min_contact_time(self.delta, n_large, n_small, self.kappa, self.gamma_n)
+        except ValueError as err:
+            raise ParameterError("gamma_n", str(err)) from None
+
+    def _contact_time_min_or_nan(self) -> float:
+        try:
+            return min_contact_time(self.delta, *particle_counts(self.n, self.delta, self.x_s), self.kappa, self.gamma_n)
+        except ValueError:
+            return float("nan")
+
+    @property
+    def counts(self) -> tuple[int, int]:
+        """(n_large, n_small)."""
+        return particle_counts(self.n, self.delta, self.x_s)
+
+    @property
+    def r_small(self) -> float:
+        return self.delta
+
+    @property
+    def contact_time_min(self) -> float:
+        return min_contact_time(self.delta, *self.counts, self.kappa, self.gamma_n)
+
+    @property
+    def dt(self) -> float:
+        """Time step: dt_fraction of the smallest contact time among the pair types present."""
+        return self.dt_fraction * self.contact_time_min
+
+    def to_dict(self) -> dict:
+        """Plain dict of every field (resolved defaults), for storage and hashing."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: dict) -> "RunParams":
+        """Build from a mapping; unknown keys raise a ParameterError naming them."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ParameterError(unknown[0], f"unknown run parameter (known: {', '.join(sorted(known))})")
+        return cls(**values)
+
+    def replace(self, **changes) -> "RunParams":
+        return dataclasses.replace(self, **changes)
+
+
+def radii_and_species(n_large: int, n_small: int, delta: float) -> tuple[np.ndarray, np.ndarray]:
+    """radius (N,) float64 and species (N,) int8 (0 large, 1 small), large first."""
+    species = np.concatenate([np.full(n_large, LARGE, np.int8), np.full(n_small, SMALL, np.int8)])
+    radius = np.where(species == LARGE, 1.0, delta).astype(np.float64)
+    return radius, species
+
+
+def box_length(radius: np.ndarray, phi: float) -> float:
+    """Cubic box edge L such that the particle volume fraction is phi."""
+    volume = float(np.sum(4.0 / 3.0 * math.pi * radius**3))
+    return (volume / phi) ** (1.0 / 3.0)
+
+
+__all__ = [
+    "LARGE", "SMALL", "PAIR_TYPES", "PHI_MONO", "DT_FRACTION_LIMIT", "ParameterError", "RunParams",
+    "particle_counts", "sphere_mass", "effective_mass", "contact_time", "restitution", "pair_masses",
+    "pair_types_present", "min_contact_time", "furnas_x_star", "furnas_lower", "furnas_upper",
+    "furnas_phi_j", "furnas_second_line", "default_phi_bounds", "radii_and_species", "box_length",
+]

@@ -1,0 +1,404 @@
+"""The compression protocol of one (delta, x_s, seed) run (paper section 2, DESIGN.md "Protocol").
+
+random placement at phi_ini (overlaps, random velocities) -> isotropic compression to
+phi_0 -> relaxation at fixed box until the kinetic energy has decayed -> loading to
+phi_max -> unloading (10x slower by default) back to phi_0.
+
+Observables are sampled on the fixed grid phi = k * phi_step on both branches. Between
+samples the engine runs whole ramps inside Numba; Python only samples, checks and
+checkpoints. Every sample point is a *boundary*: the Verlet list is rebuilt there
+whether or not a checkpoint is written, so a run resumed from a checkpoint repeats the
+uninterrupted run bit for bit.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import __version__
+from .analysis.contacts import contact_summary
+from .analysis.order import CONFIGS, ELLS, q_tilde
+from .engine import EngineError, Model, initial_forces, make_state, rebuild_now, run
+from .engine.state import contacts, energies_and_pressure
+from .params import RunParams, box_length, radii_and_species
+
+PHASES = ("compress", "relax", "load", "unload")
+BRANCHES = ("load", "unload")
+SUMMARY_VARS = ("pressure", "kinetic_energy", "z", "overlap_mean", "overlap_max", "contacts_LL", "contacts_SS",
+                "contacts_LS", "n_L", "n_S", "n_L_nr", "n_S_nr", "rattlers")
+Q_VARS = tuple(f"q_{c}{ell}" for c in CONFIGS for ell in ELLS)
+SERIES_VARS = SUMMARY_VARS + Q_VARS
+
+#: a runaway: kinetic energy above this multiple of the energy put in at placement
+RUNAWAY_FACTOR = 10.0
+
+#: steps of one compression or relaxation chunk (a checkpoint boundary)
+CHUNK_STEPS = 2000
+
+
+class SimulationError(RuntimeError):
+    """The run became unstable; says in which phase, at which step and phi."""
+
+    def __init__(self, phase: str, step: int, phi: float, reason: str):
+        self.phase, self.step, self.phi, self.reason = phase, step, phi, reason
+        super().__init__(f"{reason} in phase {phase!r} at step {step}, phi = {phi:.6f}")
+
+
+@dataclass(frozen=True)
+class Configuration:
+    """A kept packing; arrays in particle-id order, positions wrapped into [0, box)."""
+
+    label: str  # "phi_max", "coarse", "jump_L", "below_jump_L", "jump_S", "below_jump_S"
+    branch: str
+    phi: float
+    pos: np.ndarray  # (N, 3) float64
+    radius: np.ndarray  # (N,) float64
+    species: np.ndarray  # (N,) int8
+    box: float
+    q6: np.ndarray  # (N,) float64, per-particle q_6 over all contacts
+
+
+@dataclass(frozen=True)
+class RunResult:
+    params: RunParams
+    series: "object"  # xarray.Dataset, dims (branch, phi)
+    configs: list
+    stats: dict
+
+
+def phi_grid(params: RunParams) -> np.ndarray:
+    """The run's sample grid k * phi_step from phi_0 up to phi_max (both snapped inward)."""
+    k0, k1 = grid_indices(params)
+    return np.round(np.arange(k0, k1 + 1) * params.phi_step, 10)
+
+
+def grid_indices(params: RunParams) -> tuple[int, int]:
+    k0 = math.ceil(params.phi_0 / params.phi_step - 1e-9)
+    k1 = math.floor(params.phi_max / params.phi_step + 1e-9)
+    return k0, k1
+
+
+def steps_per_sample(params: RunParams, rate: float) -> int:
+    """Steps between two grid points at this rate (phi per unit time)."""
+    return max(1, int(round(params.phi_step / (rate * params.dt))))
+
+
+# --------------------------------------------------------------------------- state
+
+
+def _place(params: RunParams):
+    """Random placement at phi_ini with uniform velocities in [-v_ini, v_ini] (seeded)."""
+    n_large, n_small = params.counts
+    radius, species = radii_and_species(n_large, n_small, params.delta)
+    box = box_length(radius, params.phi_ini)
+    rng = np.random.default_rng(params.seed)
+    pos = rng.uniform(0.0, box, (params.n, 3))
+    vel = rng.uniform(-params.v_ini, params.v_ini, (params.n, 3))
+    return pos, vel, radius, species, box
+
+
+def _model(params: RunParams) -> Model:
+    return Model(dt=params.dt, kappa=params.kappa, gamma_n=params.gamma_n, gamma_b=params.gamma_b, skin=params.skin)
+
+
+def _check_box(params: RunParams, radius: np.ndarray) -> None:
+    box_min = box_length(radius, params.phi_max)
+    need = 2.0 * (2.0 * float(radius.max()) + params.skin)
+    if box_min <= need:
+        raise ValueError(f"n: {params.n} particles give a box edge {box_min:.3g} at phi_max, below the "
+                         f"minimum-image limit {need:.3g}; use more particles")
+
+
+class _Run:
+    """Mutable bookkeeping of one protocol run (kept private: the API is run_protocol)."""
+
+    def __init__(self, params: RunParams, progress, checkpoint, checkpoint_interval_s: float):
+        self.params = params
+        self.progress = progress
+        self.checkpoint = checkpoint
+        self.interval = checkpoint_interval_s
+        self.grid = phi_grid(params)
+        self.k0, self.k1 = grid_indices(params)
+        self.series = {v: np.full((2, len(self.grid)), np.nan) for v in SERIES_VARS}
+        self.configs: list[Configuration] = []
+        self.best_drop = {"L": 0.0, "S": 0.0}
+        self.previous: Configuration | None = None
+        self.previous_fractions: tuple[float, float] | None = None
+        self.phase = 0
+        self.segment = 0
+        self.relax_time = 0.0
+        self.wall_before = 0.0
+        self.t_start = time.perf_counter()
+        self.last_checkpoint = time.perf_counter()
+        self.energy_in = 0.0
+        self.state = None
+        n_compress = max(1, int(round((self.grid[0] - params.phi_ini) / (params.rate_compress * params.dt))))
+        self.n_compress = n_compress
+        self.n_load = steps_per_sample(params, params.rate_load)
+        self.n_unload = steps_per_sample(params, params.rate_unload)
+        relax_chunks = int(math.ceil(params.relax_max_time / (CHUNK_STEPS * params.dt)))
+        n_samples = len(self.grid) - 1
+        self.steps_estimate = n_compress + relax_chunks * CHUNK_STEPS // 4 + n_samples * (self.n_load + self.n_unload)
+
+    # ---------------------------------------------------------------- helpers
+
+    def phi(self) -> float:
+        return self.state.phi
+
+    def fail(self, reason: str):
+        raise SimulationError(PHASES[self.phase], self.state.steps, self.state.phi, reason)
+
+    def advance(self, n_steps: int, phi_start: float, dphi: float, first: int) -> None:
+        try:
+            run(self.state, n_steps, phi_start=phi_start, dphi=dphi, first=first)
+        except EngineError:
+            self.fail("non-finite positions or velocities")
+
+    def report(self) -> None:
+        if self.progress is not None:
+            fraction = min(1.0, self.state.steps / max(1, self.steps_estimate))
+            self.progress(PHASES[self.phase], self.state.phi, fraction)
+
+    def boundary(self, branch: int | None = None, k: int = 0) -> None:
+        """A checkpoint boundary: rebuild the list, sample (on a branch), checkpoint when due."""
+        rebuild_now(self.state)
+        if branch is not None:
+            self.sample(branch, k)
+        self.report()
+        if self.checkpoint is not None and time.perf_counter() - self.last_checkpoint >= self.interval:
+            self.checkpoint(self.to_checkpoint())
+            self.last_checkpoint = time.perf_counter()
+
+    def measure(self):
+        """Contacts and scalar observables of the current state (engine slot order)."""
+        state = self.state
+        pair_i, pair_j, overlap = contacts(state)
+        summary = contact_summary(pair_i, pair_j, overlap, state.species)
+        summary.update(energies_and_pressure(state, pair_i, pair_j))
+        if not all(math.isfinite(summary[v]) for v in ("pressure", "kinetic_energy")):
+            self.fail("non-finite pressure or kinetic energy")
+        if summary["kinetic_energy"] > RUNAWAY_FACTOR * self.energy_in:
+            self.fail(f"runaway kinetic energy {summary['kinetic_energy']:.4g} (> {RUNAWAY_FACTOR} x the "
+                      f"{self.energy_in:.4g} put in at placement; time step too large?)")
+        if len(overlap):
+            ratio = overlap / np.minimum(state.radius[pair_i], state.radius[pair_j])
+            worst = float(ratio.max())
+            if worst > self.params.overlap_limit and PHASES[self.phase] != "compress":
+                self.fail(f"overlap {worst:.3g} x the smaller radius exceeds overlap_limit = {self.params.overlap_limit}")
+        return pair_i, pair_j, summary
+
+    def sample(self, branch: int, k: int) -> None:
+        pair_i, pair_j, summary = self.measure()
+        state = self.state
+        table, q6 = q_tilde(state.pos, state.box, state.species, pair_i, pair_j)
+        column = k - self.k0
+        for v in SUMMARY_VARS:
+            self.series[v][branch, column] = summary[v]
+        for a, config in enumerate(CONFIGS):
+            for b, ell in enumerate(ELLS):
+                self.series[f"q_{config}{ell}"][branch, column] = table[a, b]
+        if branch == 1:
+            self.keep_unloading(k, summary, q6)
+
+    def snapshot(self, label: str, k: int, q6: np.ndarray) -> Configuration:
+        s = self.state
+        return Configuration(label=label, branch=BRANCHES[1], phi=float(self.grid[k - self.k0]),
+                             pos=np.mod(s.in_caller_order(s.pos), s.box), radius=s.in_caller_order(s.radius),
+                             species=s.in_caller_order(s.species), box=s.box, q6=s.in_caller_order(q6))
+
+    def keep_unloading(self, k: int, summary: dict, q6: np.ndarray) -> None:
+        """Keep phi_max, the coarse grid and the configurations around the largest drops."""
+        current = self.snapshot("coarse", k, q6)
+        every = max(1, int(round(self.params.keep_every / self.params.phi_step)))
+        if k == self.k1:
+            self.configs.append(_relabel(current, "phi_max"))
+        elif (self.k1 - k) % every == 0:
+            self.configs.append(current)
+        fractions = (summary["n_L"], summary["n_S"])
+        if self.previous is not None:
+            for s, name in enumerate(("L", "S")):
+                drop = self.previous_fractions[s] - fractions[s]
+                if drop > self.best_drop[name]:
+                    self.best_drop[name] = drop
+                    self.configs = [c for c in self.configs if c.label not in (f"jump_{name}", f"below_jump_{name}")]
+                    self.configs.append(_relabel(self.previous, f"jump_{name}"))
+                    self.configs.append(_relabel(current, f"below_jump_{name}"))
+        self.previous = current
+        self.previous_fractions = fractions
+
+    # ---------------------------------------------------------------- phases
+
+    def start(self) -> None:
+        pos, vel, radius, species, box = _place(self.params)
+        _check_box(self.params, radius)
+        model = _model(self.params)
+        box_max = box_length(radius, self.params.phi_ini) * 1.01
+        self.state = make_state(pos, vel, radius, box, model, species=species, box_max=box_max)
+        initial_forces(self.state)
+        pair_i, pair_j, _ = contacts(self.state)
+        energies = energies_and_pressure(self.state, pair_i, pair_j)
+        self.energy_in = energies["kinetic_energy"] + energies["elastic_energy"] + 1e-300
+
+    def run_all(self) -> None:
+        p = self.params
+        while self.phase < len(PHASES):
+            name = PHASES[self.phase]
+            if name == "compress":
+                first = self.segment * CHUNK_STEPS
+                if first >= self.n_compress:
+                    self.next_phase()
+                    continue
+                dphi = (self.grid[0] - p.phi_ini) / self.n_compress
+                n = min(CHUNK_STEPS, self.n_compress - first)
+                self.advance(n, p.phi_ini, dphi, first)
+                self.measure()
+                self.segment += 1
+            elif name == "relax":
+                if self.segment == 0:
+                    # land exactly on the first grid point (the ramp's last step rounds)
+                    self.state.box_state[0] = box_length(self.state.radius, self.grid[0])
+                self.advance(CHUNK_STEPS, self.grid[0], 0.0, 0)
+                self.relax_time += CHUNK_STEPS * p.dt
+                self.segment += 1
+                _, _, summary = self.measure()
+                if summary["kinetic_energy"] / p.n < p.relax_ke or self.relax_time >= p.relax_max_time:
+                    self.report()
+                    self.next_phase()
+                    self.boundary(0, self.k0)
+                    continue
+            elif name == "load":
+                k = self.k0 + self.segment
+                if k >= self.k1:
+                    self.next_phase()
+                    self.boundary(1, self.k1)
+                    continue
+                self.advance(self.n_load, self.grid[k - self.k0], p.phi_step / self.n_load, 0)
+                self.segment += 1
+                self.boundary(0, k + 1)
+                continue
+            else:  # unload
+                k = self.k1 - self.segment
+                if k <= self.k0:
+                    self.phase += 1
+                    break
+                self.advance(self.n_unload, self.grid[k - self.k0], -p.phi_step / self.n_unload, 0)
+                self.segment += 1
+                self.boundary(1, k - 1)
+                continue
+            self.boundary()
+
+    def next_phase(self) -> None:
+        self.phase += 1
+        self.segment = 0
+
+    # ---------------------------------------------------------------- checkpoints
+
+    def to_checkpoint(self) -> dict:
+        s = self.state
+        out = {
+            "format": np.array(1), "code_version": np.array(__version__),
+            "params": np.array(repr(sorted(self.params.to_dict().items()))),
+            "pos": s.pos, "vel": s.vel, "force": s.force, "radius": s.radius, "species": s.species, "ids": s.ids,
+            "box_state": s.box_state, "counters": s.counters,
+            "phase": np.array(self.phase), "segment": np.array(self.segment), "relax_time": np.array(self.relax_time),
+            "energy_in": np.array(self.energy_in), "best_drop": np.array([self.best_drop["L"], self.best_drop["S"]]),
+            "wall_s": np.array(self.wall_before + time.perf_counter() - self.t_start),
+        }
+        for v in SERIES_VARS:
+            out[f"series/{v}"] = self.series[v]
+        if self.previous is not None:
+            out["previous_fractions"] = np.array(self.previous_fractions)
+            _put_config(out, "previous", self.previous)
+        out["n_configs"] = np.array(len(self.configs))
+        for c, config in enumerate(self.configs):
+            _put_config(out, f"config{c}", config)
+        return {k: np.array(v, copy=True) for k, v in out.items()}
+
+    def from_checkpoint(self, saved: dict) -> None:
+        params = repr(sorted(self.params.to_dict().items()))
+        if str(saved["params"]) != params:
+            raise ValueError("resume: the checkpoint was written for other run parameters")
+        s = saved
+        self.state = make_state(s["pos"], s["vel"], s["radius"], float(s["box_state"][0]), _model(self.params),
+                                species=s["species"], force=s["force"], ids=s["ids"],
+                                box_max=box_length(np.asarray(s["radius"]), self.params.phi_ini) * 1.01)
+        self.state.box_state[:] = s["box_state"]
+        self.phase, self.segment = int(s["phase"]), int(s["segment"])
+        self.relax_time, self.energy_in = float(s["relax_time"]), float(s["energy_in"])
+        self.best_drop = {"L": float(s["best_drop"][0]), "S": float(s["best_drop"][1])}
+        self.wall_before = float(s["wall_s"])
+        for v in SERIES_VARS:
+            self.series[v] = np.array(s[f"series/{v}"])
+        if "previous_fractions" in s:
+            self.previous_fractions = tuple(float(x) for x in s["previous_fractions"])
+            self.previous = _get_config(s, "previous")
+        self.configs = [_get_config(s, f"config{c}") for c in range(int(s["n_configs"]))]
+        # the list is not saved: rebuilding it from the boundary's (sorted, wrapped) state
+        # reproduces the boundary's list exactly
+        rebuild_now(self.state)
+        self.state.counters[:] = s["counters"]
+
+    def result(self):
+        import xarray as xr
+
+        p = self.params
+        data = {v: (("branch", "phi"), self.series[v]) for v in SERIES_VARS}
+        wall = self.wall_before + time.perf_counter() - self.t_start
+        stats = {"steps": self.state.steps, "dt": p.dt, "wall_s": wall, "particle_steps": self.state.steps * p.n,
+                 "rebuilds": self.state.rebuilds, "code_version": __version__,
+                 "relax_time": self.relax_time, "steps_per_sample_load": self.n_load,
+                 "steps_per_sample_unload": self.n_unload}
+        ds = xr.Dataset(data, coords={"branch": list(BRANCHES), "phi": self.grid})
+        ds.attrs.update({k: v for k, v in p.to_dict().items()})
+        ds.attrs.update({"dt": p.dt, "code_version": __version__})
+        return RunResult(params=p, series=ds, configs=list(self.configs), stats=stats)
+
+
+def _relabel(config: Configuration, label: str) -> Configuration:
+    import dataclasses
+
+    return dataclasses.replace(config, label=label)
+
+
+def _put_config(out: dict, key: str, c: Configuration) -> None:
+    out[f"{key}/label"] = np.array(c.label)
+    out[f"{key}/branch"] = np.array(c.branch)
+    out[f"{key}/phi"] = np.array(c.phi)
+    out[f"{key}/box"] = np.array(c.box)
+    for name in ("pos", "radius", "species", "q6"):
+        out[f"{key}/{name}"] = getattr(c, name)
+
+
+def _get_config(saved: dict, key: str) -> Configuration:
+    return Configuration(label=str(saved[f"{key}/label"]), branch=str(saved[f"{key}/branch"]),
+                         phi=float(saved[f"{key}/phi"]), box=float(saved[f"{key}/box"]),
+                         pos=np.array(saved[f"{key}/pos"]), radius=np.array(saved[f"{key}/radius"]),
+                         species=np.array(saved[f"{key}/species"]), q6=np.array(saved[f"{key}/q6"]))
+
+
+def run_protocol(params: RunParams, progress=None, checkpoint=None, checkpoint_interval_s: float = 300.0,
+                 resume: dict | None = None) -> RunResult:
+    """Run the full protocol for `params` and return its series and kept configurations.
+
+    progress(phase, phi, fraction) is called at every boundary. checkpoint(state) is
+    called with a dict of numpy arrays at a boundary once checkpoint_interval_s of wall
+    time has passed since the last one; `run_protocol(params, resume=state)` continues
+    from it and returns bit for bit what the uninterrupted run returns (stats aside).
+    Raises SimulationError when the run becomes unstable.
+    """
+    if not isinstance(params, RunParams):
+        raise TypeError(f"params: expected RunParams, got {type(params).__name__}")
+    if checkpoint_interval_s < 0:
+        raise ValueError(f"checkpoint_interval_s: must be >= 0, got {checkpoint_interval_s}")
+    _check_box(params, radii_and_species(*params.counts, params.delta)[0])
+    job = _Run(params, progress, checkpoint, checkpoint_interval_s)
+    if resume is None:
+        job.start()
+    else:
+        job.from_checkpoint(resume)
+    job.run_all()
+    return job.result()

@@ -1,0 +1,72 @@
+"""The Verlet list and the contacts it yields equal the brute-force all-pairs result."""
+
+import numpy as np
+from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as st
+
+from granjam.engine import Model, make_state, rebuild_now
+from granjam.engine.state import contacts
+
+
+def brute_pairs(pos, radius, box, extra):
+    d = pos[:, None, :] - pos[None, :, :]
+    d -= box * np.rint(d / box)
+    dist = np.sqrt((d**2).sum(-1))
+    cut = radius[:, None] + radius[None, :] + extra
+    i, j = np.nonzero(np.triu(dist < cut, 1))
+    return set(zip(i.tolist(), j.tolist()))
+
+
+def list_pairs(state):
+    out = set()
+    for i in range(state.n):
+        for j in state.neighbors[state.start[i]:state.start[i + 1]]:
+            a, b = state.ids[i], state.ids[j]
+            out.add((min(a, b), max(a, b)))
+    return out
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(delta=st.sampled_from([0.15, 0.41, 0.73, 1.0]), x_s=st.sampled_from([0.1, 0.4, 0.8]),
+       phi=st.floats(0.3, 0.8), seed=st.integers(0, 2**31), skin=st.sampled_from([0.02, 0.1, 0.3]),
+       edge=st.booleans())
+def test_list_and_contacts_equal_brute_force(packing_factory, delta, x_s, phi, seed, skin, edge):
+    n = 1500 if delta < 0.2 else 300  # enough large particles for a box above the minimum-image limit
+    pos, vel, radius, species, box = packing_factory(n, delta, x_s, phi, seed)
+    assume(box > 2 * (2 * radius.max() + skin))  # the minimum-image limit make_state enforces
+    if edge:
+        # push a third of the particles onto the faces so that many pairs cross the boundary
+        rng = np.random.default_rng(seed)
+        k = len(pos) // 3
+        pos[:k, rng.integers(0, 3)] = rng.choice([0.0, box * (1 - 1e-12), box, -1e-9], k)
+    state = make_state(pos, vel, radius, box, Model(dt=0.01, skin=skin), species=species)
+    rebuild_now(state)
+    wrapped = np.mod(pos, box)
+    assert list_pairs(state) == brute_pairs(wrapped, radius, box, skin)
+    pair_i, pair_j, overlap = contacts(state)
+    found = {(min(state.ids[a], state.ids[b]), max(state.ids[a], state.ids[b])) for a, b in zip(pair_i, pair_j)}
+    assert found == brute_pairs(wrapped, radius, box, 0.0)
+    r = state.radius
+    d = state.pos[pair_i] - state.pos[pair_j]
+    d -= box * np.rint(d / box)
+    np.testing.assert_allclose(overlap, r[pair_i] + r[pair_j] - np.linalg.norm(d, axis=1), rtol=0, atol=1e-12)
+
+
+def test_list_stays_valid_under_compression(packing_factory):
+    """After many steps with a shrinking box, no contact is missing from the list."""
+    from granjam.engine import initial_forces, run
+
+    pos, vel, radius, species, box = packing_factory(400, 0.15, 0.1, 0.5, seed=7, v_scale=0.3)
+    state = make_state(pos, vel, radius, box, Model(dt=0.005, skin=0.05), species=species)
+    initial_forces(state)
+    phi0 = state.phi
+    for chunk in range(10):
+        run(state, 200, phi_start=phi0, dphi=1e-5, first=200 * chunk)
+        wrapped = np.mod(state.pos, state.box)
+        truth = brute_pairs(wrapped, state.radius, state.box, 0.0)
+        listed = set()
+        for i in range(state.n):
+            for j in state.neighbors[state.start[i]:state.start[i + 1]]:
+                listed.add((min(i, j), max(i, j)))
+        assert truth <= listed
+    assert abs(state.phi - (phi0 + 2000 * 1e-5)) < 1e-12
