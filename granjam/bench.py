@@ -42,7 +42,7 @@ SCENES = {
 }
 
 
-def make_scene(scene: Scene, n: int, seed: int = 0, relax_steps: int = 4000, skin: float | None = None) -> dict:
+def make_scene(scene: Scene, n: int, seed: int = 0, relax_steps: int = 20000, skin: float | None = None) -> dict:
     """A relaxed configuration of `scene`: dict of pos, vel, radius, species, box (npz layout)."""
     n_large, n_small = particle_counts(n, scene.delta, scene.x_s)
     radius, species = radii_and_species(n_large, n_small, scene.delta)
@@ -52,14 +52,15 @@ def make_scene(scene: Scene, n: int, seed: int = 0, relax_steps: int = 4000, ski
     vel = np.zeros((n, 3))
     dt = min_contact_time(scene.delta, n_large, n_small) / 50.0
     skin = default_skin(scene.delta, scene.x_s) if skin is None else skin
-    # strong damping first: a random placement at phi = 0.75 has overlaps of order r_L
+    # strong damping first: a random placement at phi = 0.75 has overlaps of order r_L;
+    # the timed packing is then near mechanical equilibrium, as in a quasi-static protocol
     state = make_state(pos, vel, radius, box, Model(dt=dt, gamma_b=0.5, skin=skin), species=species)
     initial_forces(state)
-    run(state, relax_steps // 2)
+    run(state, relax_steps * 3 // 4)
     state = make_state(state.in_caller_order(state.pos), state.in_caller_order(state.vel), radius, box,
                        Model(dt=dt, skin=skin), species=species)
     initial_forces(state)
-    run(state, relax_steps // 2)
+    run(state, relax_steps // 4)
     return {"pos": np.mod(state.in_caller_order(state.pos), box), "vel": state.in_caller_order(state.vel),
             "radius": radius, "species": species, "box": np.float64(box)}
 
@@ -115,7 +116,7 @@ def main(argv=None) -> int:
     parser.add_argument("--steps", type=int, default=2000, help="timed steps (default 2000)")
     parser.add_argument("--repeats", type=int, default=3, help="timings per scene, the median is reported (default 3)")
     parser.add_argument("--skin", type=float, default=None, help="Verlet skin (default: per scene)")
-    parser.add_argument("--relax-steps", type=int, default=4000, help="relaxation steps before timing")
+    parser.add_argument("--relax-steps", type=int, default=20000, help="relaxation steps before timing")
     parser.add_argument("--save-config", metavar="FILE.npz",
                         help="save the relaxed configuration (pos, vel, radius, species, box); with several scenes, "
                              "FILE is a folder and each scene is saved as FILE/<scene>.npz")

@@ -13,6 +13,8 @@ import math
 import numba as nb
 import numpy as np
 
+from .space import nearest_image
+
 
 @nb.njit(cache=True, nogil=True)
 def compute_forces(pos, vel, radius, box, start, neighbors, kappa, gamma_n, gamma_b, force):
@@ -22,12 +24,18 @@ def compute_forces(pos, vel, radius, box, start, neighbors, kappa, gamma_n, gamm
     start, neighbors : CSR half list from `neighbors.build_list`
     Returns the number of overlapping pairs.
     """
-    n = pos.shape[0]
-    inv_box = 1.0 / box
-    for i in range(n):
+    for i in range(pos.shape[0]):
         force[i, 0] = -gamma_b * vel[i, 0]
         force[i, 1] = -gamma_b * vel[i, 1]
         force[i, 2] = -gamma_b * vel[i, 2]
+    return add_pair_forces(pos, vel, radius, box, start, neighbors, kappa, gamma_n, force)
+
+
+@nb.njit(cache=True, nogil=True)
+def add_pair_forces(pos, vel, radius, box, start, neighbors, kappa, gamma_n, force):
+    """Add the spring-dashpot forces of all overlapping listed pairs to `force`."""
+    n = pos.shape[0]
+    half_box = 0.5 * box
     n_contacts = 0
     for i in range(n):
         xi = pos[i, 0]
@@ -42,12 +50,9 @@ def compute_forces(pos, vel, radius, box, start, neighbors, kappa, gamma_n, gamm
         fzi = 0.0
         for k in range(start[i], start[i + 1]):
             j = neighbors[k]
-            dx = xi - pos[j, 0]
-            dy = yi - pos[j, 1]
-            dz = zi - pos[j, 2]
-            dx -= box * np.rint(dx * inv_box)
-            dy -= box * np.rint(dy * inv_box)
-            dz -= box * np.rint(dz * inv_box)
+            dx = nearest_image(xi - pos[j, 0], box, half_box)
+            dy = nearest_image(yi - pos[j, 1], box, half_box)
+            dz = nearest_image(zi - pos[j, 2], box, half_box)
             r2 = dx * dx + dy * dy + dz * dz
             contact = ri + radius[j]
             if r2 < contact * contact:

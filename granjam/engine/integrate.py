@@ -9,11 +9,11 @@ velocity. The packing fraction after global step k of a ramp is phi_start + (k +
 and the box follows from it exactly, so splitting a ramp over calls (or resuming from a
 checkpoint) changes nothing, bit for bit.
 
-The list stays valid while 2 L max|u - u_ref| < s * skin + min(0, s - 1) * 2 r_max with
-u = x / L the reduced positions, u_ref those at the last build and s = L / L_build: a
-pair outside the list was at least r_i + r_j + skin apart when built, the affine change
-scales that by s and the peculiar motion of both particles can close at most
-2 L max|du| of it.
+The list stays valid while L (d_1 + d_2) < s * skin + min(0, s - 1) * 2 r_max, with
+d_1 >= d_2 the two largest reduced displacements |u - u_ref| (u = x / L, u_ref at the
+last build) and s = L / L_build: a pair outside the list was at least r_i + r_j + skin
+apart when built, the affine change scales that by s, and the peculiar motion of two
+distinct particles can close at most L (d_1 + d_2) of it.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ import math
 import numba as nb
 import numpy as np
 
-from .forces import compute_forces
+from .forces import add_pair_forces
 from .neighbors import LIST_OK, build_list, wrap_and_sort
 
 # slots of the int64 `counters` array shared with the Python layer
@@ -116,7 +116,8 @@ def rebuild(particles, nlist, work, sim, box_state, counters):
 def _finish_step(particles, nlist, sim, box_state):
     pos, vel, force, radius, inv_mass, species, ids = particles
     start, neighbors, ref = nlist
-    compute_forces(pos, vel, radius, box_state[BOX], start, neighbors, sim[KAPPA], sim[GAMMA_N], sim[GAMMA_B], force)
+    # force already holds the background damping -gamma_b v (set during the drift)
+    add_pair_forces(pos, vel, radius, box_state[BOX], start, neighbors, sim[KAPPA], sim[GAMMA_N], force)
     half = 0.5 * sim[DT]
     for i in range(pos.shape[0]):
         w = half * inv_mass[i]
@@ -143,6 +144,7 @@ def run_steps(particles, nlist, work, sim, box_state, counters, phi_start, dphi,
     half = 0.5 * dt
     skin = sim[SKIN]
     two_r_max = 2.0 * sim[R_MAX]
+    gamma_b = sim[GAMMA_B]
     volume = sim[VOLUME]
     done = 0
     if counters[NEED_REBUILD] == 1:
@@ -161,7 +163,8 @@ def run_steps(particles, nlist, work, sim, box_state, counters, phi_start, dphi,
             new_box = box
         scale = new_box / box
         inv_new = 1.0 / new_box
-        disp_sq = 0.0
+        disp_sq = 0.0  # the largest squared reduced displacement since the build
+        disp_sq_2 = 0.0  # the second largest
         for i in range(n):
             w = half * inv_mass[i]
             vx = vel[i, 0] + w * force[i, 0]
@@ -170,6 +173,9 @@ def run_steps(particles, nlist, work, sim, box_state, counters, phi_start, dphi,
             vel[i, 0] = vx
             vel[i, 1] = vy
             vel[i, 2] = vz
+            force[i, 0] = -gamma_b * vx
+            force[i, 1] = -gamma_b * vy
+            force[i, 2] = -gamma_b * vz
             x = (pos[i, 0] + vx * dt) * scale
             y = (pos[i, 1] + vy * dt) * scale
             z = (pos[i, 2] + vz * dt) * scale
@@ -181,12 +187,15 @@ def run_steps(particles, nlist, work, sim, box_state, counters, phi_start, dphi,
             uz = z * inv_new - ref[i, 2]
             d = ux * ux + uy * uy + uz * uz
             if d > disp_sq:
+                disp_sq_2 = disp_sq
                 disp_sq = d
+            elif d > disp_sq_2:
+                disp_sq_2 = d
         box_state[BOX] = new_box
         ratio = new_box / box_state[BOX_BUILD]
         allowed = ratio * skin + min(0.0, ratio - 1.0) * two_r_max
         # `not <` so that a NaN displacement forces a rebuild instead of passing silently
-        if not (2.0 * new_box * math.sqrt(disp_sq) < allowed):
+        if not (new_box * (math.sqrt(disp_sq) + math.sqrt(disp_sq_2)) < allowed):
             if not math.isfinite(disp_sq):
                 counters[PENDING] = 1
                 return STEPS_NOT_FINITE, done

@@ -5,9 +5,11 @@ hundreds of small ones per cell. Each species therefore gets its own grid, with 
 just wider than that species' own cut-off (2 r + skin):
 
 - same-species pairs: each particle scans the 27 cells around it in its own grid;
-- large-small pairs: each large particle scans the cells of the *small* grid that lie
-  within r_L + r_S + skin of it (a culled cube of cells), so no large cell ever has to
-  hold small particles.
+- large-small pairs: at extreme size ratio each large particle scans the cells of the
+  *small* grid that lie within r_L + r_S + skin of it (a culled cube of cells), so no
+  large cell ever has to hold small particles; near delta = 1, where that cube is
+  larger than 27 coarse cells' worth of work, each small particle scans the large grid
+  instead (the builder picks the side with fewer candidates).
 
 The list is a half list in CSR form (`start[i]:start[i+1]` indexes `neighbors`), every
 pair once, holding all pairs closer than r_i + r_j + skin. Before each build, particles
@@ -24,6 +26,8 @@ import math
 
 import numba as nb
 import numpy as np
+
+from .space import nearest_image
 
 #: return codes of the list builder
 LIST_OK = 0
@@ -110,74 +114,103 @@ def wrap_and_sort(pos, box, sort_width, keys, order, counts):
         counts[keys[i]] += 1
 
 
+@nb.njit(cache=True, nogil=True, inline="always")
+def _wrap_cell(g, n_side):
+    if g < 0:
+        return g + n_side
+    if g >= n_side:
+        return g - n_side
+    return g
+
+
 @nb.njit(cache=True, nogil=True)
-def _scan(i, pos, radius, box, inv_box, n_side, cell_start, cell_items, reach, skin, only_above,
+def _stencil(box, n_side, reach, same_species):
+    """Cell offsets (K, 3) to visit from a particle's cell, and whether each is the own cell.
+
+    The cube of half-width ceil(reach / cell) is culled to the cells whose nearest point
+    can lie within reach. For same-species scans only half of it is kept (offsets after
+    (0, 0, 0) in lexicographic order; the own cell with j > i), so every pair of cells is
+    met once. When the cube would wrap onto itself every cell is visited once instead
+    (offsets are then absolute cell coordinates, flagged by the second return value).
+    """
+    width = box / n_side
+    half = int(math.ceil(reach / width))
+    if 2 * half + 1 > n_side:
+        out = np.empty((n_side * n_side * n_side, 3), np.int64)
+        k = 0
+        for a in range(n_side):
+            for b in range(n_side):
+                for c in range(n_side):
+                    out[k, 0] = a
+                    out[k, 1] = b
+                    out[k, 2] = c
+                    k += 1
+        return out, True
+    reach_cells_sq = (reach / width) ** 2
+    side = 2 * half + 1
+    out = np.empty((side * side * side, 3), np.int64)
+    k = 0
+    for a in range(-half, half + 1):
+        da = max(abs(a) - 1, 0)
+        for b in range(-half, half + 1):
+            db = max(abs(b) - 1, 0)
+            for c in range(-half, half + 1):
+                dc = max(abs(c) - 1, 0)
+                if da * da + db * db + dc * dc > reach_cells_sq:
+                    continue
+                if same_species and (a < 0 or (a == 0 and (b < 0 or (b == 0 and c < 0)))):
+                    continue
+                out[k, 0] = a
+                out[k, 1] = b
+                out[k, 2] = c
+                k += 1
+    return out[:k], False
+
+
+@nb.njit(cache=True, nogil=True)
+def _scan(i, pos, radius, box, n_side, cell_start, cell_items, stencil, absolute, only_above, skin,
           neighbors, count):
     """Append to `neighbors` every j of one grid within r_i + r_j + skin of particle i.
 
-    Cells are visited over the cube of half-width ceil(reach / cell) around i's cell,
-    skipping cells whose nearest point is farther than reach; with only_above, j > i.
-    Returns the new count, or -1 when `neighbors` is full.
+    stencil : cell offsets from `_stencil`; with only_above, j > i is required in the own
+    cell (or everywhere for an absolute stencil). Returns the new count, or -1 when
+    `neighbors` is full.
     """
     capacity = neighbors.shape[0]
+    half_box = 0.5 * box
     xi = pos[i, 0]
     yi = pos[i, 1]
     zi = pos[i, 2]
     ri = radius[i]
-    width = box / n_side
-    half = int(math.ceil(reach / width))
-    if 2 * half + 1 > n_side:
-        lo = 0
-        hi = n_side - 1
-        full = True
-    else:
-        lo = -half
-        hi = half
-        full = False
-    cx = min(int(xi * n_side * inv_box), n_side - 1)
-    cy = min(int(yi * n_side * inv_box), n_side - 1)
-    cz = min(int(zi * n_side * inv_box), n_side - 1)
-    reach_cells_sq = (reach / width) ** 2
-    for a in range(lo, hi + 1):
-        if full:
-            gx = a
-            da = 0
+    scale = n_side / box
+    cx = min(int(xi * scale), n_side - 1)
+    cy = min(int(yi * scale), n_side - 1)
+    cz = min(int(zi * scale), n_side - 1)
+    for s in range(stencil.shape[0]):
+        if absolute:
+            gx = stencil[s, 0]
+            gy = stencil[s, 1]
+            gz = stencil[s, 2]
+            check_order = only_above
         else:
-            gx = (cx + a) % n_side
-            da = max(abs(a) - 1, 0)
-        for b in range(lo, hi + 1):
-            if full:
-                gy = b
-                db = 0
-            else:
-                gy = (cy + b) % n_side
-                db = max(abs(b) - 1, 0)
-            for c in range(lo, hi + 1):
-                if full:
-                    gz = c
-                    dc = 0
-                else:
-                    gz = (cz + c) % n_side
-                    dc = max(abs(c) - 1, 0)
-                if da * da + db * db + dc * dc > reach_cells_sq:
-                    continue
-                cell = (gx * n_side + gy) * n_side + gz
-                for k in range(cell_start[cell], cell_start[cell + 1]):
-                    j = cell_items[k]
-                    if only_above and j <= i:
-                        continue
-                    dx = xi - pos[j, 0]
-                    dy = yi - pos[j, 1]
-                    dz = zi - pos[j, 2]
-                    dx -= box * np.rint(dx * inv_box)
-                    dy -= box * np.rint(dy * inv_box)
-                    dz -= box * np.rint(dz * inv_box)
-                    cut = ri + radius[j] + skin
-                    if dx * dx + dy * dy + dz * dz < cut * cut:
-                        if count >= capacity:
-                            return -1
-                        neighbors[count] = j
-                        count += 1
+            gx = _wrap_cell(cx + stencil[s, 0], n_side)
+            gy = _wrap_cell(cy + stencil[s, 1], n_side)
+            gz = _wrap_cell(cz + stencil[s, 2], n_side)
+            check_order = only_above and stencil[s, 0] == 0 and stencil[s, 1] == 0 and stencil[s, 2] == 0
+        cell = (gx * n_side + gy) * n_side + gz
+        for k in range(cell_start[cell], cell_start[cell + 1]):
+            j = cell_items[k]
+            if check_order and j <= i:
+                continue
+            dx = nearest_image(xi - pos[j, 0], box, half_box)
+            dy = nearest_image(yi - pos[j, 1], box, half_box)
+            dz = nearest_image(zi - pos[j, 2], box, half_box)
+            cut = ri + radius[j] + skin
+            if dx * dx + dy * dy + dz * dz < cut * cut:
+                if count >= capacity:
+                    return -1
+                neighbors[count] = j
+                count += 1
     return count
 
 
@@ -192,29 +225,39 @@ def build_list(pos, radius, species, box, skin, r_large, r_small,
     Returns (status, pair count).
     """
     n = pos.shape[0]
-    inv_box = 1.0 / box
     cap_l = int(round((cell_start_l.shape[0] - 1) ** (1.0 / 3.0)))
     cap_s = int(round((cell_start_s.shape[0] - 1) ** (1.0 / 3.0)))
     side_l = _cells_per_side(box, 2.0 * r_large + skin, cap_l)
     side_s = _cells_per_side(box, 2.0 * r_small + skin, cap_s)
     _bin_species(pos, species, 0, box, side_l, cell_start_l, cell_items_l, cell_of)
     _bin_species(pos, species, 1, box, side_s, cell_start_s, cell_items_s, cell_of)
-    count = 0
-    reach_ll = 2.0 * r_large + skin
-    reach_ss = 2.0 * r_small + skin
+    n_large = cell_start_l[side_l**3]
+    n_small = cell_start_s[side_s**3]
     reach_ls = r_large + r_small + skin
+    stencil_ll, abs_ll = _stencil(box, side_l, 2.0 * r_large + skin, True)
+    stencil_ss, abs_ss = _stencil(box, side_s, 2.0 * r_small + skin, True)
+    stencil_ls, abs_ls = _stencil(box, side_s, reach_ls, False)  # large centre, small grid
+    stencil_sl, abs_sl = _stencil(box, side_l, reach_ls, False)  # small centre, large grid
+    # large-small pairs are found from whichever side examines fewer candidates: at
+    # extreme size ratio the few large particles scan the fine grid, near delta = 1 the
+    # small particles scan the 27 coarse cells
+    from_large = (n_large * stencil_ls.shape[0] * (n_small / side_s**3)
+                  <= n_small * stencil_sl.shape[0] * (n_large / side_l**3))
+    count = 0
     for i in range(n):
         start[i] = count
         if species[i] == 0:
-            count = _scan(i, pos, radius, box, inv_box, side_l, cell_start_l, cell_items_l,
-                          reach_ll, skin, True, neighbors, count)
-            if count < 0:
-                return LIST_OVERFLOW, 0
-            count = _scan(i, pos, radius, box, inv_box, side_s, cell_start_s, cell_items_s,
-                          reach_ls, skin, False, neighbors, count)
+            count = _scan(i, pos, radius, box, side_l, cell_start_l, cell_items_l, stencil_ll, abs_ll, True,
+                          skin, neighbors, count)
+            if count >= 0 and n_small > 0 and from_large:
+                count = _scan(i, pos, radius, box, side_s, cell_start_s, cell_items_s, stencil_ls, abs_ls, False,
+                              skin, neighbors, count)
         else:
-            count = _scan(i, pos, radius, box, inv_box, side_s, cell_start_s, cell_items_s,
-                          reach_ss, skin, True, neighbors, count)
+            count = _scan(i, pos, radius, box, side_s, cell_start_s, cell_items_s, stencil_ss, abs_ss, True,
+                          skin, neighbors, count)
+            if count >= 0 and n_large > 0 and not from_large:
+                count = _scan(i, pos, radius, box, side_l, cell_start_l, cell_items_l, stencil_sl, abs_sl, False,
+                              skin, neighbors, count)
         if count < 0:
             return LIST_OVERFLOW, 0
     start[n] = count
