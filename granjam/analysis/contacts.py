@@ -256,7 +256,7 @@ def _summary_kernel(pair_i, pair_j, overlap, species, min_contacts, out):
     return removed
 
 
-def _validate_pairs(pair_i, pair_j, n, name_extra=()):
+def _validate_pairs(pair_i, pair_j, n):
     pair_i = np.ascontiguousarray(pair_i, dtype=np.int64)
     pair_j = np.ascontiguousarray(pair_j, dtype=np.int64)
     if pair_i.ndim != 1 or pair_i.shape != pair_j.shape:

@@ -1,0 +1,195 @@
+"""Timing of the per-sample analysis kernels on a jammed N = 6000 packing (one core).
+
+    python benchmarks/bench_analysis.py [--config FILE.npz] [--n 6000] [--delta 0.73]
+        [--x-s 0.4] [--phi 0.66] [--repeats 20] [--out benchmarks/results/analysis.json]
+
+Without --config a jammed packing is made here: random placement at phi, then L-BFGS
+minimisation of the harmonic overlap energy E = 1/2 sum xi^2 (contacts from
+granjam.analysis.find_contacts) until the residual force is small; the packing is
+over-jammed (phi = 0.66 > phi_J ~ 0.648 for delta = 0.73, X_S = 0.4), so its contact network
+is the one the protocol sees on the loading branch. A .npz from
+`python -m granjam.bench --save-config` (pos, radius, species, box) can be used instead.
+
+Timed (median of --repeats, compilation excluded): find_contacts, contact_summary,
+q_tilde (all partial Q~_l at l = 3, 4, 6, 8 and per-particle q6), and
+structure_factors (q r_L <= 15). Where freud is importable, freud.order.Steinhardt is
+timed on the same contact list (both bond directions) for "all" and for the four
+partial lists, with its per-particle values compared to granjam's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+from scipy.optimize import minimize  # noqa: E402
+
+from granjam.analysis.contacts import contact_summary, find_contacts  # noqa: E402
+from granjam.analysis.order import CONFIGS, ELLS, particle_q, q_tilde  # noqa: E402
+from granjam.analysis.structure import structure_factors  # noqa: E402
+from granjam.params import box_length, particle_counts, radii_and_species  # noqa: E402
+
+
+def jammed_packing(n=6000, delta=0.73, x_s=0.4, phi=0.66, seed=0, max_iter=2000):
+    """Energy-minimised harmonic packing: dict with pos, radius, species, box, residual force."""
+    n_large, n_small = particle_counts(n, delta, x_s)
+    radius, species = radii_and_species(n_large, n_small, delta)
+    box = box_length(radius, phi)
+    rng = np.random.default_rng(seed)
+    x0 = rng.uniform(0.0, box, (n, 3)).ravel()
+
+    skin = 0.3
+    cache = {"ref": None}
+
+    def candidates(pos):
+        # Verlet list: pairs within r_i + r_j + skin, rebuilt after a move of skin / 2
+        ref = cache["ref"]
+        if ref is not None:
+            d = pos - ref
+            d -= box * np.rint(d / box)
+            if np.sqrt((d**2).sum(axis=1)).max() < 0.5 * skin:
+                return cache["pairs"]
+        grown = radius + 0.5 * skin
+        pi, pj, _ = find_contacts(pos, grown, box)
+        cache.update(ref=pos.copy(), pairs=(pi, pj))
+        return pi, pj
+
+    def energy_grad(x):
+        pos = np.mod(x.reshape(n, 3), box)
+        pos[pos >= box] = 0.0
+        pi, pj = candidates(pos)
+        d = pos[pj] - pos[pi]
+        d -= box * np.rint(d / box)
+        dist = np.sqrt((d**2).sum(axis=1))
+        ov = radius[pi] + radius[pj] - dist
+        keep = ov > 0.0
+        pi, pj, d, dist, ov = pi[keep], pj[keep], d[keep], dist[keep], ov[keep]
+        f = (ov / dist)[:, None] * d  # force on j along +d, on i along -d
+        grad = np.zeros((n, 3))
+        for a in range(3):
+            grad[:, a] = np.bincount(pi, weights=f[:, a], minlength=n) - np.bincount(pj, weights=f[:, a], minlength=n)
+        return 0.5 * float(np.sum(ov**2)), grad.ravel()
+
+    res = minimize(energy_grad, x0, jac=True, method="L-BFGS-B",
+                   options={"maxiter": max_iter, "gtol": 1e-9, "ftol": 1e-15, "maxcor": 20})
+    pos = np.mod(res.x.reshape(n, 3), box)
+    pos[pos >= box] = 0.0
+    return {"pos": pos, "radius": radius, "species": species, "box": float(box),
+            "residual_force": float(np.abs(res.jac).max()), "iterations": int(res.nit), "energy": float(res.fun)}
+
+
+def timed(fn, repeats):
+    fn()  # compile / warm
+    out = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        out.append(time.perf_counter() - t0)
+    return statistics.median(out), min(out)
+
+
+def freud_comparison(pos, box, species, pair_i, pair_j, repeats):
+    try:
+        import freud
+    except ImportError:
+        return {"available": False}
+    freud.parallel.set_num_threads(1)
+    n = len(species)
+    fbox = freud.box.Box.cube(box)
+    points = (pos - box / 2).astype(np.float64)
+    qi = np.concatenate([pair_i, pair_j])
+    pj = np.concatenate([pair_j, pair_i])
+
+    def nlist(sel):
+        order = np.argsort(qi[sel], kind="stable")
+        a, b = qi[sel][order], pj[sel][order]
+        vec = fbox.wrap(points[b] - points[a])
+        return freud.locality.NeighborList.from_arrays(n, n, a, b, vec)
+
+    code = {"L": 0, "S": 1}
+    masks = {"all": np.ones(qi.size, bool)}
+    for c in CONFIGS[1:]:
+        masks[c] = (species[qi] == code[c[0]]) & (species[pj] == code[c[1]])
+    lists = {c: nlist(m) for c, m in masks.items()}
+    stein = freud.order.Steinhardt(l=list(ELLS))
+    sys_ = (fbox, points)
+    t_all = timed(lambda: stein.compute(sys_, neighbors=lists["all"]), repeats)
+
+    def all_configs():
+        return {c: np.array(stein.compute(sys_, neighbors=lists[c]).particle_order) for c in CONFIGS}
+
+    t_cfg = timed(all_configs, repeats)
+    # freud's nlist build is part of its cost when the contacts change every sample
+    t_build = timed(lambda: [nlist(m) for m in masks.values()], max(3, repeats // 4))
+    ours = particle_q(pos, box, species, pair_i, pair_j)
+    theirs = all_configs()
+    diff = float(np.nanmax(np.abs(np.nan_to_num(theirs["all"]) - ours[:, 0, :])))
+    return {"available": True, "version": freud.__version__, "steinhardt_all_s": t_all[0],
+            "steinhardt_5_configs_s": t_cfg[0], "neighborlist_build_5_s": t_build[0],
+            "max_abs_diff_particle_q_all": diff}
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--config", help=".npz with pos, radius, species, box")
+    parser.add_argument("--n", type=int, default=6000)
+    parser.add_argument("--delta", type=float, default=0.73)
+    parser.add_argument("--x-s", type=float, default=0.4)
+    parser.add_argument("--phi", type=float, default=0.66)
+    parser.add_argument("--repeats", type=int, default=20)
+    parser.add_argument("--save-config", help="save the generated packing (pos, radius, species, box) here")
+    parser.add_argument("--out", default=str(Path(__file__).resolve().parent / "results" / "analysis.json"))
+    args = parser.parse_args(argv)
+
+    t0 = time.perf_counter()
+    if args.config:
+        with np.load(args.config) as data:
+            cfg = {k: data[k] for k in ("pos", "radius", "species", "box")}
+        cfg["box"] = float(cfg["box"])
+        source = args.config
+    else:
+        cfg = jammed_packing(args.n, args.delta, args.x_s, args.phi)
+        if args.save_config:
+            np.savez(args.save_config, **{k: cfg[k] for k in ("pos", "radius", "species", "box")})
+        source = f"L-BFGS harmonic minimisation, N={args.n}, delta={args.delta}, x_s={args.x_s}, phi={args.phi}"
+    make_s = time.perf_counter() - t0
+    pos, radius, species, box = cfg["pos"], cfg["radius"], np.asarray(cfg["species"], np.int8), cfg["box"]
+    pair_i, pair_j, overlap = find_contacts(pos, radius, box)
+    summary = contact_summary(pair_i, pair_j, overlap, species)
+    table, _ = q_tilde(pos, box, species, pair_i, pair_j)
+    r = args.repeats
+    res = {
+        "machine": platform.processor() or platform.machine(),
+        "python": platform.python_version(),
+        "packing": source,
+        "packing_make_s": make_s,
+        "residual_force": cfg.get("residual_force"),
+        "n": int(len(species)),
+        "n_contacts": int(len(pair_i)),
+        "z": summary["z"],
+        "rattlers": summary["rattlers"],
+        "find_contacts_s": timed(lambda: find_contacts(pos, radius, box), r)[0],
+        "contact_summary_s": timed(lambda: contact_summary(pair_i, pair_j, overlap, species), r)[0],
+        "q_tilde_s": timed(lambda: q_tilde(pos, box, species, pair_i, pair_j), r)[0],
+        "structure_factors_s": timed(lambda: structure_factors(pos, box, species), max(3, r // 5))[0],
+        "q_tilde_table": {c: dict(zip(map(str, ELLS), map(float, table[k]))) for k, c in enumerate(CONFIGS)},
+        "freud": freud_comparison(pos, box, species, pair_i, pair_j, r),
+    }
+    print(json.dumps(res, indent=2))
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(res, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,99 @@
+"""Five-point derivative, phi_J detection on synthetic curves, bulk modulus."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from granjam.analysis.jamming import bulk_modulus, find_phi_j, five_point_derivative
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.lists(st.floats(-5, 5), min_size=5, max_size=5), st.floats(0.55, 0.8), st.floats(1e-3, 1e-2),
+       st.integers(5, 40), st.booleans())
+def test_five_point_exact_on_quartics(coeffs, phi_0, h, n, descending):
+    phi = phi_0 + h * np.arange(n)
+    if descending:
+        phi = phi[::-1]
+    poly = np.polynomial.Polynomial(coeffs)
+    x = phi - 0.7  # keep the monomials O(1)
+    got = five_point_derivative(phi, poly(x))
+    want = poly.deriv()(x)
+    scale = np.max(np.abs(poly(x))) / h + 1.0
+    np.testing.assert_allclose(got, want, atol=1e-9 * scale)
+
+
+def test_five_point_not_exact_on_quintic():
+    phi = np.linspace(0, 1, 11)
+    assert not np.allclose(five_point_derivative(phi, phi**5), 5 * phi**4, atol=1e-6)
+
+
+def step(phi, centre, width, height):
+    return height * 0.5 * (1 + np.tanh((phi - centre) / width))
+
+
+PHI = np.round(np.arange(0.60, 0.90 + 1e-9, 0.001), 6)
+
+
+def test_one_step():
+    n_l = step(PHI, 0.6523, 0.002, 0.7)
+    n_s = step(PHI, 0.6527, 0.002, 0.25)
+    jd = find_phi_j(PHI[::-1], n_l[::-1], n_s[::-1])  # unloading order
+    assert jd.found_L and jd.found_S and not jd.two_transitions
+    assert jd.phi_j_L == pytest.approx(0.6523, abs=2e-4)
+    assert jd.phi_j_S == pytest.approx(0.6527, abs=2e-4)
+    assert jd.resolution == pytest.approx(0.001)
+
+
+def test_two_separated_steps():
+    # delta = 0.15, X_S = 0.2-like: large jam at 0.804, the small ones later and smoother at 0.820
+    n_l = step(PHI, 0.804, 0.002, 0.2)
+    n_s = step(PHI, 0.804, 0.002, 0.05) + step(PHI, 0.820, 0.004, 0.6)
+    jd = find_phi_j(PHI, n_l, n_s)
+    assert jd.found_L and jd.found_S and jd.two_transitions
+    assert jd.phi_j_L == pytest.approx(0.804, abs=2e-4)
+    assert jd.phi_j_S == pytest.approx(0.820, abs=5e-4)
+
+
+def test_no_transition():
+    rng = np.random.default_rng(0)
+    flat = np.full_like(PHI, 0.95)
+    ramp = 0.9 + 0.05 * (PHI - 0.6)  # already jammed everywhere: slow rise only
+    noise = 1e-3 * rng.standard_normal(PHI.size)
+    for n_l in (flat, ramp + noise, np.zeros_like(PHI)):
+        jd = find_phi_j(PHI, n_l, n_l)
+        assert not jd.found_L and not jd.found_S and not jd.two_transitions
+        assert math.isnan(jd.phi_j_L) and math.isnan(jd.phi_j_S)
+    # a step that lies below the data's range is not a transition either
+    jd = find_phi_j(PHI, step(PHI, 0.55, 0.002, 0.7), step(PHI, 0.55, 0.002, 0.2))
+    assert not jd.found_L and math.isnan(jd.phi_j_L)
+
+
+def test_nan_outside_run_range_is_ignored():
+    n_l = step(PHI, 0.7012, 0.002, 0.7)
+    n_l[:40] = np.nan
+    n_l[-25:] = np.nan
+    jd = find_phi_j(PHI, n_l, n_l)
+    assert jd.found_L and jd.phi_j_L == pytest.approx(0.7012, abs=2e-4)
+    with pytest.raises(ValueError, match="uniform"):
+        find_phi_j(np.array([0.6, 0.61, 0.63, 0.64, 0.65, 0.66]), np.zeros(6), np.zeros(6))
+
+
+def test_sub_grid_refinement_beats_grid():
+    phi = np.round(np.arange(0.60, 0.70 + 1e-9, 0.002), 6)
+    errors = []
+    for centre in np.linspace(0.640, 0.642, 9):
+        jd = find_phi_j(phi, step(phi, centre, 0.003, 0.8), step(phi, centre, 0.003, 0.2))
+        errors.append(abs(jd.phi_j_L - centre))
+    assert max(errors) < 0.25 * 0.002
+
+
+def test_bulk_modulus_of_power_law():
+    # harmonic spheres: P ~ (phi - phi_J) above jamming -> K = phi dP/dphi = phi * c
+    phi = np.round(np.arange(0.66, 0.72 + 1e-9, 0.001), 6)
+    pressure = 0.3 * (phi - 0.64) + 2.0 * (phi - 0.64) ** 2
+    pressure[:3] = np.nan
+    k = bulk_modulus(phi, pressure)
+    assert np.all(np.isnan(k[:3]))
+    np.testing.assert_allclose(k[3:], phi[3:] * (0.3 + 4.0 * (phi[3:] - 0.64)), rtol=1e-9)
