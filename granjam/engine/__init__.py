@@ -52,5 +52,5 @@ def initial_forces(state: EngineState) -> None:
     from .forces import compute_forces
 
     rebuild_now(state)
-    compute_forces(state.pos, state.vel, state.radius, state.box, state.start, state.neighbors,
-                   state.model.kappa, state.model.gamma_n, state.model.gamma_b, state.force)
+    compute_forces(state.pos, state.vel, state.radius, state.box, state.owner, state.neighbors,
+                   int(state.counters[4]), state.model.kappa, state.model.gamma_n, state.model.gamma_b, state.force)

@@ -13,70 +13,55 @@ import math
 import numba as nb
 import numpy as np
 
-from .space import nearest_image
 
 
 @nb.njit(cache=True, nogil=True)
-def compute_forces(pos, vel, radius, box, start, neighbors, kappa, gamma_n, gamma_b, force):
+def compute_forces(pos, vel, radius, box, owner, neighbors, n_pairs, kappa, gamma_n, gamma_b, force):
     """Total force on every particle from the half Verlet list.
 
     pos, vel, force : (N, 3) float64 (force is overwritten)
-    start, neighbors : CSR half list from `neighbors.build_list`
-    Returns the number of overlapping pairs.
+    owner, neighbors : pairs k < n_pairs of the half list from `neighbors.build_list`
     """
     for i in range(pos.shape[0]):
         force[i, 0] = -gamma_b * vel[i, 0]
         force[i, 1] = -gamma_b * vel[i, 1]
         force[i, 2] = -gamma_b * vel[i, 2]
-    return add_pair_forces(pos, vel, radius, box, start, neighbors, kappa, gamma_n, force)
+    add_pair_forces(pos, vel, radius, box, owner, neighbors, n_pairs, kappa, gamma_n, force)
 
 
 @nb.njit(cache=True, nogil=True)
-def add_pair_forces(pos, vel, radius, box, start, neighbors, kappa, gamma_n, force):
-    """Add the spring-dashpot forces of all overlapping listed pairs to `force`."""
-    n = pos.shape[0]
-    half_box = 0.5 * box
-    n_contacts = 0
-    for i in range(n):
-        xi = pos[i, 0]
-        yi = pos[i, 1]
-        zi = pos[i, 2]
-        vxi = vel[i, 0]
-        vyi = vel[i, 1]
-        vzi = vel[i, 2]
-        ri = radius[i]
-        fxi = 0.0
-        fyi = 0.0
-        fzi = 0.0
-        for k in range(start[i], start[i + 1]):
-            j = neighbors[k]
-            dx = nearest_image(xi - pos[j, 0], box, half_box)
-            dy = nearest_image(yi - pos[j, 1], box, half_box)
-            dz = nearest_image(zi - pos[j, 2], box, half_box)
-            r2 = dx * dx + dy * dy + dz * dz
-            contact = ri + radius[j]
-            if r2 < contact * contact:
-                r = math.sqrt(r2)
-                inv_r = 1.0 / r
-                nx = dx * inv_r
-                ny = dy * inv_r
-                nz = dz * inv_r
-                v_n = (vxi - vel[j, 0]) * nx + (vyi - vel[j, 1]) * ny + (vzi - vel[j, 2]) * nz
-                f_n = kappa * (contact - r) - gamma_n * v_n
-                fx = f_n * nx
-                fy = f_n * ny
-                fz = f_n * nz
-                fxi += fx
-                fyi += fy
-                fzi += fz
-                force[j, 0] -= fx
-                force[j, 1] -= fy
-                force[j, 2] -= fz
-                n_contacts += 1
-        force[i, 0] += fxi
-        force[i, 1] += fyi
-        force[i, 2] += fzi
-    return n_contacts
+def add_pair_forces(pos, vel, radius, box, owner, neighbors, n_pairs, kappa, gamma_n, force):
+    """Add the spring-dashpot forces of the overlapping listed pairs to `force`.
+
+    The list is walked flat, pair k = (owner[k], neighbors[k]), and the contact test is a
+    select rather than a branch: with ~80 % of listed pairs in contact, a short inner
+    loop per particle and an unpredictable branch cost more than the arithmetic.
+    """
+    inv_box = 1.0 / box
+    for k in range(n_pairs):
+        i = owner[k]
+        j = neighbors[k]
+        dx = pos[i, 0] - pos[j, 0]
+        dy = pos[i, 1] - pos[j, 1]
+        dz = pos[i, 2] - pos[j, 2]
+        dx -= box * np.rint(dx * inv_box)
+        dy -= box * np.rint(dy * inv_box)
+        dz -= box * np.rint(dz * inv_box)
+        contact = radius[i] + radius[j]
+        r = math.sqrt(dx * dx + dy * dy + dz * dz)
+        inv_r = 1.0 / r
+        v_n = ((vel[i, 0] - vel[j, 0]) * dx + (vel[i, 1] - vel[j, 1]) * dy + (vel[i, 2] - vel[j, 2]) * dz) * inv_r
+        f_n = (kappa * (contact - r) - gamma_n * v_n) * inv_r  # F_ij / |r_ij|
+        f_n = f_n if r < contact else 0.0
+        fx = f_n * dx
+        fy = f_n * dy
+        fz = f_n * dz
+        force[i, 0] += fx
+        force[i, 1] += fy
+        force[i, 2] += fz
+        force[j, 0] -= fx
+        force[j, 1] -= fy
+        force[j, 2] -= fz
 
 
 @nb.njit(cache=True, nogil=True)

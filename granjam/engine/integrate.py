@@ -84,7 +84,7 @@ def _permute1(a, order, tmp):
 def rebuild(particles, nlist, work, sim, box_state, counters):
     """Wrap, re-order for locality and rebuild the Verlet list. Returns a list status."""
     pos, vel, force, radius, inv_mass, species, ids = particles
-    start, neighbors, ref = nlist
+    start, owner, neighbors, ref = nlist
     keys, order, counts, cell_start_l, cell_items_l, cell_start_s, cell_items_s, cell_of, tmp3, tmp1, tmp_int, tmp_species = work
     box = box_state[BOX]
     wrap_and_sort(pos, box, sim[SORT_WIDTH], keys, order, counts)
@@ -96,7 +96,7 @@ def rebuild(particles, nlist, work, sim, box_state, counters):
     _permute1(ids, order, tmp_int)
     _permute1(species, order, tmp_species)
     status, n_pairs = build_list(pos, radius, species, box, sim[SKIN], sim[R_LARGE], sim[R_SMALL],
-                                 start, neighbors, cell_start_l, cell_items_l, cell_start_s, cell_items_s, cell_of)
+                                 start, owner, neighbors, cell_start_l, cell_items_l, cell_start_s, cell_items_s, cell_of)
     if status != LIST_OK:
         counters[NEED_REBUILD] = 1
         return status
@@ -113,11 +113,11 @@ def rebuild(particles, nlist, work, sim, box_state, counters):
 
 
 @nb.njit(cache=True, nogil=True)
-def _finish_step(particles, nlist, sim, box_state):
+def _finish_step(particles, nlist, sim, box_state, counters):
     pos, vel, force, radius, inv_mass, species, ids = particles
-    start, neighbors, ref = nlist
+    start, owner, neighbors, ref = nlist
     # force already holds the background damping -gamma_b v (set during the drift)
-    add_pair_forces(pos, vel, radius, box_state[BOX], start, neighbors, sim[KAPPA], sim[GAMMA_N], force)
+    add_pair_forces(pos, vel, radius, box_state[BOX], owner, neighbors, counters[PAIRS], sim[KAPPA], sim[GAMMA_N], force)
     half = 0.5 * sim[DT]
     for i in range(pos.shape[0]):
         w = half * inv_mass[i]
@@ -131,14 +131,14 @@ def run_steps(particles, nlist, work, sim, box_state, counters, phi_start, dphi,
     """Advance global steps first .. last-1 of a ramp phi_k = phi_start + (k + 1) dphi.
 
     particles : (pos, vel, force, radius, inv_mass, species, ids), (N, 3) / (N,) arrays
-    nlist : (start, neighbors, ref) Verlet list and reduced positions at its build
+    nlist : (start, owner, neighbors, ref) Verlet list and reduced positions at its build
     work : scratch arrays of `workspace`; sim : float64 parameters (slots above)
     box_state : [box, box at last build]; counters : int64 bookkeeping (slots above)
     dphi = 0 keeps the box fixed. Returns (status, steps completed in this call); on
     STEPS_LIST_OVERFLOW the caller enlarges the list and calls again from first + done.
     """
     pos, vel, force, radius, inv_mass, species, ids = particles
-    start, neighbors, ref = nlist
+    start, owner, neighbors, ref = nlist
     n = pos.shape[0]
     dt = sim[DT]
     half = 0.5 * dt
@@ -151,7 +151,7 @@ def run_steps(particles, nlist, work, sim, box_state, counters, phi_start, dphi,
         if rebuild(particles, nlist, work, sim, box_state, counters) != LIST_OK:
             return STEPS_LIST_OVERFLOW, done
     if counters[PENDING] == 1:
-        _finish_step(particles, nlist, sim, box_state)
+        _finish_step(particles, nlist, sim, box_state, counters)
         counters[PENDING] = 0
         counters[STEPS] += 1
         done += 1
@@ -202,7 +202,7 @@ def run_steps(particles, nlist, work, sim, box_state, counters, phi_start, dphi,
             if rebuild(particles, nlist, work, sim, box_state, counters) != LIST_OK:
                 counters[PENDING] = 1
                 return STEPS_LIST_OVERFLOW, done
-        _finish_step(particles, nlist, sim, box_state)
+        _finish_step(particles, nlist, sim, box_state, counters)
         counters[STEPS] += 1
         done += 1
     return STEPS_OK, done

@@ -11,8 +11,8 @@ just wider than that species' own cut-off (2 r + skin):
   larger than 27 coarse cells' worth of work, each small particle scans the large grid
   instead (the builder picks the side with fewer candidates).
 
-The list is a half list in CSR form (`start[i]:start[i+1]` indexes `neighbors`), every
-pair once, holding all pairs closer than r_i + r_j + skin. Before each build, particles
+The list is a half list, every pair once, stored flat (pair k is (owner[k], neighbors[k]))
+and in CSR order (`start[i]:start[i+1]` are the pairs owned by i), holding all pairs closer than r_i + r_j + skin. Before each build, particles
 are wrapped into the box and re-ordered along a fine cell grid so that neighbours sit
 near each other in memory.
 
@@ -169,7 +169,7 @@ def _stencil(box, n_side, reach, same_species):
 
 @nb.njit(cache=True, nogil=True)
 def _scan(i, pos, radius, box, n_side, cell_start, cell_items, stencil, absolute, only_above, skin,
-          neighbors, count):
+          owner, neighbors, count):
     """Append to `neighbors` every j of one grid within r_i + r_j + skin of particle i.
 
     stencil : cell offsets from `_stencil`; with only_above, j > i is required in the own
@@ -209,6 +209,7 @@ def _scan(i, pos, radius, box, n_side, cell_start, cell_items, stencil, absolute
             if dx * dx + dy * dy + dz * dz < cut * cut:
                 if count >= capacity:
                     return -1
+                owner[count] = i
                 neighbors[count] = j
                 count += 1
     return count
@@ -216,11 +217,12 @@ def _scan(i, pos, radius, box, n_side, cell_start, cell_items, stencil, absolute
 
 @nb.njit(cache=True, nogil=True)
 def build_list(pos, radius, species, box, skin, r_large, r_small,
-               start, neighbors, cell_start_l, cell_items_l, cell_start_s, cell_items_s, cell_of):
+               start, owner, neighbors, cell_start_l, cell_items_l, cell_start_s, cell_items_s, cell_of):
     """Build the half Verlet list of all pairs with |r_ij| < r_i + r_j + skin.
 
     pos : (N, 3) float64 in [0, box); radius (N,); species (N,) int8 (0 large, 1 small)
-    start : (N + 1,) int64 output; neighbors : (capacity,) int64 output
+    start : (N + 1,) int64 output (pairs of particle i are start[i]:start[i+1])
+    owner, neighbors : (capacity,) int64 outputs, pair k = (owner[k], neighbors[k])
     cell_* : work arrays; cell_start_* must hold cap^3 + 1 entries for the cap used below.
     Returns (status, pair count).
     """
@@ -248,16 +250,16 @@ def build_list(pos, radius, species, box, skin, r_large, r_small,
         start[i] = count
         if species[i] == 0:
             count = _scan(i, pos, radius, box, side_l, cell_start_l, cell_items_l, stencil_ll, abs_ll, True,
-                          skin, neighbors, count)
+                          skin, owner, neighbors, count)
             if count >= 0 and n_small > 0 and from_large:
                 count = _scan(i, pos, radius, box, side_s, cell_start_s, cell_items_s, stencil_ls, abs_ls, False,
-                              skin, neighbors, count)
+                              skin, owner, neighbors, count)
         else:
             count = _scan(i, pos, radius, box, side_s, cell_start_s, cell_items_s, stencil_ss, abs_ss, True,
-                          skin, neighbors, count)
+                          skin, owner, neighbors, count)
             if count >= 0 and n_large > 0 and not from_large:
                 count = _scan(i, pos, radius, box, side_l, cell_start_l, cell_items_l, stencil_sl, abs_sl, False,
-                              skin, neighbors, count)
+                              skin, owner, neighbors, count)
         if count < 0:
             return LIST_OVERFLOW, 0
     start[n] = count

@@ -56,6 +56,7 @@ class EngineState:
     box_state: np.ndarray  # [box, box at last build]
     counters: np.ndarray = field(default_factory=lambda: np.zeros(it.N_COUNTERS, np.int64))
     start: np.ndarray = None
+    owner: np.ndarray = None
     neighbors: np.ndarray = None
     ref: np.ndarray = None
     work: tuple = None
@@ -168,6 +169,7 @@ def _allocate(state: EngineState, box_max: float, pairs_per_particle: float = 8.
     state.grid_sides = (side_l, side_s)
     state.start = np.zeros(n + 1, np.int64)
     state.neighbors = np.zeros(max(16, int(pairs_per_particle * n)), np.int64)
+    state.owner = np.zeros_like(state.neighbors)
     state.ref = np.zeros((n, 3))
     state.work = (
         np.zeros(n, np.int64),  # keys
@@ -189,8 +191,13 @@ def _particles(state: EngineState) -> tuple:
     return (state.pos, state.vel, state.force, state.radius, state.inv_mass, state.species, state.ids)
 
 
+def _nlist(state: EngineState) -> tuple:
+    return (state.start, state.owner, state.neighbors, state.ref)
+
+
 def _grow_list(state: EngineState) -> None:
     state.neighbors = np.zeros(int(state.neighbors.shape[0] * 1.6) + 16, np.int64)
+    state.owner = np.zeros_like(state.neighbors)
 
 
 def run(state: EngineState, n_steps: int, phi_start: float | None = None, dphi: float = 0.0, first: int = 0) -> None:
@@ -202,7 +209,7 @@ def run(state: EngineState, n_steps: int, phi_start: float | None = None, dphi: 
         phi_start = state.phi
     last = first + int(n_steps)
     while first < last:
-        status, done = it.run_steps(_particles(state), (state.start, state.neighbors, state.ref), state.work,
+        status, done = it.run_steps(_particles(state), _nlist(state), state.work,
                                     state.sim, state.box_state, state.counters, float(phi_start), float(dphi),
                                     first, last)
         first += done
@@ -217,7 +224,7 @@ def rebuild_now(state: EngineState) -> None:
     if state.counters[it.PENDING]:
         raise RuntimeError("cannot rebuild in the middle of a step")
     state.counters[it.NEED_REBUILD] = 1
-    while it.rebuild(_particles(state), (state.start, state.neighbors, state.ref), state.work, state.sim,
+    while it.rebuild(_particles(state), _nlist(state), state.work, state.sim,
                      state.box_state, state.counters) != LIST_OK:
         _grow_list(state)
 
