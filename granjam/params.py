@@ -164,6 +164,14 @@ class RunParams:
 
     Rates are packing-fraction changes per unit (dimensionless) time. phi_0 and phi_max
     default to `default_phi_bounds(delta, x_s)`; rate_unload defaults to rate_load / 10.
+
+    Adaptive unloading (granjam.protocol): away from a transition the unloading rate is
+    raised by `adaptive_speedup` (1 = the fixed-rate protocol). The packing counts as near
+    a transition when the pressure, extrapolated linearly from the last two samples,
+    vanishes within near_distance in phi, or when the fraction of large or of small
+    particles in contact changed by more than near_change over the last grid interval.
+    Near a transition each grid interval is also split into `refine` sub-samples of the
+    contact observables (the run's `fine` series).
     """
 
     n: int = 6000
@@ -187,13 +195,16 @@ class RunParams:
     skin: float = 0.1
     overlap_limit: float = 1.0
     keep_every: float = 0.01
-    steps_per_call: int = 0  # 0: chosen from phi_step
+    adaptive_speedup: float = 1.0
+    near_distance: float = 0.01
+    near_change: float = 0.005
+    refine: int = 1
 
     def __post_init__(self):
         set_ = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731
         for f in fields(self):
             value = getattr(self, f.name)
-            if f.name in ("n", "seed", "steps_per_call"):
+            if f.name in ("n", "seed", "refine"):
                 if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
                     raise ParameterError(f.name, f"must be an integer, got {value!r}")
                 set_(f.name, int(value))
@@ -218,8 +229,14 @@ class RunParams:
         for name in ("gamma_n", "gamma_b", "v_ini", "relax_ke"):
             if getattr(self, name) < 0.0:
                 raise ParameterError(name, f"must be >= 0, got {getattr(self, name)}")
-        if self.steps_per_call < 0:
-            raise ParameterError("steps_per_call", f"must be >= 0, got {self.steps_per_call}")
+        if self.refine < 1:
+            raise ParameterError("refine", f"sub-samples per grid interval must be >= 1, got {self.refine}")
+        if self.adaptive_speedup < 1.0:
+            raise ParameterError("adaptive_speedup", f"must be >= 1 (1 = fixed rate), got {self.adaptive_speedup}")
+        if self.near_distance <= 0.0:
+            raise ParameterError("near_distance", f"must be > 0, got {self.near_distance}")
+        if self.near_change <= 0.0:
+            raise ParameterError("near_change", f"must be > 0, got {self.near_change}")
         if not 0.0 < self.dt_fraction <= DT_FRACTION_LIMIT:
             t_c = self._contact_time_min_or_nan()
             raise ParameterError(

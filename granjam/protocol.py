@@ -32,9 +32,13 @@ SUMMARY_VARS = ("pressure", "kinetic_energy", "z", "overlap_mean", "overlap_max"
                 "contacts_LS", "n_L", "n_S", "n_L_nr", "n_S_nr", "rattlers")
 Q_VARS = tuple(f"q_{c}{ell}" for c in CONFIGS for ell in ELLS)
 SERIES_VARS = SUMMARY_VARS + Q_VARS
+FINE_VARS = ("phi", "pressure", "z", "n_L", "n_S", "n_L_nr", "n_S_nr")
 
 #: a runaway: kinetic energy above this multiple of the energy put in at placement
 RUNAWAY_FACTOR = 10.0
+
+#: below this fraction of either species in contact a packing counts as unjammed (adaptive rate)
+UNJAMMED_FRACTION = 0.1
 
 #: steps of one compression or relaxation chunk (a checkpoint boundary)
 CHUNK_STEPS = 2000
@@ -64,10 +68,15 @@ class Configuration:
 
 @dataclass(frozen=True)
 class RunResult:
+    """series: xarray.Dataset over (branch, phi); configs: kept `Configuration`s; stats:
+    cost and bookkeeping; fine: the unloading contact observables at every grid point and
+    sub-sample, over dim "sample" in the order sampled (phi decreasing)."""
+
     params: RunParams
-    series: "object"  # xarray.Dataset, dims (branch, phi)
+    series: "object"
     configs: list
     stats: dict
+    fine: "object" = None
 
 
 def phi_grid(params: RunParams) -> np.ndarray:
@@ -139,7 +148,13 @@ class _Run:
         n_compress = max(1, int(round((self.grid[0] - params.phi_ini) / (params.rate_compress * params.dt))))
         self.n_compress = n_compress
         self.n_load = steps_per_sample(params, params.rate_load)
-        self.n_unload = steps_per_sample(params, params.rate_unload)
+        refine = params.refine
+        self.n_unload = refine * max(1, int(round(steps_per_sample(params, params.rate_unload) / refine)))
+        self.n_fast = refine * max(1, int(round(self.n_unload / params.adaptive_speedup / refine)))
+        self.fine = {v: [] for v in FINE_VARS}
+        self.slow_intervals = 0
+        n_large, n_small = params.counts
+        self.share = (max(n_large, 1) / params.n, max(n_small, 1) / params.n)
         relax_chunks = int(math.ceil(params.relax_max_time / (CHUNK_STEPS * params.dt)))
         n_samples = len(self.grid) - 1
         self.steps_estimate = n_compress + relax_chunks * CHUNK_STEPS // 4 + n_samples * (self.n_load + self.n_unload)
@@ -203,6 +218,7 @@ class _Run:
                 self.series[f"q_{config}{ell}"][branch, column] = table[a, b]
         if branch == 1:
             self.keep_unloading(k, summary, q6)
+            self.fine_sample(float(self.grid[column]), summary)
 
     def snapshot(self, label: str, k: int, q6: np.ndarray) -> Configuration:
         s = self.state
@@ -285,11 +301,53 @@ class _Run:
                 if k <= self.k0:
                     self.phase += 1
                     break
-                self.advance(self.n_unload, self.grid[k - self.k0], -p.phi_step / self.n_unload, 0)
+                self.unload_interval(k)
                 self.segment += 1
                 self.boundary(1, k - 1)
                 continue
             self.boundary()
+
+    def near_transition(self, k: int) -> bool:
+        """Is the unloading packing at grid point k near a transition? (RunParams docstring)"""
+        p = self.params
+        if p.adaptive_speedup == 1.0 and p.refine == 1:
+            return True
+        column = k - self.k0
+        if k >= self.k1:
+            return False
+        above = [self.series[name][1][column + 1] / self.share[s] for s, name in enumerate(("n_L", "n_S"))]
+        if max(above) < UNJAMMED_FRACTION:
+            return False  # the last interval was already unjammed: contacts are transient
+        pressure = self.series["pressure"][1]
+        slope = (pressure[column + 1] - pressure[column]) / p.phi_step
+        if slope > 0.0 and pressure[column] / slope < p.near_distance:
+            return True
+        for s, name in enumerate(("n_L", "n_S")):
+            change = abs(self.series[name][1][column + 1] - self.series[name][1][column]) / self.share[s]
+            if change > p.near_change:
+                return True
+        return False
+
+    def unload_interval(self, k: int) -> None:
+        """Unload from grid point k to k - 1: slowly with sub-samples near a transition."""
+        p = self.params
+        near = self.near_transition(k)
+        n = self.n_unload if near else self.n_fast
+        sub = p.refine if near else 1
+        per = n // sub
+        phi_k = self.grid[k - self.k0]
+        for s in range(sub):
+            self.advance(per, phi_k, -p.phi_step / n, s * per)
+            if s < sub - 1:
+                self.fine_sample(round(phi_k - (s + 1) * p.phi_step / sub, 12))
+        self.slow_intervals += int(near)
+
+    def fine_sample(self, phi: float, summary: dict | None = None) -> None:
+        if summary is None:
+            _, _, summary = self.measure()
+        self.fine["phi"].append(phi)
+        for v in FINE_VARS[1:]:
+            self.fine[v].append(summary[v])
 
     def next_phase(self) -> None:
         self.phase += 1
@@ -310,6 +368,9 @@ class _Run:
         }
         for v in SERIES_VARS:
             out[f"series/{v}"] = self.series[v]
+        for v in FINE_VARS:
+            out[f"fine/{v}"] = np.array(self.fine[v], dtype=np.float64)
+        out["slow_intervals"] = np.array(self.slow_intervals)
         if self.previous is not None:
             out["previous_fractions"] = np.array(self.previous_fractions)
             _put_config(out, "previous", self.previous)
@@ -333,6 +394,9 @@ class _Run:
         self.wall_before = float(s["wall_s"])
         for v in SERIES_VARS:
             self.series[v] = np.array(s[f"series/{v}"])
+        for v in FINE_VARS:
+            self.fine[v] = [float(x) for x in s[f"fine/{v}"]]
+        self.slow_intervals = int(s["slow_intervals"])
         if "previous_fractions" in s:
             self.previous_fractions = tuple(float(x) for x in s["previous_fractions"])
             self.previous = _get_config(s, "previous")
@@ -351,11 +415,15 @@ class _Run:
         stats = {"steps": self.state.steps, "dt": p.dt, "wall_s": wall, "particle_steps": self.state.steps * p.n,
                  "rebuilds": self.state.rebuilds, "code_version": __version__,
                  "relax_time": self.relax_time, "steps_per_sample_load": self.n_load,
-                 "steps_per_sample_unload": self.n_unload}
+                 "steps_per_sample_unload": self.n_unload, "steps_per_sample_fast": self.n_fast,
+                 "slow_intervals": self.slow_intervals, "unload_intervals": self.k1 - self.k0}
         ds = xr.Dataset(data, coords={"branch": list(BRANCHES), "phi": self.grid})
         ds.attrs.update({k: v for k, v in p.to_dict().items()})
         ds.attrs.update({"dt": p.dt, "code_version": __version__})
-        return RunResult(params=p, series=ds, configs=list(self.configs), stats=stats)
+        fine = xr.Dataset({v: ("sample", np.array(self.fine[v])) for v in FINE_VARS[1:]},
+                          coords={"phi": ("sample", np.array(self.fine["phi"]))})
+        fine.attrs["resolution"] = p.phi_step / p.refine
+        return RunResult(params=p, series=ds, configs=list(self.configs), stats=stats, fine=fine)
 
 
 def _relabel(config: Configuration, label: str) -> Configuration:

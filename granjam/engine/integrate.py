@@ -165,6 +165,7 @@ def run_steps(particles, nlist, work, sim, box_state, counters, phi_start, dphi,
         inv_new = 1.0 / new_box
         disp_sq = 0.0  # the largest squared reduced displacement since the build
         disp_sq_2 = 0.0  # the second largest
+        finite = True
         for i in range(n):
             w = half * inv_mass[i]
             vx = vel[i, 0] + w * force[i, 0]
@@ -186,6 +187,8 @@ def run_steps(particles, nlist, work, sim, box_state, counters, phi_start, dphi,
             uy = y * inv_new - ref[i, 1]
             uz = z * inv_new - ref[i, 2]
             d = ux * ux + uy * uy + uz * uz
+            if d != d:  # NaN: stop before a non-finite position reaches the cell grids
+                finite = False
             if d > disp_sq:
                 disp_sq_2 = disp_sq
                 disp_sq = d
@@ -194,11 +197,10 @@ def run_steps(particles, nlist, work, sim, box_state, counters, phi_start, dphi,
         box_state[BOX] = new_box
         ratio = new_box / box_state[BOX_BUILD]
         allowed = ratio * skin + min(0.0, ratio - 1.0) * two_r_max
-        # `not <` so that a NaN displacement forces a rebuild instead of passing silently
+        if not finite or not math.isfinite(disp_sq):
+            counters[PENDING] = 1
+            return STEPS_NOT_FINITE, done
         if not (new_box * (math.sqrt(disp_sq) + math.sqrt(disp_sq_2)) < allowed):
-            if not math.isfinite(disp_sq):
-                counters[PENDING] = 1
-                return STEPS_NOT_FINITE, done
             if rebuild(particles, nlist, work, sim, box_state, counters) != LIST_OK:
                 counters[PENDING] = 1
                 return STEPS_LIST_OVERFLOW, done

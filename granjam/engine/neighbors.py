@@ -44,6 +44,13 @@ def _cells_per_side(box, min_width, cap):
     return min(n, cap)
 
 
+@nb.njit(cache=True, nogil=True, inline="always")
+def _cell_coordinate(x, scale, n_side):
+    """Cell index of coordinate x, clamped so that no value can address outside the grid."""
+    c = int(x * scale) if x == x else 0
+    return min(max(c, 0), n_side - 1)
+
+
 @nb.njit(cache=True, nogil=True)
 def _bin_species(pos, species, which, box, n_side, cell_start, cell_items, cell_of):
     """Counting sort of the particles of one species into an n_side^3 grid.
@@ -60,9 +67,9 @@ def _bin_species(pos, species, which, box, n_side, cell_start, cell_items, cell_
         if species[i] != which:
             cell_of[i] = -1
             continue
-        cx = min(int(pos[i, 0] * scale), n_side - 1)
-        cy = min(int(pos[i, 1] * scale), n_side - 1)
-        cz = min(int(pos[i, 2] * scale), n_side - 1)
+        cx = _cell_coordinate(pos[i, 0], scale, n_side)
+        cy = _cell_coordinate(pos[i, 1], scale, n_side)
+        cz = _cell_coordinate(pos[i, 2], scale, n_side)
         c = (cx * n_side + cy) * n_side + cz
         cell_of[i] = c
         cell_start[c + 1] += 1
@@ -102,9 +109,9 @@ def wrap_and_sort(pos, box, sort_width, keys, order, counts):
     for c in range(n_cells + 1):
         counts[c] = 0
     for i in range(n):
-        cx = min(int(pos[i, 0] * scale), n_side - 1)
-        cy = min(int(pos[i, 1] * scale), n_side - 1)
-        cz = min(int(pos[i, 2] * scale), n_side - 1)
+        cx = _cell_coordinate(pos[i, 0], scale, n_side)
+        cy = _cell_coordinate(pos[i, 1], scale, n_side)
+        cz = _cell_coordinate(pos[i, 2], scale, n_side)
         keys[i] = (cx * n_side + cy) * n_side + cz
         counts[keys[i] + 1] += 1
     for c in range(n_cells):
@@ -183,9 +190,9 @@ def _scan(i, pos, radius, box, n_side, cell_start, cell_items, stencil, absolute
     zi = pos[i, 2]
     ri = radius[i]
     scale = n_side / box
-    cx = min(int(xi * scale), n_side - 1)
-    cy = min(int(yi * scale), n_side - 1)
-    cz = min(int(zi * scale), n_side - 1)
+    cx = _cell_coordinate(xi, scale, n_side)
+    cy = _cell_coordinate(yi, scale, n_side)
+    cz = _cell_coordinate(zi, scale, n_side)
     for s in range(stencil.shape[0]):
         if absolute:
             gx = stencil[s, 0]
