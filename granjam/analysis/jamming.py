@@ -140,25 +140,51 @@ def find_peak(phi, y, peak_ratio=3.0, min_jump=0.02, jump_window=0.01) -> PeakRe
 
 
 def find_phi_j(phi, n_large, n_small, peak_ratio=3.0, min_jump=0.02, jump_window=0.01,
-               min_separation=0.008) -> JammingDensities:
+               min_separation=0.008, share_large=1.0, share_small=1.0) -> JammingDensities:
     """Jamming densities phi_J^L and phi_J^S from the unloading branch (paper section 3).
 
     phi : (n,) uniform grid of packing fractions (either order); n_large, n_small : (n,)
     fractions n_L = N^c_L / N and n_S = N^c_S / N; NaN outside the run's range is
     dropped (the longest finite contiguous part is used). Rules: module docstring.
+    share_large, share_small : N_L / N and N_S / N. min_jump applies to n / share, the
+    fraction of that species in contact: at delta = 0.15, X_S = 0.4 the large particles
+    are 0.5 % of N, so n_L itself never rises by more than 0.005.
     """
     phi = np.asarray(phi, dtype=np.float64)
     for name, arr in (("n_large", n_large), ("n_small", n_small)):
         if np.shape(arr) != phi.shape:
             raise ValueError(f"{name}: expected shape {phi.shape}, got {np.shape(arr)}")
-    large = find_peak(phi, n_large, peak_ratio, min_jump, jump_window)
-    small = find_peak(phi, n_small, peak_ratio, min_jump, jump_window)
+    for name, share in (("share_large", share_large), ("share_small", share_small)):
+        if not 0.0 < share <= 1.0:
+            raise ValueError(f"{name}: must be in (0, 1], got {share}")
+    large = find_peak(phi, np.asarray(n_large, dtype=np.float64) / share_large, peak_ratio, min_jump, jump_window)
+    small = find_peak(phi, np.asarray(n_small, dtype=np.float64) / share_small, peak_ratio, min_jump, jump_window)
     sl = finite_run(phi)
     resolution = abs(_uniform_spacing(phi[sl])) if sl is not None else math.nan
     threshold = max(min_separation, 3.0 * resolution) if sl is not None else min_separation
     two = bool(large.found and small.found and abs(small.phi_j - large.phi_j) > threshold)
     return JammingDensities(large.phi_j, small.phi_j, large.found, small.found, two, resolution, threshold,
                             large.reason, small.reason)
+
+
+def sharpest_step(phi, y, around: float, window: float) -> tuple[float, float]:
+    """Locate a step finer than the grid: the largest rise of y between consecutive samples.
+
+    phi, y : (n,) samples in any order, not necessarily uniform (e.g. a run's `fine`
+    series, sub-sampled near transitions). Only samples within `window` of `around` are
+    used. Returns (phi at the middle of the sharpest rise, spacing of those two samples),
+    or (NaN, NaN) when fewer than two samples fall in the window.
+    """
+    phi = np.asarray(phi, dtype=np.float64)
+    y = np.asarray(y, dtype=np.float64)
+    keep = np.isfinite(phi) & np.isfinite(y) & (np.abs(phi - around) <= window)
+    phi, y = phi[keep], y[keep]
+    if phi.size < 2:
+        return math.nan, math.nan
+    order = np.argsort(phi, kind="stable")
+    phi, y = phi[order], y[order]
+    k = int(np.argmax(np.diff(y)))
+    return float(0.5 * (phi[k] + phi[k + 1])), float(phi[k + 1] - phi[k])
 
 
 def bulk_modulus(phi, pressure) -> np.ndarray:

@@ -97,3 +97,30 @@ def test_bulk_modulus_of_power_law():
     k = bulk_modulus(phi, pressure)
     assert np.all(np.isnan(k[:3]))
     np.testing.assert_allclose(k[3:], phi[3:] * (0.3 + 4.0 * (phi[3:] - 0.64)), rtol=1e-9)
+
+
+def test_min_jump_is_relative_to_the_species_share():
+    """delta = 0.15, X_S = 0.4: the large particles are 0.5 % of N; their step is still found."""
+    from granjam.analysis.jamming import find_phi_j
+
+    phi = np.round(np.arange(0.70, 0.85, 0.001), 6)
+    step = 0.5 * (1 + np.tanh((phi - 0.77) / 0.002))
+    share_large = 0.005
+    absolute = find_phi_j(phi, share_large * step, (1 - share_large) * step)
+    relative = find_phi_j(phi, share_large * step, (1 - share_large) * step, share_large=share_large,
+                          share_small=1 - share_large)
+    assert not absolute.found_L and absolute.found_S
+    assert relative.found_L and abs(relative.phi_j_L - 0.77) < 5e-4
+    with pytest.raises(ValueError, match="share_large"):
+        find_phi_j(phi, step, step, share_large=0.0)
+
+
+def test_sharpest_step_resolves_below_the_grid():
+    from granjam.analysis.jamming import sharpest_step
+
+    phi = np.round(np.arange(0.60, 0.70, 0.00025), 8)[::-1]  # unloading order
+    y = (phi > 0.64110).astype(float)
+    where, resolution = sharpest_step(phi, y, around=0.641, window=0.005)
+    assert resolution == pytest.approx(0.00025)
+    assert abs(where - 0.64110) <= resolution / 2
+    assert np.isnan(sharpest_step(phi, y, around=0.2, window=0.01)[0])
