@@ -269,6 +269,13 @@ class RunParams:
             min_contact_time(self.delta, n_large, n_small, self.kappa, self.gamma_n)
         except ValueError as err:
             raise ParameterError("gamma_n", str(err)) from None
+        # the minimum image needs a box edge above twice the largest cut-off at phi_max
+        radius, _ = radii_and_species(n_large, n_small, self.delta)
+        need = 2.0 * (2.0 * float(radius.max()) + self.skin)
+        box_min = box_length(radius, self.phi_max)
+        if box_min <= need:
+            raise ParameterError("n", f"{self.n} particles give a box edge {box_min:.3g} at phi_max = {self.phi_max}, "
+                                      f"below the minimum-image limit {need:.3g}; use more particles")
 
     def _contact_time_min_or_nan(self) -> float:
         try:
@@ -320,8 +327,13 @@ def radii_and_species(n_large: int, n_small: int, delta: float) -> tuple[np.ndar
 
 def box_length(radius: np.ndarray, phi: float) -> float:
     """Cubic box edge L such that the particle volume fraction is phi."""
-    volume = float(np.sum(4.0 / 3.0 * math.pi * radius**3))
-    return (volume / phi) ** (1.0 / 3.0)
+    return (particle_volume(radius) / phi) ** (1.0 / 3.0)
+
+
+def particle_volume(radius: np.ndarray) -> float:
+    """Total sphere volume sum(4/3 pi r^3), exactly rounded (math.fsum): independent of the
+    particle order, so that a re-ordered (checkpointed) state gives the same box bit for bit."""
+    return math.fsum((4.0 / 3.0 * math.pi * np.asarray(radius, dtype=np.float64) ** 3).tolist())
 
 
 __all__ = [
@@ -329,4 +341,5 @@ __all__ = [
     "particle_counts", "sphere_mass", "effective_mass", "contact_time", "restitution", "pair_masses",
     "pair_types_present", "min_contact_time", "furnas_x_star", "furnas_lower", "furnas_upper",
     "furnas_phi_j", "furnas_second_line", "default_phi_bounds", "radii_and_species", "box_length",
+    "particle_volume",
 ]

@@ -114,14 +114,6 @@ def _model(params: RunParams) -> Model:
     return Model(dt=params.dt, kappa=params.kappa, gamma_n=params.gamma_n, gamma_b=params.gamma_b, skin=params.skin)
 
 
-def _check_box(params: RunParams, radius: np.ndarray) -> None:
-    box_min = box_length(radius, params.phi_max)
-    need = 2.0 * (2.0 * float(radius.max()) + params.skin)
-    if box_min <= need:
-        raise ValueError(f"n: {params.n} particles give a box edge {box_min:.3g} at phi_max, below the "
-                         f"minimum-image limit {need:.3g}; use more particles")
-
-
 class _Run:
     """Mutable bookkeeping of one protocol run (kept private: the API is run_protocol)."""
 
@@ -250,7 +242,6 @@ class _Run:
 
     def start(self) -> None:
         pos, vel, radius, species, box = _place(self.params)
-        _check_box(self.params, radius)
         model = _model(self.params)
         box_max = box_length(radius, self.params.phi_ini) * 1.01
         self.state = make_state(pos, vel, radius, box, model, species=species, box_max=box_max)
@@ -462,7 +453,6 @@ def run_protocol(params: RunParams, progress=None, checkpoint=None, checkpoint_i
         raise TypeError(f"params: expected RunParams, got {type(params).__name__}")
     if checkpoint_interval_s < 0:
         raise ValueError(f"checkpoint_interval_s: must be >= 0, got {checkpoint_interval_s}")
-    _check_box(params, radii_and_species(*params.counts, params.delta)[0])
     job = _Run(params, progress, checkpoint, checkpoint_interval_s)
     if resume is None:
         job.start()

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from granjam.params import RunParams
+from granjam.params import ParameterError, RunParams
 from granjam.protocol import SERIES_VARS, SimulationError, phi_grid, run_protocol
 
 TINY = dict(n=200, delta=1.0, x_s=0.0, seed=5, phi_0=0.60, phi_max=0.68, rate_compress=5e-3, rate_load=1e-3,
@@ -101,8 +101,19 @@ def test_overlap_beyond_bound_stops_with_phase_step_and_phi():
 
 
 def test_too_few_particles_for_the_box_is_refused():
-    with pytest.raises(ValueError, match="^n: "):
-        run_protocol(RunParams(n=10, phi_0=0.6, phi_max=0.7))
+    with pytest.raises(ParameterError, match="^n: .*minimum-image"):
+        RunParams(n=10, phi_0=0.6, phi_max=0.7)
+
+
+def test_resume_is_bit_for_bit_for_a_bidisperse_run():
+    """Radii differ: the box must not depend on the particle order (checkpoints are sorted)."""
+    params = RunParams(n=200, delta=0.5, x_s=0.3, seed=0, rate_compress=1e-2, rate_load=5e-4, phi_step=0.01,
+                       relax_max_time=20.0)
+    saved = []
+    reference = run_protocol(params, checkpoint=saved.append, checkpoint_interval_s=0.0)
+    assert len(saved) > 10
+    for state in saved[1::4]:
+        assert_same_result(reference, run_protocol(params, resume=state))
 
 
 @pytest.mark.slow

@@ -15,6 +15,7 @@ import numpy as np
 
 from . import integrate as it
 from .forces import contact_pairs, virial_and_energy
+from ..params import particle_volume
 from .neighbors import LIST_OK, grid_capacity
 
 
@@ -142,7 +143,7 @@ def make_state(pos, vel, radius, box: float, model: Model, species=None, force=N
             f"{2 * r_max + model.skin:.4g} (need box > {2 * (2 * r_max + model.skin):.4g}: more particles)")
     force = np.zeros_like(pos) if force is None else np.ascontiguousarray(force, dtype=np.float64).copy()
     ids = np.arange(n, dtype=np.int64) if ids is None else np.ascontiguousarray(ids, dtype=np.int64).copy()
-    volume = float(np.sum(4.0 / 3.0 * math.pi * radius**3))
+    volume = particle_volume(radius)
     sim = np.zeros(it.N_SIM)
     sim[it.DT] = model.dt
     sim[it.KAPPA] = model.kappa

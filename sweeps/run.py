@@ -1,0 +1,361 @@
+"""`python -m sweeps.run [SPEC] [--store PATH] [--workers N] [--scheduler ADDRESS]`: run a sweep.
+
+The coordinator (this process) validates the spec, takes the store's lock, writes or
+extends the store template, submits one Dask task per run that is not done yet, shows
+progress while the results come in and prints a summary. Workers write each run's data
+themselves (sweeps.tasks.execute_run). Exit code 0 only if every run of the spec is done.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import sys
+import threading
+import time
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from sweeps import store as _store
+from sweeps.spec import SpecError, SweepSpec, load_spec
+from sweeps.tasks import DEFAULT_RUNNER, PROGRESS_TOPIC, RunTask, execute_run, probe_series_variables
+
+#: environment of LocalCluster workers: one single-threaded process per core
+WORKER_ENV = {"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+#: series the protocol is documented to return, used only if probing a new store fails
+CONTRACT_VARIABLES = [
+    "pressure", "kinetic_energy", "z", "overlap_mean", "overlap_max", "contacts_LL", "contacts_SS", "contacts_LS",
+    "n_L", "n_S", "n_L_nr", "n_S_nr", "rattlers",
+] + [f"q_{c}{ell}" for c in ("all", "LL", "SS", "LS", "SL") for ell in (3, 4, 6, 8)]
+
+
+@dataclass
+class SweepReport:
+    """Outcome of one invocation: records of all the spec's runs and what this invocation did."""
+
+    store: Path
+    total: int
+    records: dict  # run_id -> status record (None when missing)
+    computed: list = field(default_factory=list)  # run ids submitted by this invocation
+    skipped: list = field(default_factory=list)  # run ids already done
+    elapsed_s: float = 0.0
+
+    @property
+    def done(self) -> int:
+        return sum(1 for r in self.records.values() if r and r.get("status") == "done")
+
+    @property
+    def failed(self) -> int:
+        return sum(1 for r in self.records.values() if r and r.get("status") == "failed")
+
+    @property
+    def ok(self) -> bool:
+        return self.done == self.total
+
+
+# --------------------------------------------------------------------------- progress display
+
+
+class Progress:
+    """Live counts of a sweep (done / running / failed of total, elapsed, ETA).
+
+    Fed by the workers' progress events (topic PROGRESS_TOPIC) and by completed futures.
+    On a terminal it is a rich live panel; otherwise a line every `interval_s`.
+    """
+
+    def __init__(self, total: int, already_done: int, console=None, enabled: bool = True, interval_s: float = 10.0):
+        from rich.console import Console
+
+        self.total = total
+        self.done = already_done
+        self.done_before = already_done
+        self.failed = 0
+        self.fractions: dict[str, float] = {}
+        self.t0 = time.monotonic()
+        self.console = console or Console(stderr=True)
+        self.enabled = enabled
+        self.interval_s = interval_s
+        self._live = None
+        self._stop = threading.Event()
+        self._thread = None
+        self._lock = threading.Lock()
+
+    def on_event(self, event) -> None:
+        _, msg = event
+        with self._lock:
+            if msg.get("event") == "end":
+                self.fractions.pop(msg["run_id"], None)
+            else:
+                self.fractions[msg["run_id"]] = float(msg.get("fraction", 0.0))
+
+    def finished(self, run_id: str, status: str) -> None:
+        with self._lock:
+            self.fractions.pop(run_id, None)
+            if status == "done":
+                self.done += 1
+            else:
+                self.failed += 1
+
+    def line(self) -> str:
+        with self._lock:
+            running = len(self.fractions)
+            partial = sum(self.fractions.values())
+        elapsed = time.monotonic() - self.t0
+        finished_now = self.done - self.done_before + self.failed + partial
+        remaining = self.total - self.done - self.failed - partial
+        eta = elapsed / finished_now * remaining if finished_now > 0.05 else float("nan")
+        eta_s = "--" if eta != eta else _hms(eta)
+        return f"runs: {self.done} done, {running} running, {self.failed} failed of {self.total}  elapsed {_hms(elapsed)}  ETA {eta_s}"
+
+    def __rich__(self):
+        from rich.progress_bar import ProgressBar
+        from rich.table import Table
+
+        grid = Table.grid(padding=(0, 1))
+        grid.add_row(ProgressBar(total=max(self.total, 1), completed=self.done + self.failed, width=40), self.line())
+        return grid
+
+    def __enter__(self):
+        if not self.enabled:
+            return self
+        if self.console.is_terminal:
+            from rich.live import Live
+
+            self._live = Live(self, console=self.console, refresh_per_second=2, transient=False)
+            self._live.__enter__()
+        else:
+            self._thread = threading.Thread(target=self._ticker, daemon=True)
+            self._thread.start()
+        return self
+
+    def _ticker(self):
+        while not self._stop.wait(self.interval_s):
+            self.console.print(self.line(), highlight=False)
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        if self._live is not None:
+            self._live.__exit__(*exc)
+        elif self.enabled:
+            self.console.print(self.line(), highlight=False)
+
+
+def _hms(seconds: float) -> str:
+    seconds = int(round(seconds))
+    return f"{seconds // 3600:d}:{seconds // 60 % 60:02d}:{seconds % 60:02d}"
+
+
+def summary_table(spec: SweepSpec, report: SweepReport):
+    """A rich Table per (delta, x_s): runs done/failed/missing, mean wall time, particle-steps/s; then failures."""
+    from rich.table import Table
+
+    table = Table(title=f"sweep {spec.name!r}: {report.done}/{report.total} done, {report.failed} failed  (store {report.store})")
+    for col in ("delta", "x_s", "done", "failed", "missing", "mean wall [s]", "particle-steps/s"):
+        table.add_column(col, justify="right")
+    failures = []
+    by_point = {}
+    for point in spec.points():
+        by_point.setdefault((point.delta, point.x_s), []).append(report.records.get(point.run_id))
+    for (delta, x_s), records in by_point.items():
+        done = [r for r in records if r and r.get("status") == "done"]
+        failed = [r for r in records if r and r.get("status") == "failed"]
+        failures += failed
+        wall = sum(r.get("wall_s") or 0.0 for r in done)
+        psteps = sum(r.get("particle_steps") or 0 for r in done)
+        table.add_row(
+            f"{delta:g}", f"{x_s:g}", str(len(done)), str(len(failed)), str(len(records) - len(done) - len(failed)),
+            f"{wall / len(done):.1f}" if done else "-", f"{psteps / wall:.3g}" if wall > 0 else "-",
+        )
+    fail_table = None
+    if failures:
+        fail_table = Table(title="failed runs")
+        for col in ("run_id", "delta", "x_s", "seed", "reason"):
+            fail_table.add_column(col)
+        for r in failures:
+            fail_table.add_row(r["run_id"], f"{r['delta']:g}", f"{r['x_s']:g}", str(r["seed"]), r.get("reason", ""))
+    return table, fail_table
+
+
+# --------------------------------------------------------------------------- coordinator
+
+
+def _code_version() -> str:
+    try:
+        from granjam import __version__
+
+        return __version__
+    except ImportError:
+        return "unknown"
+
+
+def make_local_cluster(workers: int | None = None):
+    """LocalCluster of `workers` (default: one per core) single-threaded worker processes."""
+    from distributed import LocalCluster
+
+    n = workers or os.cpu_count() or 1
+    return LocalCluster(
+        n_workers=n, threads_per_worker=1, processes=True, env=dict(WORKER_ENV),
+        dashboard_address=":8787", silence_logs=logging.ERROR,
+    )
+
+
+def run_sweep(
+    spec: SweepSpec,
+    store: str | os.PathLike | None = None,
+    client=None,
+    scheduler: str | None = None,
+    workers: int | None = None,
+    runner: str = DEFAULT_RUNNER,
+    progress: bool = True,
+    console=None,
+) -> SweepReport:
+    """Run every run of `spec` that the store does not hold as done; return the report.
+
+    client : a distributed.Client to use; otherwise one is made for `scheduler` (an
+    address) or for a new LocalCluster of `workers` processes (default: one per core).
+    Raises StoreError (contradicting parameters, store locked) before any compute.
+    """
+    import dask
+    from distributed import Client
+
+    path = Path(store if store is not None else spec.store)
+    info = _store.read_store_info(path)
+    if info is not None:
+        _store.check_compatible(info, spec)  # refuse before taking the lock or starting anything
+    t0 = time.monotonic()
+    points = spec.points()
+    with _store.StoreLock(path):
+        try:
+            variables = probe_series_variables(points[0].params.to_dict(), runner)
+        except Exception as err:  # noqa: BLE001 - fall back to what the store has, or the documented list
+            logging.getLogger(__name__).warning("probing the series variables failed (%s)", err)
+            variables = info["series_variables"] if info is not None else CONTRACT_VARIABLES
+        cells = _store.prepare_store(path, spec, variables, _code_version())
+        records = {p.run_id: _store.read_status(path, p.run_id) for p in points}
+        todo = [p for p in points if not (records[p.run_id] and records[p.run_id].get("status") == "done")]
+        todo_ids = {p.run_id for p in todo}
+        report = SweepReport(store=path, total=len(points), records=records, skipped=[p.run_id for p in points if p.run_id not in todo_ids])
+        if todo:
+            own_client = own_cluster = None
+            try:
+                if client is None:
+                    if scheduler:
+                        own_client = client = Client(scheduler)
+                        if workers:
+                            client.wait_for_workers(workers, timeout=300)
+                    else:
+                        with dask.config.set({"distributed.scheduler.allowed-failures": spec.max_worker_losses}):
+                            own_cluster = make_local_cluster(workers)
+                        own_client = client = Client(own_cluster)
+                _compute(spec, path, todo, cells, client, runner, report, progress, console)
+            finally:
+                if own_client is not None:
+                    own_client.close()
+                if own_cluster is not None:
+                    own_cluster.close()
+    report.elapsed_s = time.monotonic() - t0
+    return report
+
+
+def _compute(spec, path, todo, cells, client, runner, report, progress, console) -> None:
+    """Submit one task per run, handle results as they complete, update the display."""
+    from distributed import as_completed
+    from distributed.client import FutureCancelledError
+
+    display = Progress(report.total, report.total - len(todo), console=console, enabled=progress)
+    if progress and getattr(client, "dashboard_link", None):
+        display.console.print(f"dask dashboard: {client.dashboard_link}", highlight=False)
+    client.subscribe_topic(PROGRESS_TOPIC, display.on_event)
+    futures, submitted = {}, []
+    for p in todo:
+        task = RunTask(
+            store=str(path.resolve()), run_id=p.run_id, params=p.params.to_dict(), cell=cells[p.key],
+            phi_step=spec.phi_step, checkpoint_interval_s=spec.checkpoint_interval_s, runner=runner,
+        )
+        # a fresh key per invocation: a result still held from an earlier one is never reused
+        future = client.submit(execute_run, task, key=f"granjam-run-{p.run_id}-{uuid.uuid4().hex[:8]}", retries=0)
+        futures[future.key] = p
+        submitted.append(future)
+        report.computed.append(p.run_id)
+    try:
+        with display:
+            for future in as_completed(submitted, raise_errors=False):
+                p = futures[future.key]
+                record = _collect(future, p, path, FutureCancelledError)
+                report.records[p.run_id] = record
+                display.finished(p.run_id, record.get("status", "failed"))
+    finally:
+        try:
+            client.unsubscribe_topic(PROGRESS_TOPIC)
+        except Exception:  # noqa: BLE001 - the client may be gone already
+            pass
+
+
+def _collect(future, point, path, cancelled_error) -> dict:
+    """The status record of a finished future; a lost task (worker died too often) is recorded as failed."""
+    if future.status == "finished":
+        return future.result()
+    try:
+        err = future.exception()
+    except cancelled_error as exc:
+        err = exc
+    reason = f"{type(err).__name__}: {err}"
+    if type(err).__name__ == "KilledWorker":
+        reason = f"worker lost too many times while running it ({err})"
+    record = {
+        "run_id": point.run_id, "delta": point.delta, "x_s": point.x_s, "seed": point.seed, "params": point.params.to_dict(),
+        "status": "failed", "reason": reason, "finished": _store.now_iso(),
+    }
+    existing = _store.read_status(path, point.run_id)
+    if existing and existing.get("status") == "done":
+        return existing  # the worker wrote it before the task was lost
+    _store.write_json_atomic(_store.status_path(path, point.run_id), record)
+    return record
+
+
+# --------------------------------------------------------------------------- CLI
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m sweeps.run",
+        description="Run a granjam sweep: one Dask task per (delta, x_s, seed) not yet done in the store; "
+        "re-running resumes, a larger grid extends the store. Exit code 0 only if every run is done.",
+    )
+    parser.add_argument("spec", nargs="?", help="sweep spec (TOML); default: the embedded sweeps/default.toml")
+    parser.add_argument("--store", help="store path (default: [sweep] store of the spec)")
+    parser.add_argument("--workers", type=int, help="LocalCluster worker processes (default: one per core); with --scheduler: wait for this many")
+    parser.add_argument("--scheduler", help="address of a running Dask scheduler, e.g. tcp://127.0.0.1:8786")
+    parser.add_argument("--no-progress", action="store_true", help="no live progress display")
+    parser.add_argument("--runner", default=DEFAULT_RUNNER, help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    from rich.console import Console
+
+    console = Console(stderr=True)
+    try:
+        spec = load_spec(args.spec)
+    except SpecError as err:
+        console.print(f"[bold red]invalid spec[/] {err}", highlight=False)
+        return 2
+    if args.workers is not None and args.workers < 1:
+        console.print("[bold red]error[/] --workers: must be >= 1", highlight=False)
+        return 2
+    try:
+        report = run_sweep(spec, store=args.store, scheduler=args.scheduler, workers=args.workers, runner=args.runner, progress=not args.no_progress, console=console)
+    except _store.StoreError as err:
+        console.print(f"[bold red]refused[/] {err}", highlight=False)
+        return 3
+    table, failures = summary_table(spec, report)
+    out = Console()
+    out.print(table)
+    if failures is not None:
+        out.print(failures)
+    out.print(f"{len(report.computed)} run(s) computed, {len(report.skipped)} already done, in {_hms(report.elapsed_s)}", highlight=False)
+    return 0 if report.ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,570 @@
+"""The study store: one Zarr v3 hierarchy per study, read with xarray (DESIGN.md "Store").
+
+Layout of a store directory ``PATH``::
+
+    PATH/zarr.json              root group; attributes["granjam_sweep"] hold the study's
+                                shared run parameters, phi_step, variable list and the
+                                run index {run_id: [delta, x_s, seed]} (coordinator only)
+    PATH/delta, x_s, seed,      coordinates
+         branch, phi
+    PATH/<variable>             one array per scalar series, dims (delta, x_s, seed,
+                                branch, phi), chunks (1, 1, 1, 2, n_phi), fill NaN
+    PATH/runs/<run_id>/         one folder per run (outside the Zarr hierarchy):
+        configurations/         Zarr group: kept configurations, arrays (K, N[, 3])
+        status.json             parameters, code version, dt, steps, wall time,
+                                particle-steps, status ("done" | "failed") and reason;
+                                written LAST, atomically: a run is done iff it says so
+        running.json            present while an attempt runs (pid, host, start time)
+    PATH/checkpoints/<run_id>.npz   the latest checkpoint of an unfinished run
+    PATH/sweep.lock             held by the coordinator of the sweep writing the store
+
+One writer per chunk: a run's worker writes only its own (delta, x_s, seed) chunks and its
+own runs/<run_id>/ folder; only the coordinator creates or extends arrays and writes
+attributes, then consolidates the metadata.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+import os
+import socket
+import tempfile
+import warnings
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+import zarr
+
+BRANCHES = ("load", "unload")
+CELL_DIMS = ("delta", "x_s", "seed")
+SERIES_DIMS = CELL_DIMS + ("branch", "phi")
+ATTRS_KEY = "granjam_sweep"
+#: per-run metadata that open_results attaches as (delta, x_s, seed) coordinates
+RUN_FIELDS = ("steps", "dt", "wall_s", "particle_steps")
+
+
+class StoreError(RuntimeError):
+    """The store cannot be used for this spec (message says why and what to do)."""
+
+
+class StoreLockedError(StoreError):
+    """Another sweep holds the store's lock."""
+
+
+# --------------------------------------------------------------------------- paths
+
+
+def runs_dir(path) -> Path:
+    return Path(path) / "runs"
+
+
+def run_dir(path, run_id: str) -> Path:
+    return runs_dir(path) / run_id
+
+
+def status_path(path, run_id: str) -> Path:
+    return run_dir(path, run_id) / "status.json"
+
+
+def running_path(path, run_id: str) -> Path:
+    return run_dir(path, run_id) / "running.json"
+
+
+def checkpoint_path(path, run_id: str) -> Path:
+    return Path(path) / "checkpoints" / f"{run_id}.npz"
+
+
+def lock_path(path) -> Path:
+    return Path(path) / "sweep.lock"
+
+
+# --------------------------------------------------------------------------- small files
+
+
+def write_json_atomic(file: Path, obj) -> None:
+    """Write JSON to `file` via a temporary file in the same folder, fsync and os.replace."""
+    file = Path(file)
+    file.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=file.parent, prefix=f".{file.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as handle:
+            json.dump(obj, handle, indent=1, sort_keys=True, default=_json_default)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, file)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _json_default(value):
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
+
+
+def read_status(path, run_id: str) -> dict | None:
+    """The status record of a run, or None when it has none (never run, or still running)."""
+    try:
+        return json.loads(status_path(path, run_id).read_text())
+    except FileNotFoundError:
+        return None
+    except (OSError, json.JSONDecodeError):
+        return None  # unreadable: treated as missing, the run is redone
+
+
+def now_iso() -> str:
+    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+
+
+# --------------------------------------------------------------------------- checkpoints
+
+
+def save_checkpoint(path, run_id: str, state: dict) -> None:
+    """Persist a protocol checkpoint (dict of numpy arrays) atomically as .npz."""
+    file = checkpoint_path(path, run_id)
+    file.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=file.parent, prefix=f".{run_id}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            np.savez(handle, **{k: np.asarray(v) for k, v in state.items()})
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, file)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def load_checkpoint(path, run_id: str) -> dict | None:
+    """The last checkpoint of a run as a dict of arrays, or None (absent or unreadable)."""
+    file = checkpoint_path(path, run_id)
+    if not file.exists():
+        return None
+    try:
+        with np.load(file, allow_pickle=False) as data:
+            return {k: data[k] for k in data.files}
+    except Exception:  # noqa: BLE001 - a corrupt checkpoint only costs a restart from zero
+        return None
+
+
+def remove_checkpoint(path, run_id: str) -> None:
+    checkpoint_path(path, run_id).unlink(missing_ok=True)
+
+
+# --------------------------------------------------------------------------- lock
+
+
+class StoreLock:
+    """Exclusive lock of a store for one coordinator: PATH/sweep.lock with pid, host and start.
+
+    A lock left by a dead process on this host is stale and taken over; a lock from another
+    host is refused (remove the file by hand if that sweep is gone).
+    """
+
+    def __init__(self, path):
+        self.file = lock_path(path)
+        self.held = False
+
+    def acquire(self) -> "StoreLock":
+        self.file.parent.mkdir(parents=True, exist_ok=True)
+        me = {"pid": os.getpid(), "host": socket.gethostname(), "started": now_iso()}
+        for _ in range(3):
+            try:
+                fd = os.open(self.file, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+            except FileExistsError:
+                other = self._read()
+                if other is not None and self._is_stale(other):
+                    self.file.unlink(missing_ok=True)
+                    continue
+                who = f"pid {other.get('pid')} on {other.get('host')} since {other.get('started')}" if other else "an unknown process"
+                raise StoreLockedError(
+                    f"store {self.file.parent} is being written by another sweep ({who}); "
+                    f"wait for it, name another store with --store, or delete {self.file} if that sweep is gone"
+                ) from None
+            with os.fdopen(fd, "w") as handle:
+                json.dump(me, handle)
+            self.held = True
+            return self
+        raise StoreLockedError(f"could not take the lock {self.file}")
+
+    def _read(self) -> dict | None:
+        try:
+            return json.loads(self.file.read_text())
+        except (OSError, json.JSONDecodeError):
+            return None
+
+    @staticmethod
+    def _is_stale(other: dict) -> bool:
+        if other.get("host") != socket.gethostname():
+            return False
+        try:
+            os.kill(int(other["pid"]), 0)
+        except ProcessLookupError:
+            return True
+        except (PermissionError, KeyError, ValueError, TypeError):
+            return False
+        return False
+
+    def release(self) -> None:
+        if self.held:
+            other = self._read()
+            if other is None or other.get("pid") == os.getpid():
+                self.file.unlink(missing_ok=True)
+            self.held = False
+
+    def __enter__(self):
+        return self.acquire()
+
+    def __exit__(self, *exc):
+        self.release()
+
+
+# --------------------------------------------------------------------------- template (coordinator)
+
+
+def phi_grid(k_lo: int, k_hi: int, phi_step: float) -> np.ndarray:
+    """The store's phi coordinate: k * phi_step for k in [k_lo, k_hi], rounded to 10 decimals."""
+    return np.round(np.arange(k_lo, k_hi + 1) * phi_step, 10)
+
+
+def spec_phi_range(points, phi_step: float) -> tuple[int, int]:
+    """(k_lo, k_hi) such that every run's own grid k * phi_step lies in the store grid."""
+    k_lo = min(math.floor(p.params.phi_0 / phi_step + 1e-9) for p in points)
+    k_hi = max(math.ceil(p.params.phi_max / phi_step - 1e-9) for p in points)
+    return k_lo, k_hi
+
+
+def _open_root(path, mode="r+"):
+    return zarr.open_group(str(path), mode=mode, zarr_format=3, use_consolidated=False)
+
+
+def read_store_info(path) -> dict | None:
+    """The study attributes of an existing store, or None when PATH holds no store yet."""
+    if not (Path(path) / "zarr.json").exists():
+        return None
+    root = _open_root(path, mode="r")
+    info = root.attrs.get(ATTRS_KEY)
+    if info is None:
+        raise StoreError(f"{path} is a Zarr group but not a granjam sweep store (no '{ATTRS_KEY}' attribute)")
+    return dict(info)
+
+
+def check_compatible(info: dict, spec) -> None:
+    """Refuse a spec whose shared run parameters or phi_step contradict the store's."""
+    stored = info["run_params"]
+    given = spec.run_defaults
+    differ = sorted(k for k in set(stored) | set(given) if stored.get(k) != given.get(k))
+    if differ:
+        lines = ", ".join(f"{k}: store {stored.get(k)!r} vs spec {given.get(k)!r}" for k in differ)
+        raise StoreError(
+            f"the spec's run parameters contradict the store's ({lines}); "
+            "a store holds one study: name a new store with --store (or [sweep] store) to run these parameters"
+        )
+    stored_runs = info.get("runs", {})
+    by_cell = {tuple(v): k for k, v in stored_runs.items()}
+    for point in spec.points():
+        other = by_cell.get((point.delta, point.x_s, point.seed))
+        if other is not None and other != point.run_id:
+            raise StoreError(
+                f"run (delta={point.delta}, x_s={point.x_s}, seed={point.seed}) resolves to different parameters "
+                f"(run id {point.run_id}) than the stored run {other} (did the code's defaults change?); name a new store"
+            )
+
+
+def _index_of(values: np.ndarray, value) -> int:
+    hits = np.flatnonzero(np.isclose(values, value, rtol=0, atol=1e-12))
+    return int(hits[0]) if hits.size else -1
+
+
+def prepare_store(path, spec, variables, code_version: str = "unknown") -> dict[tuple, tuple[int, int, int]]:
+    """Create the template or extend it for `spec` (coordinator only; hold the StoreLock).
+
+    variables : names of the scalar series (float64, dims branch x phi per run).
+    Returns {(delta, x_s, seed): (i, j, k)} chunk indices of the spec's runs.
+    """
+    path = Path(path)
+    points = spec.points()
+    phi_step = spec.phi_step
+    k_lo, k_hi = spec_phi_range(points, phi_step)
+    info = read_store_info(path)
+    axes = {"delta": list(spec.delta), "x_s": list(spec.x_s), "seed": list(spec.seeds)}
+    if info is None:
+        path.mkdir(parents=True, exist_ok=True)
+        root = zarr.open_group(str(path), mode="a", zarr_format=3)
+        for name in CELL_DIMS:
+            dtype = "int64" if name == "seed" else "float64"
+            arr = root.create_array(name, shape=(len(axes[name]),), chunks=(256,), dtype=dtype, fill_value=0, dimension_names=[name])
+            arr[:] = np.asarray(axes[name], dtype=dtype)
+        branch = root.create_array("branch", shape=(2,), dtype=str, dimension_names=["branch"])
+        branch[:] = np.asarray(BRANCHES)
+        phi = phi_grid(k_lo, k_hi, phi_step)
+        arr = root.create_array("phi", shape=phi.shape, chunks=phi.shape, dtype="float64", fill_value=0.0, dimension_names=["phi"])
+        arr[:] = phi
+        shape = tuple(len(axes[d]) for d in CELL_DIMS) + (2, phi.size)
+        for name in variables:
+            root.create_array(name, shape=shape, chunks=(1, 1, 1, 2, phi.size), dtype="float64", fill_value=np.nan, dimension_names=list(SERIES_DIMS))
+        info = {
+            "schema": spec_schema(),
+            "run_params": spec.run_defaults,
+            "phi_step": phi_step,
+            "series_variables": list(variables),
+            "runs": {},
+            "created": now_iso(),
+            "code_version": code_version,
+        }
+    else:
+        check_compatible(info, spec)
+        root = _open_root(path)
+        shape = root[info["series_variables"][0]].shape if info["series_variables"] else None
+        for name in variables:
+            if name not in info["series_variables"] and shape is not None:
+                # a series the code returns now but did not when the store was made: NaN for old runs
+                root.create_array(name, shape=shape, chunks=root[info["series_variables"][0]].chunks, dtype="float64",
+                                  fill_value=np.nan, dimension_names=list(SERIES_DIMS))
+                info["series_variables"].append(name)
+        variables = info["series_variables"]
+        stored_k = np.rint(root["phi"][:] / phi_step).astype(np.int64)
+        if k_lo < stored_k[0]:
+            raise StoreError(
+                f"the spec reaches phi = {k_lo * phi_step:.4g}, below the store's lowest phi = {stored_k[0] * phi_step:.4g}; "
+                "the phi grid can grow only upwards: name a new store"
+            )
+        for name in CELL_DIMS:
+            stored = root[name][:]
+            new = [v for v in axes[name] if _index_of(stored, v) < 0]
+            if new:
+                _grow(root, name, variables, CELL_DIMS.index(name), len(stored) + len(new))
+                root[name][len(stored):] = np.asarray(new, dtype=stored.dtype)
+        if k_hi > stored_k[-1]:
+            _grow(root, "phi", variables, 4, k_hi - stored_k[0] + 1)
+            root["phi"][:] = phi_grid(int(stored_k[0]), k_hi, phi_step)
+    coords = {name: root[name][:] for name in CELL_DIMS}
+    cells = {}
+    runs = dict(info.get("runs", {}))
+    for p in points:
+        cells[p.key] = tuple(_index_of(coords[d], v) for d, v in zip(CELL_DIMS, p.key))
+        runs[p.run_id] = [p.delta, p.x_s, p.seed]
+    info["runs"] = runs
+    root.attrs[ATTRS_KEY] = info
+    runs_dir(path).mkdir(exist_ok=True)
+    consolidate(path)
+    return cells
+
+
+def spec_schema() -> int:
+    from sweeps.spec import STORE_SCHEMA
+
+    return STORE_SCHEMA
+
+
+def _grow(root, dim: str, variables, axis: int, size: int) -> None:
+    coord = root[dim]
+    coord.resize((size,))
+    for name in variables:
+        arr = root[name]
+        shape = list(arr.shape)
+        shape[axis] = size
+        arr.resize(tuple(shape))
+
+
+def consolidate(path) -> None:
+    """Consolidate the root group's metadata (the runs/ and checkpoints/ folders are not Zarr)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # "Object at runs is not recognized as a component of a Zarr hierarchy"
+        zarr.consolidate_metadata(str(path))
+
+
+# --------------------------------------------------------------------------- per-run writes (worker)
+
+
+def write_run_series(path, cell: tuple[int, int, int], series: xr.Dataset, phi_step: float) -> list[str]:
+    """Write one run's scalar series into its own chunks; returns the variables the store lacks."""
+    root = _open_root(path)
+    phi_store = root["phi"][:]
+    k0 = int(np.rint(phi_store[0] / phi_step))
+    idx = np.rint(np.asarray(series["phi"].values, dtype=np.float64) / phi_step).astype(np.int64) - k0
+    if idx.size == 0 or idx.min() < 0 or idx.max() >= phi_store.size:
+        raise StoreError(f"run phi range [{series.phi.values.min()}, {series.phi.values.max()}] lies outside the store's phi grid")
+    contiguous = np.array_equal(idx, np.arange(idx[0], idx[0] + idx.size))
+    i, j, k = cell
+    stored = set(root.attrs[ATTRS_KEY]["series_variables"])
+    missing = []
+    ordered = series.sel(branch=list(BRANCHES))
+    for name, var in ordered.data_vars.items():
+        if name not in stored:
+            missing.append(name)
+            continue
+        values = np.asarray(var.transpose("branch", "phi").values, dtype=np.float64)
+        arr = root[name]
+        if contiguous:
+            arr[i, j, k, :, int(idx[0]) : int(idx[0]) + idx.size] = values
+        else:
+            block = np.full((2, phi_store.size), np.nan)
+            block[:, idx] = values
+            arr[i, j, k, :, :] = block
+    return missing
+
+
+def write_configurations(path, run_id: str, configs) -> None:
+    """Write a run's kept configurations as the Zarr group runs/<run_id>/configurations.
+
+    Arrays: pos (K, N, 3), radius (K, N), species (K, N) int8, q6 (K, N), phi (K,), box (K,);
+    attributes: labels (K,), branches (K,).
+    """
+    target = run_dir(path, run_id) / "configurations"
+    group = zarr.open_group(str(target), mode="w", zarr_format=3)
+    group.attrs["labels"] = [c.label for c in configs]
+    group.attrs["branches"] = [c.branch for c in configs]
+    if not configs:
+        return
+    stacks = {
+        "pos": np.stack([np.asarray(c.pos, np.float64) for c in configs]),
+        "radius": np.stack([np.asarray(c.radius, np.float64) for c in configs]),
+        "species": np.stack([np.asarray(c.species, np.int8) for c in configs]),
+        "q6": np.stack([np.asarray(c.q6, np.float64) for c in configs]),
+        "phi": np.asarray([c.phi for c in configs], np.float64),
+        "box": np.asarray([c.box for c in configs], np.float64),
+    }
+    for name, values in stacks.items():
+        arr = group.create_array(name, shape=values.shape, chunks=values.shape, dtype=values.dtype)
+        arr[...] = values
+
+
+def write_fine_series(path, run_id: str, fine) -> None:
+    """Write a run's `fine` unloading series (dim "sample") as the Zarr group runs/<run_id>/fine."""
+    if fine is None:
+        return
+    target = run_dir(path, run_id) / "fine"
+    fine.to_zarr(str(target), mode="w", zarr_format=3, consolidated=False)
+
+
+# --------------------------------------------------------------------------- reading
+
+
+def run_records(path) -> dict[str, dict]:
+    """{run_id: status record} of every run of the store that has a status."""
+    info = read_store_info(path) or {}
+    out = {}
+    for rid in info.get("runs", {}):
+        record = read_status(path, rid)
+        if record is not None:
+            out[rid] = record
+    return out
+
+
+def open_results(path, only_done: bool = True) -> xr.Dataset:
+    """The study's scalar series as one labelled, lazily loaded (dask) Dataset.
+
+    Dimensions (delta, x_s, seed, branch, phi), sorted coordinates; per-run coordinates
+    over (delta, x_s, seed): run_id, status ("done", "failed", "missing") and the run
+    metadata steps, dt, wall_s, particle_steps. With only_done, values of runs that are
+    not done are NaN (a partially written run is never visible).
+    """
+    path = Path(path)
+    info = read_store_info(path)
+    if info is None:
+        raise StoreError(f"no sweep store at {path}")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", category=RuntimeWarning)
+        ds = xr.open_zarr(str(path), consolidated=True, zarr_format=3)
+    ds.attrs.pop(ATTRS_KEY, None)
+    ds.attrs.update({"phi_step": info["phi_step"], "run_params": json.dumps(info["run_params"], sort_keys=True), "store": str(path)})
+    shape = tuple(ds.sizes[d] for d in CELL_DIMS)
+    run_ids = np.full(shape, "", dtype=object)
+    status = np.full(shape, "missing", dtype=object)
+    meta = {name: np.full(shape, np.nan) for name in RUN_FIELDS}
+    coords = {d: ds[d].values for d in CELL_DIMS}
+    for rid, (delta, x_s, seed) in info["runs"].items():
+        cell = tuple(_index_of(coords[d], v) for d, v in zip(CELL_DIMS, (delta, x_s, seed)))
+        if min(cell) < 0:
+            continue
+        run_ids[cell] = rid
+        record = read_status(path, rid)
+        if record is None:
+            continue
+        status[cell] = record.get("status", "missing")
+        for name in RUN_FIELDS:
+            value = record.get(name)
+            if value is not None:
+                meta[name][cell] = value
+    ds = ds.assign_coords(
+        run_id=(CELL_DIMS, run_ids.astype(str)),
+        status=(CELL_DIMS, status.astype(str)),
+        **{name: (CELL_DIMS, values) for name, values in meta.items()},
+    )
+    if only_done and not (status == "done").all():
+        done = xr.DataArray(status == "done", dims=CELL_DIMS, coords={d: ds[d] for d in CELL_DIMS})
+        ds = ds.where(done)
+    for dim in CELL_DIMS:
+        if not ds.indexes[dim].is_monotonic_increasing:
+            ds = ds.sortby(dim)
+    return ds
+
+
+def find_run_id(path, delta: float, x_s: float, seed: int) -> str:
+    """The run id of grid point (delta, x_s, seed) in the store; KeyError if the store has none."""
+    info = read_store_info(path)
+    if info is None:
+        raise StoreError(f"no sweep store at {path}")
+    for rid, (d, x, s) in info["runs"].items():
+        if math.isclose(d, delta, rel_tol=0, abs_tol=1e-12) and math.isclose(x, x_s, rel_tol=0, abs_tol=1e-12) and int(s) == int(seed):
+            return rid
+    raise KeyError(f"the store has no run at delta={delta}, x_s={x_s}, seed={seed}")
+
+
+def load_configurations(path, delta: float, x_s: float, seed: int) -> list:
+    """Kept configurations of run (delta, x_s, seed), as granjam.protocol.Configuration objects.
+
+    Each has label, branch, phi, pos (N, 3) float64 in r_L, radius (N,), species (N,) int8,
+    box (edge in r_L) and q6 (N,). Raises KeyError when the run is absent or not done.
+    """
+    from granjam.protocol import Configuration
+
+    rid = find_run_id(path, delta, x_s, seed)
+    record = read_status(path, rid)
+    if record is None or record.get("status") != "done":
+        raise KeyError(f"run {rid} (delta={delta}, x_s={x_s}, seed={seed}) is not done")
+    group = zarr.open_group(str(run_dir(path, rid) / "configurations"), mode="r", zarr_format=3)
+    labels = list(group.attrs["labels"])
+    branches = list(group.attrs["branches"])
+    if not labels:
+        return []
+    data = {name: group[name][...] for name in ("pos", "radius", "species", "q6", "phi", "box")}
+    return [
+        Configuration(
+            label=labels[n], branch=branches[n], phi=float(data["phi"][n]), pos=data["pos"][n], radius=data["radius"][n],
+            species=data["species"][n], box=float(data["box"][n]), q6=data["q6"][n],
+        )
+        for n in range(len(labels))
+    ]
+
+
+__all__ = [
+    "BRANCHES", "SERIES_DIMS", "StoreError", "StoreLockedError", "StoreLock", "open_results", "load_configurations",
+    "find_run_id", "run_records", "read_status", "prepare_store", "read_store_info", "check_compatible",
+    "write_run_series", "write_configurations", "save_checkpoint", "load_checkpoint", "remove_checkpoint",
+]
+
+
+def load_fine_series(path, delta: float, x_s: float, seed: int):
+    """The unloading `fine` series of run (delta, x_s, seed): observables at every grid point
+    and at the sub-samples taken near transitions (dim "sample", phi decreasing), loaded
+    into memory; attrs["resolution"] is the finest spacing. None when the run stored none.
+    Raises KeyError when the run is absent or not done.
+    """
+    rid = find_run_id(path, delta, x_s, seed)
+    record = read_status(path, rid)
+    if record is None or record.get("status") != "done":
+        raise KeyError(f"run {rid} (delta={delta}, x_s={x_s}, seed={seed}) is not done")
+    target = run_dir(path, rid) / "fine"
+    if not target.exists():
+        return None
+    return xr.open_zarr(str(target), consolidated=False, zarr_format=3).load()

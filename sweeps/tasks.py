@@ -1,0 +1,164 @@
+"""Functions that Dask workers execute (top level, so that they pickle by reference).
+
+`execute_run` is one task of a sweep: it runs the protocol for one (delta, x_s, seed),
+saves checkpoints beside the store, resumes from the last one when retried, and writes the
+run's data itself — series chunks, then configurations, then the status file last — so a
+finished run is durable even if the coordinator dies.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+import socket
+import time
+import traceback
+from dataclasses import dataclass
+
+from sweeps import store as _store
+
+#: the protocol entry point a task calls (tests may name another with the same signature)
+DEFAULT_RUNNER = "granjam.protocol:run_protocol"
+PROGRESS_TOPIC = "granjam-sweep-progress"
+PROGRESS_INTERVAL_S = 1.0
+
+
+@dataclass(frozen=True)
+class RunTask:
+    """Everything a worker needs for one run (plain data, cheap to pickle)."""
+
+    store: str
+    run_id: str
+    params: dict  # resolved RunParams.to_dict()
+    cell: tuple[int, int, int]  # chunk index (delta, x_s, seed) in the store
+    phi_step: float
+    checkpoint_interval_s: float = 120.0
+    runner: str = DEFAULT_RUNNER
+
+
+def _resolve(runner: str):
+    module, _, name = runner.partition(":")
+    return getattr(importlib.import_module(module), name)
+
+
+def _log_event(msg: dict) -> None:
+    try:
+        from distributed import get_worker
+
+        get_worker().log_event(PROGRESS_TOPIC, msg)
+    except (ImportError, ValueError):
+        pass  # not inside a dask worker
+
+
+def _failure_reason(err: BaseException) -> str:
+    reason = f"{type(err).__name__}: {err}"
+    extra = [f"{name}={getattr(err, name)!r}" for name in ("phase", "step", "phi") if getattr(err, name, None) is not None]
+    return reason + (f" ({', '.join(extra)})" if extra else "")
+
+
+def execute_run(task: RunTask) -> dict:
+    """Run one sweep point end to end and return its status record (also written to the store).
+
+    Exceptions of the protocol (SimulationError, ParameterError, anything else) are caught
+    and recorded as status "failed" with the reason; only the loss of the process (worker
+    death) makes the scheduler retry the task, which then resumes from its checkpoint.
+    """
+    from granjam.params import RunParams
+
+    t_start = time.time()
+    host, pid = socket.gethostname(), os.getpid()
+    base = {"run_id": task.run_id, "delta": task.params["delta"], "x_s": task.params["x_s"], "seed": task.params["seed"], "params": task.params, "host": host, "pid": pid}
+    _store.write_json_atomic(_store.running_path(task.store, task.run_id), {"pid": pid, "host": host, "started": _store.now_iso()})
+    _log_event({"run_id": task.run_id, "event": "start", "fraction": 0.0})
+
+    resume = _store.load_checkpoint(task.store, task.run_id)
+    checkpoints = {"n": 0}
+
+    def checkpoint(state):
+        _store.save_checkpoint(task.store, task.run_id, state)
+        checkpoints["n"] += 1
+
+    last = {"t": 0.0}
+
+    def progress(phase, phi, fraction):
+        now = time.monotonic()
+        if now - last["t"] >= PROGRESS_INTERVAL_S:
+            last["t"] = now
+            _log_event({"run_id": task.run_id, "event": "progress", "phase": phase, "phi": float(phi), "fraction": float(fraction)})
+
+    try:
+        run_protocol = _resolve(task.runner)
+        params = RunParams.from_dict(task.params)
+        result = run_protocol(params, progress=progress, checkpoint=checkpoint, checkpoint_interval_s=task.checkpoint_interval_s, resume=resume)
+    except Exception as err:  # noqa: BLE001 - every failure of a run is recorded, the sweep goes on
+        record = {
+            **base,
+            "status": "failed",
+            "reason": _failure_reason(err),
+            "traceback": traceback.format_exc(limit=8),
+            "resumed": resume is not None,
+            "started": _dt_iso(t_start),
+            "finished": _store.now_iso(),
+        }
+        _store.write_json_atomic(_store.status_path(task.store, task.run_id), record)
+        _store.running_path(task.store, task.run_id).unlink(missing_ok=True)
+        _log_event({"run_id": task.run_id, "event": "end", "status": "failed"})
+        return record
+
+    t_io = time.perf_counter()
+    missing = _store.write_run_series(task.store, task.cell, result.series, task.phi_step)
+    _store.write_configurations(task.store, task.run_id, result.configs)
+    _store.write_fine_series(task.store, task.run_id, getattr(result, "fine", None))
+    stats = dict(result.stats)
+    record = {
+        **base,
+        **{k: stats.get(k) for k in ("steps", "dt", "wall_s", "particle_steps", "rebuilds", "code_version")},
+        "status": "done",
+        "reason": "",
+        "resumed": resume is not None,
+        "checkpoints_written": checkpoints["n"],
+        "unstored_variables": missing,
+        "configurations": [f"{c.branch}/{c.label}@{c.phi:.4f}" for c in result.configs],
+        "write_s": None,
+        "started": _dt_iso(t_start),
+        "finished": _store.now_iso(),
+    }
+    record["write_s"] = time.perf_counter() - t_io
+    _store.write_json_atomic(_store.status_path(task.store, task.run_id), record)  # last: the run is done
+    _store.remove_checkpoint(task.store, task.run_id)
+    _store.running_path(task.store, task.run_id).unlink(missing_ok=True)
+    _log_event({"run_id": task.run_id, "event": "end", "status": "done"})
+    return record
+
+
+def _dt_iso(t: float) -> str:
+    import datetime as dt
+
+    return dt.datetime.fromtimestamp(t, dt.timezone.utc).isoformat(timespec="seconds")
+
+
+def probe_series_variables(params: dict, runner: str = DEFAULT_RUNNER) -> list[str]:
+    """Names of the scalar series the protocol returns, from a tiny run (new stores only).
+
+    Uses the list the protocol module declares (SERIES_VARS) when it has one.
+    """
+    from granjam.params import RunParams
+
+    module, _, _ = runner.partition(":")
+    declared = getattr(importlib.import_module(module), "SERIES_VARS", None)
+    if declared:
+        return list(declared)
+    p = RunParams.from_dict(params)
+    small = p.replace(phi_step=max(p.phi_step, (p.phi_max - p.phi_0) / 4))
+    result = _resolve(runner)(small)
+    return [name for name in result.series.data_vars]
+
+
+def worker_environment() -> dict:
+    """Settings a worker reports (used by tests and the summary)."""
+    import numba
+
+    return {"pid": os.getpid(), "host": socket.gethostname(), "numba_threads": numba.config.NUMBA_NUM_THREADS, "omp": os.environ.get("OMP_NUM_THREADS")}
+
+
+__all__ = ["RunTask", "execute_run", "probe_series_variables", "DEFAULT_RUNNER", "PROGRESS_TOPIC"]
