@@ -3,8 +3,7 @@
     python benchmarks/speed_vs_error.py [--out results/speed_vs_error] [--seeds 3] [--workers 2]
 
 For each scene (monodisperse, delta = 0.73 / X_S = 0.4, delta = 0.15 / X_S = 0.1 and
-0.4) and each setting, one sweep spec (grid: the scene's (delta, x_s) and `--seeds`
-seeds) runs through the sweep service into its own store under OUT/stores/, so the study
+0.4) and each setting, one sweep spec (grid: the scene's (delta, x_s) and seeds) runs through the sweep service into its own store under OUT/stores/, so the study
 resumes and scales like any sweep: rerunning the command computes only what is missing.
 
 Settings: the unloading rate over more than a decade (loading 10x faster), the time
@@ -40,14 +39,20 @@ class Scene:
     name: str
     delta: float
     x_s: float
-    rates: tuple  # unloading rates, fastest first; the last is the reference
+    rates: tuple  # unloading rates, fastest first; the last (slowest) is the reference
+    n: int  # N of the rate, time-step and adaptive settings
+    sizes: tuple  # N of the size settings
+    seeds: int
 
 
+# delta = 0.15 needs N >= 3000: at N = 1000 and X_S = 0.1 the large network has 30
+# particles and the box is barely twice the cut-off; its runs cost ~20x a delta = 0.73
+# run (dt is 10x smaller, the phi range 3x wider), so they get fewer seeds and rates
 SCENES = {
-    "mono": Scene("mono", 1.0, 0.0, (1e-3, 3e-4, 1e-4, 3e-5, 1e-5)),
-    "d073-x04": Scene("d073-x04", 0.73, 0.4, (1e-3, 3e-4, 1e-4, 3e-5, 1e-5)),
-    "d015-x01": Scene("d015-x01", 0.15, 0.1, (1e-3, 3e-4, 1e-4, 3e-5)),
-    "d015-x04": Scene("d015-x04", 0.15, 0.4, (1e-3, 3e-4, 1e-4, 3e-5)),
+    "mono": Scene("mono", 1.0, 0.0, (1e-3, 3e-4, 1e-4, 3e-5, 1e-5), 1000, (1000, 2000, 4000), 3),
+    "d073-x04": Scene("d073-x04", 0.73, 0.4, (1e-3, 3e-4, 1e-4, 3e-5, 1e-5), 1000, (1000, 2000, 4000), 3),
+    "d015-x01": Scene("d015-x01", 0.15, 0.1, (1e-3, 3e-4, 1e-4, 3e-5), 3000, (3000, 6000), 2),
+    "d015-x04": Scene("d015-x04", 0.15, 0.4, (1e-3, 3e-4, 1e-4, 3e-5), 3000, (3000, 6000), 2),
 }
 
 MIDDLE_RATE = 1e-4
@@ -77,7 +82,8 @@ class Setting:
         return values
 
 
-def settings_for(scene: Scene, n0: int, sizes: tuple) -> list[Setting]:
+def settings_for(scene: Scene) -> list[Setting]:
+    n0, sizes = scene.n, scene.sizes
     out = [Setting(scene, "rate", r, n=n0) for r in scene.rates]
     out += [Setting(scene, "dt", MIDDLE_RATE, dt_fraction=f, n=n0) for f in (0.04, 0.01)]
     out += [Setting(scene, "n", MIDDLE_RATE, n=n) for n in sizes if n != n0]
@@ -222,9 +228,6 @@ def main(argv=None) -> int:
     parser.add_argument("--out", default="results/speed_vs_error", help="folder for the study's stores")
     parser.add_argument("--results", default=str(ROOT / "benchmarks" / "results"), help="folder for table and plot")
     parser.add_argument("--scene", action="append", choices=sorted(SCENES), help="scene (repeatable; default all)")
-    parser.add_argument("--seeds", type=int, default=3)
-    parser.add_argument("--n", type=int, default=1000, help="N of the rate, time-step and adaptive settings")
-    parser.add_argument("--sizes", default="1000,2000,4000", help="N of the size settings")
     parser.add_argument("--kinds", default="rate,dt,n,adaptive", help="which setting kinds to run")
     parser.add_argument("--workers", type=int, default=None)
     parser.add_argument("--reduce-only", action="store_true", help="only summarise what the stores hold")
@@ -234,14 +237,12 @@ def main(argv=None) -> int:
 
     out = Path(args.out)
     (out / "stores").mkdir(parents=True, exist_ok=True)
-    sizes = tuple(int(s) for s in args.sizes.split(","))
     kinds = set(args.kinds.split(","))
-    settings = [s for name in (args.scene or list(SCENES)) for s in settings_for(SCENES[name], args.n, sizes)
-                if s.kind in kinds]
+    settings = [s for name in (args.scene or list(SCENES)) for s in settings_for(SCENES[name]) if s.kind in kinds]
     specs = []
     for s in settings:
         store = (out / "stores" / f"{s.name}.zarr").resolve()
-        specs.append((s, parse_spec(spec_text(s, args.seeds, store), source=f"<{s.name}>"), store))
+        specs.append((s, parse_spec(spec_text(s, s.scene.seeds, store), source=f"<{s.name}>"), store))
     if not args.reduce_only:
         from distributed import Client
 
