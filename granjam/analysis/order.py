@@ -24,6 +24,8 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from granjam.engine.space import pair_displacement
+
 from granjam.analysis.contacts import _validate_pairs, _validate_species
 
 #: partial configurations of the Q~_l table, in row order
@@ -83,12 +85,7 @@ def _accumulate_harmonics(pos, box, species, pair_i, pair_j, ells, offsets, norm
     for k in range(pair_i.shape[0]):
         i = pair_i[k]
         j = pair_j[k]
-        dx = pos[j, 0] - pos[i, 0]
-        dy = pos[j, 1] - pos[i, 1]
-        dz = pos[j, 2] - pos[i, 2]
-        dx -= box * np.rint(dx * inv_box)
-        dy -= box * np.rint(dy * inv_box)
-        dz -= box * np.rint(dz * inv_box)
+        dx, dy, dz = pair_displacement(pos, j, i, box, inv_box)  # bond from i to j
         r = np.sqrt(dx * dx + dy * dy + dz * dz)
         if r == 0.0:
             skipped += 1

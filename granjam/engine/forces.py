@@ -11,7 +11,8 @@ from __future__ import annotations
 import math
 
 import numba as nb
-import numpy as np
+
+from .space import pair_displacement
 
 
 
@@ -41,12 +42,7 @@ def add_pair_forces(pos, vel, radius, box, owner, neighbors, n_pairs, kappa, gam
     for k in range(n_pairs):
         i = owner[k]
         j = neighbors[k]
-        dx = pos[i, 0] - pos[j, 0]
-        dy = pos[i, 1] - pos[j, 1]
-        dz = pos[i, 2] - pos[j, 2]
-        dx -= box * np.rint(dx * inv_box)
-        dy -= box * np.rint(dy * inv_box)
-        dz -= box * np.rint(dz * inv_box)
+        dx, dy, dz = pair_displacement(pos, i, j, box, inv_box)
         contact = radius[i] + radius[j]
         r = math.sqrt(dx * dx + dy * dy + dz * dz)
         inv_r = 1.0 / r
@@ -78,12 +74,7 @@ def contact_pairs(pos, radius, box, start, neighbors, pair_i, pair_j, overlap):
     for i in range(n):
         for k in range(start[i], start[i + 1]):
             j = neighbors[k]
-            dx = pos[i, 0] - pos[j, 0]
-            dy = pos[i, 1] - pos[j, 1]
-            dz = pos[i, 2] - pos[j, 2]
-            dx -= box * np.rint(dx * inv_box)
-            dy -= box * np.rint(dy * inv_box)
-            dz -= box * np.rint(dz * inv_box)
+            dx, dy, dz = pair_displacement(pos, i, j, box, inv_box)
             r2 = dx * dx + dy * dy + dz * dz
             contact = radius[i] + radius[j]
             if r2 < contact * contact:
@@ -113,12 +104,7 @@ def virial_and_energy(pos, vel, radius, mass, box, pair_i, pair_j, kappa):
     for k in range(pair_i.shape[0]):
         i = pair_i[k]
         j = pair_j[k]
-        dx = pos[i, 0] - pos[j, 0]
-        dy = pos[i, 1] - pos[j, 1]
-        dz = pos[i, 2] - pos[j, 2]
-        dx -= box * np.rint(dx * inv_box)
-        dy -= box * np.rint(dy * inv_box)
-        dz -= box * np.rint(dz * inv_box)
+        dx, dy, dz = pair_displacement(pos, i, j, box, inv_box)
         r = math.sqrt(dx * dx + dy * dy + dz * dz)
         xi = radius[i] + radius[j] - r
         virial += kappa * xi * r

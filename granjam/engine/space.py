@@ -1,6 +1,7 @@
 """Periodic cubic box: the minimum-image displacement used inside the kernels."""
 
 import numba as nb
+import numpy as np
 
 
 @nb.njit(cache=True, nogil=True, inline="always")
@@ -16,3 +17,15 @@ def nearest_image(d, box, half_box):
     if d < -half_box:
         return d + box
     return d
+
+
+@nb.njit(cache=True, nogil=True, inline="always")
+def pair_displacement(pos, i, j, box, inv_box):
+    """Minimum-image r_i - r_j of rows i, j of pos (N, 3) in a cubic box of edge `box`."""
+    dx = pos[i, 0] - pos[j, 0]
+    dy = pos[i, 1] - pos[j, 1]
+    dz = pos[i, 2] - pos[j, 2]
+    dx -= box * np.rint(dx * inv_box)
+    dy -= box * np.rint(dy * inv_box)
+    dz -= box * np.rint(dz * inv_box)
+    return dx, dy, dz
