@@ -733,7 +733,13 @@ def _index_text(path, info, ds, jam, records, tables, figures, csvs, reduction_p
         "per run; mean ± sample standard deviation over the seeds where the transition was found (count in "
         "parentheses). φ_J is the first (or only) transition, φ_J,2 the second one. 'missing': no done run in the "
         "cell; 'not found': the runs show no step.",
-        "",
+        ""]
+    if "phi_j_L_fine" in jam:
+        res = jam["fine_resolution"].values
+        res_text = f"{np.nanmin(res):.3g}" if np.isfinite(res).any() else "n.d."
+        lines += ["φ_J (fine): midpoint of the sharpest single-sample rise of n/share among the run's fine unloading "
+                  f"samples within 2 Δφ of the grid value (`jamming.sharpest_step`; finest sample spacing {res_text}).", ""]
+    lines += [
         tables["jamming"],
         "",
         "X*_S per δ: where the φ_J^L and φ_J^S lines meet (zero of the linearly interpolated gap between the last "

@@ -330,6 +330,7 @@ def main(argv=None) -> int:
     parser.add_argument("--workers", type=int, help="LocalCluster worker processes (default: one per core); with --scheduler: wait for this many")
     parser.add_argument("--scheduler", help="address of a running Dask scheduler, e.g. tcp://127.0.0.1:8786")
     parser.add_argument("--no-progress", action="store_true", help="no live progress display")
+    parser.add_argument("--no-report", action="store_true", help="do not write the report (python -m sweeps.report) at the end")
     parser.add_argument("--runner", default=DEFAULT_RUNNER, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     from rich.console import Console
@@ -354,6 +355,14 @@ def main(argv=None) -> int:
     if failures is not None:
         out.print(failures)
     out.print(f"{len(report.computed)} run(s) computed, {len(report.skipped)} already done, in {_hms(report.elapsed_s)}", highlight=False)
+    if not args.no_report:
+        from sweeps.report import write_report
+
+        try:
+            index = write_report(report.store)
+            out.print(f"report: {index}", highlight=False, soft_wrap=True)
+        except Exception as err:  # noqa: BLE001 - the sweep's data is safe; say why the report is missing
+            console.print(f"[bold yellow]report not written[/] {type(err).__name__}: {err}", highlight=False)
     return 0 if report.ok else 1
 
 

@@ -208,7 +208,7 @@ def test_scheduler_and_workers_as_separate_processes(tmp_path):
         spec_file = tmp_path / "tiny.toml"
         spec_file.write_text(TINY.format(delta="[0.5, 0.73]", x_s="[0.3]", seeds=2, n=100, rate_load="1e-2"))
         cli = subprocess.run([sys.executable, "-m", "sweeps.run", str(spec_file), "--scheduler", address, "--workers", "2",
-                              "--store", str(tmp_path / "shared" / "study.zarr"), "--no-progress"],
+                              "--store", str(tmp_path / "shared" / "study.zarr"), "--no-progress", "--no-report"],
                              env=env, cwd=ROOT, capture_output=True, text=True, timeout=180)
         assert cli.returncode == 0, cli.stdout + cli.stderr
         assert "4/4 done" in cli.stdout
@@ -234,7 +234,11 @@ def test_cli_exit_code_and_summary(tmp_path, dask_cluster, capsys):
     out = capsys.readouterr()
     assert "1/1 done" in out.out and "1 run(s) computed" in out.out
     assert "runs: 1 done, 0 running, 0 failed of 1" in out.err
-    assert main([str(spec_file), "--scheduler", dask_cluster.scheduler_address, "--store", str(store_path), "--no-progress"]) == 0
+    # the report is written at the end of every sweep
+    index = tmp_path / "study-report" / "report.md"
+    assert f"report: {index}" in out.out and index.stat().st_size > 0
+    assert main([str(spec_file), "--scheduler", dask_cluster.scheduler_address, "--store", str(store_path), "--no-progress",
+                 "--no-report"]) == 0
     assert "0 run(s) computed, 1 already done" in capsys.readouterr().out
 
 
@@ -247,7 +251,7 @@ def test_finished_runs_are_durable_when_the_coordinator_dies(tmp_path, dask_clus
     spec = parse_spec(spec_file.read_text())
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
     cli = subprocess.Popen([sys.executable, "-m", "sweeps.run", str(spec_file), "--scheduler", dask_cluster.scheduler_address,
-                            "--store", str(path), "--no-progress"], env=env, cwd=ROOT,
+                            "--store", str(path), "--no-progress", "--no-report"], env=env, cwd=ROOT,
                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         _wait_for(lambda: all(store.running_path(path, p.run_id).exists() for p in spec.points()))
