@@ -16,7 +16,7 @@ from .space import pair_displacement
 
 
 
-@nb.njit(cache=True, nogil=True)
+@nb.njit(cache=True, nogil=True, error_model="numpy")
 def compute_forces(pos, vel, radius, box, owner, neighbors, n_pairs, kappa, gamma_n, gamma_b, force):
     """Total force on every particle from the half Verlet list.
 
@@ -30,7 +30,7 @@ def compute_forces(pos, vel, radius, box, owner, neighbors, n_pairs, kappa, gamm
     add_pair_forces(pos, vel, radius, box, owner, neighbors, n_pairs, kappa, gamma_n, force)
 
 
-@nb.njit(cache=True, nogil=True)
+@nb.njit(cache=True, nogil=True, error_model="numpy")
 def add_pair_forces(pos, vel, radius, box, owner, neighbors, n_pairs, kappa, gamma_n, force):
     """Add the spring-dashpot forces of the overlapping listed pairs to `force`.
 
@@ -60,7 +60,7 @@ def add_pair_forces(pos, vel, radius, box, owner, neighbors, n_pairs, kappa, gam
         force[j, 2] -= fz
 
 
-@nb.njit(cache=True, nogil=True)
+@nb.njit(cache=True, nogil=True, error_model="numpy")
 def contact_pairs(pos, radius, box, start, neighbors, pair_i, pair_j, overlap):
     """Extract the overlapping pairs of the Verlet list.
 
@@ -91,7 +91,7 @@ def contact_pairs(pos, radius, box, start, neighbors, pair_i, pair_j, overlap):
     return m
 
 
-@nb.njit(cache=True, nogil=True)
+@nb.njit(cache=True, nogil=True, error_model="numpy")
 def virial_and_energy(pos, vel, radius, mass, box, pair_i, pair_j, kappa):
     """(virial sum  sum_pairs r_ij . F_ij^elastic, kinetic energy, elastic energy).
 

@@ -57,7 +57,7 @@ STEPS_LIST_OVERFLOW = 1
 STEPS_NOT_FINITE = 2
 
 
-@nb.njit(cache=True, nogil=True)
+@nb.njit(cache=True, nogil=True, error_model="numpy")
 def _permute3(a, order, tmp):
     n = a.shape[0]
     for k in range(n):
@@ -71,7 +71,7 @@ def _permute3(a, order, tmp):
         a[k, 2] = tmp[k, 2]
 
 
-@nb.njit(cache=True, nogil=True)
+@nb.njit(cache=True, nogil=True, error_model="numpy")
 def _permute1(a, order, tmp):
     n = a.shape[0]
     for k in range(n):
@@ -80,7 +80,7 @@ def _permute1(a, order, tmp):
         a[k] = tmp[k]
 
 
-@nb.njit(cache=True, nogil=True)
+@nb.njit(cache=True, nogil=True, error_model="numpy")
 def rebuild(particles, nlist, work, sim, box_state, counters):
     """Wrap, re-order for locality and rebuild the Verlet list. Returns a list status."""
     pos, vel, force, radius, inv_mass, species, ids = particles
@@ -112,7 +112,7 @@ def rebuild(particles, nlist, work, sim, box_state, counters):
     return LIST_OK
 
 
-@nb.njit(cache=True, nogil=True)
+@nb.njit(cache=True, nogil=True, error_model="numpy")
 def _finish_step(particles, nlist, sim, box_state, counters):
     pos, vel, force, radius, inv_mass, species, ids = particles
     start, owner, neighbors, ref = nlist
@@ -126,7 +126,7 @@ def _finish_step(particles, nlist, sim, box_state, counters):
         vel[i, 2] += w * force[i, 2]
 
 
-@nb.njit(cache=True, nogil=True)
+@nb.njit(cache=True, nogil=True, error_model="numpy")
 def run_steps(particles, nlist, work, sim, box_state, counters, phi_start, dphi, first, last):
     """Advance global steps first .. last-1 of a ramp phi_k = phi_start + (k + 1) dphi.
 

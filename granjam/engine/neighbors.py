@@ -16,7 +16,8 @@ and in CSR order (`start[i]:start[i+1]` are the pairs owned by i), holding all p
 are wrapped into the box and re-ordered along a fine cell grid so that neighbours sit
 near each other in memory.
 
-All kernels are `njit(nogil)` and never raise: they report overflow of the fixed-size
+All kernels are `njit(nogil, error_model="numpy")` and never raise (a zero division gives
+inf/NaN, which the caller detects): they report overflow of the fixed-size
 output through their return value, and the Python caller reallocates.
 """
 
@@ -34,7 +35,7 @@ LIST_OK = 0
 LIST_OVERFLOW = 1
 
 
-@nb.njit(cache=True, nogil=True)
+@nb.njit(cache=True, nogil=True, error_model="numpy")
 def _cells_per_side(box, min_width, cap):
     n = int(math.floor(box / min_width))
     if n < 3:
@@ -44,14 +45,14 @@ def _cells_per_side(box, min_width, cap):
     return min(n, cap)
 
 
-@nb.njit(cache=True, nogil=True, inline="always")
+@nb.njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _cell_coordinate(x, scale, n_side):
     """Cell index of coordinate x, clamped so that no value can address outside the grid."""
     c = int(x * scale) if x == x else 0
     return min(max(c, 0), n_side - 1)
 
 
-@nb.njit(cache=True, nogil=True)
+@nb.njit(cache=True, nogil=True, error_model="numpy")
 def _bin_species(pos, species, which, box, n_side, cell_start, cell_items, cell_of):
     """Counting sort of the particles of one species into an n_side^3 grid.
 
@@ -86,7 +87,7 @@ def _bin_species(pos, species, which, box, n_side, cell_start, cell_items, cell_
     cell_start[0] = 0
 
 
-@nb.njit(cache=True, nogil=True)
+@nb.njit(cache=True, nogil=True, error_model="numpy")
 def wrap_and_sort(pos, box, sort_width, keys, order, counts):
     """Wrap pos into [0, box) and return a permutation sorting particles by fine cell.
 
@@ -121,7 +122,7 @@ def wrap_and_sort(pos, box, sort_width, keys, order, counts):
         counts[keys[i]] += 1
 
 
-@nb.njit(cache=True, nogil=True, inline="always")
+@nb.njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _wrap_cell(g, n_side):
     if g < 0:
         return g + n_side
@@ -130,7 +131,7 @@ def _wrap_cell(g, n_side):
     return g
 
 
-@nb.njit(cache=True, nogil=True)
+@nb.njit(cache=True, nogil=True, error_model="numpy")
 def _stencil(box, n_side, reach, same_species):
     """Cell offsets (K, 3) to visit from a particle's cell, and whether each is the own cell.
 
@@ -174,7 +175,7 @@ def _stencil(box, n_side, reach, same_species):
     return out[:k], False
 
 
-@nb.njit(cache=True, nogil=True)
+@nb.njit(cache=True, nogil=True, error_model="numpy")
 def _scan(i, pos, radius, box, n_side, cell_start, cell_items, stencil, absolute, only_above, skin,
           owner, neighbors, count):
     """Append to `neighbors` every j of one grid within r_i + r_j + skin of particle i.
@@ -222,7 +223,7 @@ def _scan(i, pos, radius, box, n_side, cell_start, cell_items, stencil, absolute
     return count
 
 
-@nb.njit(cache=True, nogil=True)
+@nb.njit(cache=True, nogil=True, error_model="numpy")
 def build_list(pos, radius, species, box, skin, r_large, r_small,
                start, owner, neighbors, cell_start_l, cell_items_l, cell_start_s, cell_items_s, cell_of):
     """Build the half Verlet list of all pairs with |r_ij| < r_i + r_j + skin.

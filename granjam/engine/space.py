@@ -4,7 +4,7 @@ import numba as nb
 import numpy as np
 
 
-@nb.njit(cache=True, nogil=True, inline="always")
+@nb.njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def nearest_image(d, box, half_box):
     """Minimum image of one displacement component d, valid for |d| < 1.5 box.
 
@@ -19,7 +19,7 @@ def nearest_image(d, box, half_box):
     return d
 
 
-@nb.njit(cache=True, nogil=True, inline="always")
+@nb.njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def pair_displacement(pos, i, j, box, inv_box):
     """Minimum-image r_i - r_j of rows i, j of pos (N, 3) in a cubic box of edge `box`."""
     dx = pos[i, 0] - pos[j, 0]
