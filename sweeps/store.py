@@ -38,6 +38,12 @@ import numpy as np
 import xarray as xr
 import zarr
 
+# the store keeps runs/, checkpoints/, reductions/ and the lock file beside the Zarr
+# hierarchy on purpose (plain files, one writer each); zarr says so on every open, and
+# that consolidated metadata is not in the v3 spec yet: both are expected here
+warnings.filterwarnings("ignore", message=r".*is not recognized as a component of a Zarr hierarchy")
+warnings.filterwarnings("ignore", message=r"Consolidated metadata is currently not part")
+
 BRANCHES = ("load", "unload")
 CELL_DIMS = ("delta", "x_s", "seed")
 SERIES_DIMS = CELL_DIMS + ("branch", "phi")
