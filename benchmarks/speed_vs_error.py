@@ -231,7 +231,11 @@ def main(argv=None) -> int:
     parser.add_argument("--kinds", default="rate,dt,n,adaptive", help="which setting kinds to run")
     parser.add_argument("--workers", type=int, default=None)
     parser.add_argument("--reduce-only", action="store_true", help="only summarise what the stores hold")
+    parser.add_argument("--smoke", action="store_true", help="a tiny monodisperse study that checks the machinery")
     args = parser.parse_args(argv)
+    if args.smoke:
+        SCENES.clear()
+        SCENES["smoke"] = Scene("smoke", 1.0, 0.0, (1e-2, 3e-3), 200, (200, 300), 2)
 
     from sweeps.spec import parse_spec
 

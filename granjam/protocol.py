@@ -153,9 +153,6 @@ class _Run:
 
     # ---------------------------------------------------------------- helpers
 
-    def phi(self) -> float:
-        return self.state.phi
-
     def fail(self, reason: str):
         raise SimulationError(PHASES[self.phase], self.state.steps, self.state.phi, reason)
 
