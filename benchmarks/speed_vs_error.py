@@ -29,6 +29,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from granjam.analysis.jamming import find_phi_j, sharpest_step  # noqa: E402
 from granjam.params import particle_counts  # noqa: E402
@@ -43,20 +44,25 @@ class Scene:
     n: int  # N of the rate, time-step and adaptive settings
     sizes: tuple  # N of the size settings
     seeds: int
+    dt_fractions: tuple = (0.04, 0.01)  # time-step settings besides the default 0.02
+    adaptive_rates: tuple | None = None  # rates of the adaptive settings (default: all but the fastest)
 
 
 # delta = 0.15 needs N >= 3000: at N = 1000 and X_S = 0.1 the large network has 30
-# particles and the box is barely twice the cut-off; its runs cost ~20x a delta = 0.73
-# run (dt is 10x smaller, the phi range 3x wider), so they get fewer seeds and rates
+# particles and the box is barely twice the cut-off. Its runs cost ~50x a delta = 0.73
+# run (dt is 10x smaller, the phi range 3x wider, the packing denser), which a study on
+# 2 cores in an afternoon cannot pay for every setting: fewer seeds, no t_c/100 and no
+# N = 6000 there, and at X_S = 0.4 the reference is the rate 1e-4.
 SCENES = {
     "mono": Scene("mono", 1.0, 0.0, (1e-3, 3e-4, 1e-4, 3e-5, 1e-5), 1000, (1000, 2000, 4000), 3),
     "d073-x04": Scene("d073-x04", 0.73, 0.4, (1e-3, 3e-4, 1e-4, 3e-5, 1e-5), 1000, (1000, 2000, 4000), 3),
-    "d015-x01": Scene("d015-x01", 0.15, 0.1, (1e-3, 3e-4, 1e-4, 3e-5), 3000, (3000, 6000), 2),
-    "d015-x04": Scene("d015-x04", 0.15, 0.4, (1e-3, 3e-4, 1e-4, 3e-5), 3000, (3000, 6000), 2),
+    "d015-x01": Scene("d015-x01", 0.15, 0.1, (1e-3, 3e-4, 1e-4, 3e-5), 3000, (), 2, (0.04,), (3e-4, 1e-4, 3e-5)),
+    "d015-x04": Scene("d015-x04", 0.15, 0.4, (1e-3, 3e-4, 1e-4), 3000, (), 2, (), (3e-4, 1e-4)),
 }
 
 MIDDLE_RATE = 1e-4
 ADAPTIVE = {"adaptive_speedup": 10.0, "refine": 4, "near_change": 0.03, "near_distance": 0.01}
+FIXED = {"adaptive_speedup": 1.0, "refine": 1, "near_change": 0.005, "near_distance": 0.01}
 
 
 @dataclass(frozen=True)
@@ -77,7 +83,7 @@ class Setting:
     def run_table(self) -> dict:
         values = {"n": self.n, "dt_fraction": self.dt_fraction, "rate_compress": 1e-3,
                   "rate_load": 10 * self.rate_unload, "rate_unload": self.rate_unload, "phi_step": 1e-3,
-                  "relax_max_time": 200.0, "keep_every": 0.05}
+                  "relax_max_time": 200.0, "keep_every": 0.05, **FIXED}
         values.update(self.extra)
         return values
 
@@ -85,9 +91,10 @@ class Setting:
 def settings_for(scene: Scene) -> list[Setting]:
     n0, sizes = scene.n, scene.sizes
     out = [Setting(scene, "rate", r, n=n0) for r in scene.rates]
-    out += [Setting(scene, "dt", MIDDLE_RATE, dt_fraction=f, n=n0) for f in (0.04, 0.01)]
+    out += [Setting(scene, "dt", MIDDLE_RATE, dt_fraction=f, n=n0) for f in scene.dt_fractions]
     out += [Setting(scene, "n", MIDDLE_RATE, n=n) for n in sizes if n != n0]
-    out += [Setting(scene, "adaptive", r, n=n0, extra=ADAPTIVE) for r in scene.rates[1:]]
+    adaptive = scene.rates[1:] if scene.adaptive_rates is None else scene.adaptive_rates
+    out += [Setting(scene, "adaptive", r, n=n0, extra=ADAPTIVE) for r in adaptive]
     return out
 
 
@@ -232,6 +239,8 @@ def main(argv=None) -> int:
     parser.add_argument("--workers", type=int, default=None)
     parser.add_argument("--reduce-only", action="store_true", help="only summarise what the stores hold")
     parser.add_argument("--smoke", action="store_true", help="a tiny monodisperse study that checks the machinery")
+    parser.add_argument("--with-reproduction", action="store_true",
+                        help="also run benchmarks/paper_reproduction.py's sweeps on the same cluster")
     args = parser.parse_args(argv)
     if args.smoke:
         SCENES.clear()
@@ -247,24 +256,28 @@ def main(argv=None) -> int:
     for s in settings:
         store = (out / "stores" / f"{s.name}.zarr").resolve()
         specs.append((s, parse_spec(spec_text(s, s.scene.seeds, store), source=f"<{s.name}>"), store))
+    extra = []
+    if args.with_reproduction:
+        import paper_reproduction
+
+        extra = paper_reproduction.sweeps(Path(args.out).parent / "paper_reproduction")
     if not args.reduce_only:
         from distributed import Client
 
         from sweeps.run import make_local_cluster, run_sweep
 
-        # the slowest settings first, so that the two workers stay busy to the end
-        specs.sort(key=lambda item: item[0].rate_unload * item[0].dt_fraction / item[0].n)
         from concurrent.futures import ThreadPoolExecutor
 
         def one(item):
-            s, spec, store = item
+            name, spec, store = item
             report = run_sweep(spec, store=store, client=client, progress=False)
-            print(f"== {s.name}: {report.summary_line() if hasattr(report, 'summary_line') else 'done'}", flush=True)
+            print(f"== {name}: {len(report.computed)} computed, ok={report.ok}", flush=True)
 
-        # several sweeps share the cluster, so that both workers stay busy to the end
+        # all sweeps share the cluster at once, so that both workers stay busy to the end
+        jobs = [(s.name, spec, store) for s, spec, store in specs] + extra
         with make_local_cluster(args.workers) as cluster, Client(cluster) as client:
-            with ThreadPoolExecutor(max_workers=6) as pool:
-                list(pool.map(one, specs))
+            with ThreadPoolExecutor(max_workers=len(jobs)) as pool:
+                list(pool.map(one, jobs))
     measured = [measure(s, store) for s, _, store in specs if store.exists()]
     table = summarise(measured)
     results = Path(args.results)
