@@ -274,7 +274,7 @@ def main(argv=None) -> int:
             print(f"== {name}: {len(report.computed)} computed, ok={report.ok}", flush=True)
 
         # all sweeps share the cluster at once, so that both workers stay busy to the end
-        jobs = [(s.name, spec, store) for s, spec, store in specs] + extra
+        jobs = extra + [(s.name, spec, store) for s, spec, store in specs]
         with make_local_cluster(args.workers) as cluster, Client(cluster) as client:
             with ThreadPoolExecutor(max_workers=len(jobs)) as pool:
                 list(pool.map(one, jobs))

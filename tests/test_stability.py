@@ -78,3 +78,17 @@ def test_rerun_is_identical():
     for v in a.series.data_vars:
         np.testing.assert_array_equal(a.series[v].values, b.series[v].values)
     assert dataclasses.asdict(a.params) == dataclasses.asdict(b.params)
+
+
+def test_decaying_velocities_never_become_subnormal():
+    """Free particles under background damping: v -> 0 exponentially, but never through
+    subnormal floats (6x slower arithmetic, measured on unjammed unloading)."""
+    rng = np.random.default_rng(1)
+    box = 30.0
+    state = make_state(rng.uniform(0, box, (50, 3)), rng.normal(0, 1e-3, (50, 3)), np.full(50, 0.15), box,
+                       Model(dt=0.05, gamma_b=5.0), species=np.ones(50, np.int8))
+    initial_forces(state)
+    run(state, 20000)  # damping rate gamma_b / m = 350 per time unit: v shrinks by e^-350000
+    v = np.abs(state.vel)
+    assert np.all((v == 0.0) | (v >= np.finfo(np.float64).tiny))
+    assert np.all(v == 0.0)

@@ -51,6 +51,10 @@ N_SIM = 10
 BOX = 0
 BOX_BUILD = 1
 
+#: velocities below this (r_L per time unit) are set to zero so that no subnormal number
+#: ever enters the arithmetic (squares and products with dt, masses and damping stay normal)
+VELOCITY_FLOOR = 1e-150
+
 #: return codes of run_steps
 STEPS_OK = 0
 STEPS_LIST_OVERFLOW = 1
@@ -171,6 +175,12 @@ def run_steps(particles, nlist, work, sim, box_state, counters, phi_start, dphi,
             vx = vel[i, 0] + w * force[i, 0]
             vy = vel[i, 1] + w * force[i, 1]
             vz = vel[i, 2] + w * force[i, 2]
+            # below jamming the damping drives free velocities towards zero exponentially;
+            # once subnormal, every operation on them takes a slow microcode path (4x
+            # slower runs measured); |v| < VELOCITY_FLOOR is zero for all purposes
+            vx = vx if abs(vx) > VELOCITY_FLOOR else 0.0
+            vy = vy if abs(vy) > VELOCITY_FLOOR else 0.0
+            vz = vz if abs(vz) > VELOCITY_FLOOR else 0.0
             vel[i, 0] = vx
             vel[i, 1] = vy
             vel[i, 2] = vz
