@@ -86,9 +86,9 @@ def test_decaying_velocities_never_become_subnormal():
     rng = np.random.default_rng(1)
     box = 30.0
     state = make_state(rng.uniform(0, box, (50, 3)), rng.normal(0, 1e-3, (50, 3)), np.full(50, 0.15), box,
-                       Model(dt=0.05, gamma_b=5.0), species=np.ones(50, np.int8))
+                       Model(dt=0.05, gamma_b=0.2), species=np.ones(50, np.int8))
     initial_forces(state)
-    run(state, 20000)  # damping rate gamma_b / m = 350 per time unit: v shrinks by e^-350000
+    run(state, 20000)  # damping rate gamma_b / m = 14 per time unit: v shrinks by e^-14000
     v = np.abs(state.vel)
     assert np.all((v == 0.0) | (v >= np.finfo(np.float64).tiny))
     assert np.all(v == 0.0)

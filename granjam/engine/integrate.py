@@ -178,9 +178,10 @@ def run_steps(particles, nlist, work, sim, box_state, counters, phi_start, dphi,
             # below jamming the damping drives free velocities towards zero exponentially;
             # once subnormal, every operation on them takes a slow microcode path (4x
             # slower runs measured); |v| < VELOCITY_FLOOR is zero for all purposes
-            vx = vx if abs(vx) > VELOCITY_FLOOR else 0.0
-            vy = vy if abs(vy) > VELOCITY_FLOOR else 0.0
-            vz = vz if abs(vz) > VELOCITY_FLOOR else 0.0
+            # (a NaN fails the comparison and passes through to the finiteness check)
+            vx = 0.0 if abs(vx) < VELOCITY_FLOOR else vx
+            vy = 0.0 if abs(vy) < VELOCITY_FLOOR else vy
+            vz = 0.0 if abs(vz) < VELOCITY_FLOOR else vz
             vel[i, 0] = vx
             vel[i, 1] = vy
             vel[i, 2] = vz
