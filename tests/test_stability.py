@@ -88,7 +88,11 @@ def test_decaying_velocities_never_become_subnormal():
     state = make_state(rng.uniform(0, box, (50, 3)), rng.normal(0, 1e-3, (50, 3)), np.full(50, 0.15), box,
                        Model(dt=0.05, gamma_b=0.2), species=np.ones(50, np.int8))
     initial_forces(state)
-    run(state, 20000)  # damping rate gamma_b / m = 14 per time unit: v shrinks by e^-14000
-    v = np.abs(state.vel)
-    assert np.all((v == 0.0) | (v >= np.finfo(np.float64).tiny))
-    assert np.all(v == 0.0)
+    tiny = np.finfo(np.float64).tiny
+    # damping rate gamma_b / m = 14 per time unit: the speeds cross the subnormal range
+    # (16 decades below tiny) within ~50 steps somewhere in these 3000; look every 10
+    for _ in range(300):
+        run(state, 10)
+        v = np.abs(state.vel)
+        assert np.all((v == 0.0) | (v >= tiny))
+    assert np.all(state.vel == 0.0)
