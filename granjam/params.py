@@ -166,9 +166,10 @@ class RunParams:
     default to `default_phi_bounds(delta, x_s)`; rate_unload defaults to rate_load / 10.
 
     Adaptive unloading (granjam.protocol): away from a transition the unloading rate is
-    raised by `adaptive_speedup` (1 = the fixed-rate protocol). The defaults (rate_unload
-    1e-4 near transitions, 1e-3 elsewhere, 4 sub-samples) are justified by the
-    speed-versus-error study (README "Speed against error"). The packing counts as near
+    raised by `adaptive_speedup` (1 = the fixed-rate protocol, the default). The default
+    rates (rate_unload 3e-5, loading 10x faster) and 4 sub-samples near transitions are
+    justified by the speed-versus-error study (README "Speed against error"): the
+    adaptive option did not pay at delta >= 0.73. The packing counts as near
     a transition when the pressure, extrapolated linearly from the last two samples,
     vanishes within near_distance in phi, or when the fraction of large or of small
     particles in contact changed by more than near_change over the last grid interval.
@@ -188,7 +189,7 @@ class RunParams:
     phi_0: float | None = None
     phi_max: float | None = None
     rate_compress: float = 1e-3
-    rate_load: float = 1e-3
+    rate_load: float = 3e-4
     rate_unload: float | None = None
     phi_step: float = 1e-3
     v_ini: float = 1.0
@@ -197,7 +198,7 @@ class RunParams:
     skin: float = 0.1
     overlap_limit: float = 1.0
     keep_every: float = 0.01
-    adaptive_speedup: float = 10.0
+    adaptive_speedup: float = 1.0
     near_distance: float = 0.01
     near_change: float = 0.03
     refine: int = 4
