@@ -90,14 +90,14 @@ def lock_path(path) -> Path:
 # --------------------------------------------------------------------------- small files
 
 
-def write_json_atomic(file: Path, obj) -> None:
-    """Write JSON to `file` via a temporary file in the same folder, fsync and os.replace."""
+def _write_atomic(file: Path, write, mode: str = "w") -> None:
+    """Write `file` through write(handle) on a temporary file in the same folder, fsync, os.replace."""
     file = Path(file)
     file.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=file.parent, prefix=f".{file.name}.", suffix=".tmp")
     try:
-        with os.fdopen(fd, "w") as handle:
-            json.dump(obj, handle, indent=1, sort_keys=True, default=_json_default)
+        with os.fdopen(fd, mode) as handle:
+            write(handle)
             handle.flush()
             os.fsync(handle.fileno())
         os.replace(tmp, file)
@@ -105,6 +105,11 @@ def write_json_atomic(file: Path, obj) -> None:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+def write_json_atomic(file: Path, obj) -> None:
+    """Write JSON to `file` atomically (a reader sees the old file or the whole new one)."""
+    _write_atomic(file, lambda handle: json.dump(obj, handle, indent=1, sort_keys=True, default=_json_default))
 
 
 def _json_default(value):
@@ -134,19 +139,8 @@ def now_iso() -> str:
 
 def save_checkpoint(path, run_id: str, state: dict) -> None:
     """Persist a protocol checkpoint (dict of numpy arrays) atomically as .npz."""
-    file = checkpoint_path(path, run_id)
-    file.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=file.parent, prefix=f".{run_id}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            np.savez(handle, **{k: np.asarray(v) for k, v in state.items()})
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, file)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    arrays = {k: np.asarray(v) for k, v in state.items()}
+    _write_atomic(checkpoint_path(path, run_id), lambda handle: np.savez(handle, **arrays), mode="wb")
 
 
 def load_checkpoint(path, run_id: str) -> dict | None:

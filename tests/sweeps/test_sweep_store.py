@@ -8,6 +8,8 @@ import sys
 
 import numpy as np
 import pytest
+
+from granjam.params import RunParams
 import xarray as xr
 
 from sweeps import store
@@ -91,7 +93,8 @@ def test_extension_keeps_old_runs_and_sorts_coordinates(tmp_path):
 def test_contradicting_parameters_are_refused(tmp_path):
     path = tmp_path / "s.zarr"
     store.prepare_store(path, parse_spec(SPEC), VARIABLES)
-    with pytest.raises(store.StoreError, match=r"rate_load: store 0.0001 vs spec 0.002.*new store"):
+    default = RunParams().rate_load  # the spec leaves rate_load at its default
+    with pytest.raises(store.StoreError, match=rf"rate_load: store {default} vs spec 0.002.*new store"):
         store.check_compatible(store.read_store_info(path), parse_spec(SPEC + "rate_load = 2e-3\n"))
     with pytest.raises(store.StoreError, match="phi_step"):
         store.check_compatible(store.read_store_info(path), parse_spec(SPEC.replace("phi_step = 0.01", "phi_step = 0.005")))
