@@ -30,7 +30,7 @@ PAPER = {
     (0.15, 0.1): (0.717, 0.871), (0.15, 0.2): (0.804, 0.820), (0.15, 0.4): (0.769, 0.769), (0.15, 0.6): (0.726, 0.726),
 }
 X_S = (0.1, 0.2, 0.4, 0.6)
-SEEDS = {0.73: 3, 0.15: 1}  # delta = 0.15 at N = 6000 costs ~40x delta = 0.73; extend seeds when there is time
+SEEDS = {0.73: 3, 0.15: 2}  # delta = 0.15 at N = 6000 costs ~40x delta = 0.73 (10 min per run here)
 N = 6000
 
 
