@@ -102,7 +102,7 @@ def time_config(config: dict, steps: int, repeats: int, skin: float, dt: float |
         "skin": skin,
         "particle_steps_per_s": n * steps / wall,
         "contacts_per_particle": 2.0 * len(pair_i) / n,
-        "neighbors_per_particle": 2.0 * int(state.counters[4]) / n,
+        "neighbors_per_particle": 2.0 * state.pairs / n,
         "rebuilds": int(statistics.median(rebuilds)),
         "wall_s": timings,
     }

@@ -21,7 +21,6 @@ from __future__ import annotations
 import math
 
 import numba as nb
-import numpy as np
 
 from .forces import add_pair_forces
 from .neighbors import LIST_OK, build_list, wrap_and_sort

@@ -81,6 +81,11 @@ class EngineState:
         return int(self.counters[it.REBUILDS])
 
     @property
+    def pairs(self) -> int:
+        """Pairs in the current Verlet list."""
+        return int(self.counters[it.PAIRS])
+
+    @property
     def mass(self) -> np.ndarray:
         return 1.0 / self.inv_mass
 
