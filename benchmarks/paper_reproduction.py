@@ -54,7 +54,7 @@ def sweeps(out: Path) -> list:
 def table(jobs) -> list[dict]:
     import sweeps as sw
     from sweeps.reductions import jamming_lines
-    from sweeps.report import _load_fine
+    from sweeps.report import load_fine
 
     rows = []
     for _, _, store in jobs:
@@ -62,7 +62,7 @@ def table(jobs) -> list[dict]:
             continue
         ds = sw.open_results(store)
         jam = jamming_lines(ds, n=N)
-        jam = jamming_lines(ds, n=N, fine=_load_fine(store, jam))
+        jam = jamming_lines(ds, n=N, fine=load_fine(store, jam))
         for delta in jam.delta.values:
             for x_s in jam.x_s.values:
                 cell = jam.sel(delta=delta, x_s=x_s)

@@ -1,0 +1,189 @@
+"""write_report: reductions, tables, figures and the index report.md of one store."""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from sweeps import reductions as R
+from sweeps import store as _store
+from sweeps.report.data import KeptConfigurations, load_fine
+from sweeps.report.figures import (MAX_X_S, chosen_deltas, figure_bulk_modulus, figure_derivatives, figure_n_contact,
+                                   figure_phi_j, figures_q6_distribution, figures_q_tilde_vs_phi, figures_structure_factor)
+from sweeps.report.provenance import compute_cost, git_version
+from sweeps.report.tables import jamming_table, md_table, q_all_table, q_table, write_csvs, x_star_table
+from sweeps.store import StoreError
+
+
+def default_out_dir(store_path) -> Path:
+    """<parent>/<store name without .zarr>-report."""
+    path = Path(store_path).resolve()
+    name = path.name[:-5] if path.name.endswith(".zarr") else path.name
+    return path.parent / f"{name}-report"
+
+# --------------------------------------------------------------------------- the report
+
+
+def write_report(store_path, out_dir=None, sq_deltas=None, max_x_s: int = MAX_X_S, q_max: float = 15.0) -> Path:
+    """Build the report of a study store; returns the path of the index (OUT/report.md).
+
+    store_path : a sweep store (also one of an interrupted sweep: runs that are not done
+    are shown as missing); out_dir : default `default_out_dir(store_path)`; sq_deltas :
+    size ratios for the S(q) and P(Q~6) figures (the store's nearest delta to each;
+    default PAPER_SQ_DELTAS); max_x_s : X_S values per such figure. Raises StoreError
+    when store_path is not a sweep store.
+    """
+    t0 = time.perf_counter()
+    path = Path(store_path)
+    info = _store.read_store_info(path)
+    if info is None:
+        raise StoreError(f"{path} is not a granjam sweep store (no {path / 'zarr.json'}); run `python -m sweeps.run` to make one")
+    ds = _store.open_results(path)
+    records = _store.run_records(path)
+    # reductions on the first pass without fine data, then with it (load_fine_series needs done runs only)
+    jam = R.jamming_lines(ds, n=info["run_params"]["n"])
+    fine = load_fine(path, jam)
+    if fine is not None:
+        jam = R.jamming_lines(ds, n=info["run_params"]["n"], fine=fine)
+    q = R.q_tilde_at_jamming(ds, jam)
+    reduction_paths = R.write_reductions(path, {"jamming": jam, "q_tilde": q})
+
+    out = Path(out_dir) if out_dir is not None else default_out_dir(path)
+    out.mkdir(parents=True, exist_ok=True)
+    csvs = write_csvs(out, jam, q)
+    tables = {
+        "jamming": jamming_table(jam),
+        "x_star": x_star_table(jam),
+        "q_phi_j": q_table(jam, q, "phi_j"),
+        "q_phi_j_2": q_table(jam, q, "phi_j_2") if int(q.phi_sampled_count.sel(at="phi_j_2").sum()) else "",
+        "q_all": q_all_table(jam, q),
+    }
+    (out / "jamming.md").write_text(f"# Jamming densities\n\n{tables['jamming']}\n\n## X*_S\n\n{tables['x_star']}\n")
+    q_md = f"# Partial Q̃ℓ at φ_J\n\n{tables['q_phi_j']}\n"
+    if tables["q_phi_j_2"]:
+        q_md += f"\n## At the second transition\n\n{tables['q_phi_j_2']}\n"
+    (out / "q_tilde.md").write_text(q_md + f"\n## Every stored ℓ\n\n{tables['q_all']}\n")
+
+    configs = KeptConfigurations(path)
+    deltas = chosen_deltas([d for d in jam.delta.values if int(jam.n_done.sel(delta=d).sum())], sq_deltas)
+    figures = [figure_n_contact(ds, jam, out), figure_derivatives(ds, jam, out), figure_phi_j(jam, out)]
+    figures += figures_structure_factor(jam, configs, out, deltas, max_x_s, q_max)
+    figures += figures_q6_distribution(jam, configs, out, deltas, max_x_s)
+    figures += figures_q_tilde_vs_phi(ds, jam, out)
+    figures.append(figure_bulk_modulus(ds, jam, out))
+
+    index = out / "report.md"
+    index.write_text(_index_text(path, info, ds, jam, records, tables, figures, csvs, reduction_paths, out,
+                                 deltas, max_x_s, time.perf_counter() - t0))
+    return index
+
+
+def _status_section(ds, records) -> tuple[str, dict]:
+    status = ds.status.values.ravel()
+    run_ids = ds.run_id.values.ravel()
+    counts = {"done": 0, "failed": 0, "missing": 0}
+    missing_rows, failed_rows = [], []
+    cells = [(float(d), float(x), int(s)) for d in ds.delta.values for x in ds.x_s.values for s in ds.seed.values]
+    for (delta, x_s, seed), st, rid in zip(cells, status, run_ids):
+        if not rid:
+            continue
+        counts[st if st in counts else "missing"] += 1
+        if st == "failed":
+            reason = (records.get(rid) or {}).get("reason", "")
+            failed_rows.append([rid, f"{delta:g}", f"{x_s:g}", str(seed), reason.replace("|", "/").replace("\n", " ")])
+        elif st != "done":
+            running = _store.running_path(ds.attrs.get("store", ""), rid).exists() if ds.attrs.get("store") else False
+            missing_rows.append([rid, f"{delta:g}", f"{x_s:g}", str(seed), "running or interrupted" if running else "not run"])
+    text = [f"{counts['done']} done, {counts['failed']} failed, {counts['missing']} missing of {sum(counts.values())} runs."]
+    if failed_rows:
+        text += ["", "Failed runs:", "", md_table(["run id", "δ", "X_S", "seed", "reason"], failed_rows)]
+    if missing_rows:
+        text += ["", "Missing runs (no result yet; re-run `python -m sweeps.run` with the spec to complete them):", "",
+                 md_table(["run id", "δ", "X_S", "seed", "state"], missing_rows)]
+    return "\n".join(text), counts
+
+
+def _index_text(path, info, ds, jam, records, tables, figures, csvs, reduction_paths, out, deltas, max_x_s, elapsed) -> str:
+    from granjam import __version__
+
+    status_md, counts = _status_section(ds, records)
+    cost = compute_cost(records)
+    run_versions = sorted({str(r.get("code_version")) for r in records.values() if r.get("status") == "done"})
+    params = info.get("run_params", {})
+    lines = [
+        f"# Sweep report: {path.name}",
+        "",
+        f"Store `{path.resolve()}`, created {info.get('created', '?')}; report written "
+        f"{_dt.datetime.now(_dt.timezone.utc).isoformat(timespec='seconds')} in {elapsed:.1f} s.",
+        "",
+        "## Spec",
+        "",
+        f"- grid: δ = {', '.join(f'{d:g}' for d in ds.delta.values)}; X_S = {', '.join(f'{x:g}' for x in ds.x_s.values)}; "
+        f"seeds = {', '.join(str(int(s)) for s in ds.seed.values)}",
+        f"- φ grid: {float(ds.phi.min()):.4g} … {float(ds.phi.max()):.4g} in steps of {info.get('phi_step')}",
+        "- shared run parameters (`granjam.params.RunParams`; φ_0, φ_max null = the per-(δ, X_S) default):",
+        "",
+        "```json",
+        json.dumps(params, indent=1, sort_keys=True),
+        "```",
+        "",
+        "## Code version and compute cost",
+        "",
+        f"- store created by granjam {info.get('code_version', '?')}; runs by {', '.join(run_versions) or '—'}; "
+        f"report by granjam {__version__} (git {git_version()})",
+        f"- compute (done runs): {cost['core_hours']:.4g} core-hours ({cost['wall_s']:.1f} s of single-threaded workers), "
+        f"{cost['particle_steps']:.4g} particle-steps"
+        + (f", {cost['rate']:.3g} particle-steps/s per core" if math.isfinite(cost["rate"]) else ""),
+        "",
+        "## Runs",
+        "",
+        status_md,
+        "",
+        "## Jamming densities",
+        "",
+        "φ_J^L, φ_J^S: maximum of ∂n/∂φ on the unloading branch (five-point derivative, parabolic sub-grid refinement), "
+        "per run; mean ± sample standard deviation over the seeds where the transition was found (count in "
+        "parentheses). φ_J is the first (or only) transition, φ_J,2 the second one. 'missing': no done run in the "
+        "cell; 'not found': the runs show no step.",
+        ""]
+    if "phi_j_L_fine" in jam:
+        res = jam["fine_resolution"].values
+        res_text = f"{np.nanmin(res):.3g}" if np.isfinite(res).any() else "n.d."
+        lines += ["φ_J (fine): midpoint of the sharpest single-sample rise of n/share among the run's fine unloading "
+                  f"samples within 2 Δφ of the grid value (`jamming.sharpest_step`; finest sample spacing {res_text}).", ""]
+    lines += [
+        tables["jamming"],
+        "",
+        "X*_S per δ: where the φ_J^L and φ_J^S lines meet (zero of the linearly interpolated gap between the last "
+        "two-transition X_S and the next one; 'grid': that next X_S); X°_S: lowest X_S of the second line. n.d.: not "
+        "determinable (no two-transition cell, or two transitions up to the largest X_S).",
+        "",
+        tables["x_star"],
+        "",
+        "## Partial Q̃ℓ at φ_J",
+        "",
+        f"Unloading sample at the lowest grid φ ≥ φ_J, mean ± std over seeds. LL, SS at ℓ = 6; LS/SL at ℓ = 8/8 for "
+        f"δ ≥ {R.MIXED_ELL_THRESHOLD:.4f} (cubic CsCl-like lattice, ideal at δ = 0.732), 6/3 below (triangular/hexagonal, "
+        "ideal at δ = 0.211): the nearer ideal size ratio decides.",
+        "",
+        tables["q_phi_j"],
+    ]
+    if tables["q_phi_j_2"]:
+        lines += ["", "### At the second transition (φ_J,2 = φ_J^S)", "", tables["q_phi_j_2"]]
+    lines += ["", "<details><summary>Every stored ℓ</summary>", "", tables["q_all"], "", "</details>", "", "## Figures", ""]
+    lines += [f"S(q) and P(Q̃6) figures for δ = {', '.join(f'{d:g}' for d in deltas) or '—'} (the store's δ nearest to 0.15 and "
+              f"0.73), at most {max_x_s} X_S each; S(q) from one seed (the lowest done seed), P(Q̃6) pooled over done seeds.", ""]
+    for f in figures:
+        lines += [f"### {f.title}", "", f"![{f.title}]({f.file})", "", f.caption, ""]
+    lines += ["## Files", ""]
+    lines += [f"- [{name}]({p.name})" for name, p in csvs.items()]
+    lines += ["- [jamming.md](jamming.md), [q_tilde.md](q_tilde.md)"]
+    lines += [f"- reductions in the store: `{p}` (`sweeps.reductions.open_reductions(store, \"{name}\")`)"
+              for name, p in reduction_paths.items()]
+    lines += ["", "## Rules", "", "```", jam.attrs["rules"], "```", ""]
+    return "\n".join(lines)

@@ -1,0 +1,47 @@
+"""`python -m sweeps.report STORE [--out DIR]`: the command line of the report."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from sweeps import reductions as R
+from sweeps.report.build import write_report
+from sweeps.report.figures import MAX_X_S
+from sweeps.report.tables import fmt_num
+from sweeps.store import StoreError
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m sweeps.report",
+        description="Tables and figures of the paper from a granjam study store: jamming lines, X*_S, partial Q~l at "
+        "phi_J, n_L/n_S, S(q), P(Q~6), bulk modulus. Works on the store of an interrupted sweep.",
+    )
+    parser.add_argument("store", help="the study store (a folder written by python -m sweeps.run)")
+    parser.add_argument("--out", help="output folder (default: <store name without .zarr>-report beside the store)")
+    parser.add_argument("--sq-delta", type=float, action="append",
+                        help="size ratio for the S(q) and P(Q~6) figures (repeatable; default: the store's nearest to 0.15 and 0.73)")
+    parser.add_argument("--max-x-s", type=int, default=MAX_X_S, help=f"X_S values per S(q)/P(Q~6) figure (default {MAX_X_S})")
+    args = parser.parse_args(argv)
+    if args.max_x_s < 1:
+        print("error: --max-x-s: must be >= 1", file=sys.stderr)
+        return 2
+    try:
+        index = write_report(args.store, args.out, sq_deltas=args.sq_delta, max_x_s=args.max_x_s)
+    except StoreError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    jam = R.open_reductions(args.store, "jamming")
+    done, runs = int(jam.n_done.sum()), int(jam.n_runs.sum())
+    print(f"report: {index}")
+    print(f"runs: {done} done, {int(jam.n_failed.sum())} failed, {runs - done - int(jam.n_failed.sum())} missing of {runs}")
+    for delta in jam.delta.values:
+        c = jam.sel(delta=delta)
+        found = int((c.phi_j_count > 0).sum())
+        print(f"delta = {delta:g}: phi_J in {found} of {int((c.n_runs > 0).sum())} (delta, x_s) cells, "
+              f"X*_S = {fmt_num(float(c.x_star), 3)}")
+    return 0
+
+
+
