@@ -1,6 +1,6 @@
 """LAMMPS peer benchmark: time LAMMPS on the very configuration granjam is timed on.
 
-The model is the one of DESIGN.md "Model" (paper section 2), in LAMMPS `units lj` with
+The model is the one of docs/design.md "Model" (paper section 2), in LAMMPS `units lj` with
 r_L = 1 and density 1: normal force F = (kappa xi - gamma_n v_n) n for each overlapping
 pair (kappa = 1, gamma_n = 0.038 absolute), no tangential force, no rotation, background
 damping -gamma_b v (gamma_b = 0.038, `fix viscous`). Two LAMMPS pair styles express it:
@@ -77,7 +77,7 @@ GAMMA_B = 0.038
 DT_FRACTION = 1.0 / 50.0
 WARMUP_STEPS = 200
 
-#: the four standard scenes of DESIGN.md "Performance": name -> (delta, x_s, phi)
+#: the four standard scenes of docs/design.md "Performance scenes": name -> (delta, x_s, phi)
 SCENES = {
     "mono": (1.0, 0.0, 0.66),
     "d073-x04": (0.73, 0.4, 0.66),

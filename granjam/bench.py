@@ -1,6 +1,6 @@
 """Engine throughput on the standard scenes: `python -m granjam.bench [--json]`.
 
-Each scene (DESIGN.md "Performance") is N particles placed at random at fixed phi,
+Each scene (docs/design.md "Performance scenes") is N particles placed at random at fixed phi,
 relaxed (overlaps removed with a strong background damping, then the model's damping),
 and then timed over `--steps` steps at fixed box on one core, dt = t_c,min / 50.
 Particle-steps per second = N * steps / wall time (median of --repeats timings).

@@ -1,4 +1,4 @@
-"""Run parameters and the model's small pure functions (paper section 2, DESIGN.md "Model").
+"""Run parameters and the model's small pure functions (paper section 2, docs/design.md "Model").
 
 Everything is dimensionless: length in r_L (large radius = 1), mass in rho r_L^3 with
 density 1, stiffness kappa = 1, time in sqrt(m_u / kappa).

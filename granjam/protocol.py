@@ -1,4 +1,4 @@
-"""The compression protocol of one (delta, x_s, seed) run (paper section 2, DESIGN.md "Protocol").
+"""The compression protocol of one (delta, x_s, seed) run (paper section 2, docs/design.md "Protocol").
 
 random placement at phi_ini (overlaps, random velocities) -> isotropic compression to
 phi_0 -> relaxation at fixed box until the kinetic energy has decayed -> loading to

@@ -1,4 +1,4 @@
-"""The study store: one Zarr v3 hierarchy per study, read with xarray (DESIGN.md "Store").
+"""The study store: one Zarr v3 hierarchy per study, read with xarray (docs/design.md "Store").
 
 Layout of a store directory ``PATH``::
 

@@ -1,4 +1,4 @@
-"""Contacts of a packing, coordination, rattler removal, n_L and n_S (DESIGN.md "Observables").
+"""Contacts of a packing, coordination, rattler removal, n_L and n_S (docs/design.md "Observables").
 
 A contact is a pair with overlap xi = r_i + r_j - |r_ij| > 0, r_ij the minimum-image
 separation in a periodic cubic box of edge `box` (the engine's overlap rule). Pairs are

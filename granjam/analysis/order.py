@@ -1,4 +1,4 @@
-"""Local contact orientational order Q~_l (paper eq. 3, DESIGN.md "Observables").
+"""Local contact orientational order Q~_l (paper eq. 3, docs/design.md "Observables").
 
 Per particle i and degree l, with the contacts j of i as neighbours and r^_ij the
 minimum-image unit vector from i to j,

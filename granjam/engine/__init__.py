@@ -29,7 +29,7 @@ class Advanced:
 
 def advance(pos, vel, radius, box: float, steps: int, dt: float, *, species=None, kappa: float = 1.0,
             gamma_n: float = 0.038, gamma_b: float = 0.038, skin: float = 0.1, force=None) -> Advanced:
-    """Advance a packing by `steps` velocity-Verlet steps at fixed box (DESIGN.md "Model").
+    """Advance a packing by `steps` velocity-Verlet steps at fixed box (docs/design.md "Model").
 
     pos, vel : (N, 3) float64, length r_L, velocity r_L per time unit; radius : (N,)
     box : cubic periodic edge L; dt : time step (e.g. RunParams.dt, t_c,min / 50).

@@ -2,7 +2,7 @@
 
 For an overlapping pair (overlap xi = r_i + r_j - |r_ij| > 0, minimum image)
     F_ij = (kappa xi - gamma_n v_n) n_hat,   n_hat = r_ij / |r_ij|,  v_n = (v_i - v_j) . n_hat
-and on every particle the background force -gamma_b v_i (DESIGN.md "Model"; paper
+and on every particle the background force -gamma_b v_i (docs/design.md "Model"; paper
 section 2). No tangential force, no rotation, no history.
 """
 
