@@ -18,6 +18,7 @@ import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from sweeps import attributes as _attributes
 from sweeps import store as _store
 from sweeps.spec import SpecError, SweepSpec, load_spec
 from sweeps.tasks import DEFAULT_RUNNER, PROGRESS_TOPIC, RunTask, execute_run, probe_series_variables
@@ -286,12 +287,21 @@ def _compute(spec, path, todo, cells, client, runner, report, progress, console)
                 p = futures[future.key]
                 record = _collect(future, p, path, FutureCancelledError)
                 report.records[p.run_id] = record
+                _record_coordinates(path, cells[p.key], p.run_id)
                 display.finished(p.run_id, record.get("status", "failed"))
     finally:
         try:
             client.unsubscribe_topic(PROGRESS_TOPIC)
         except Exception:  # noqa: BLE001 - the client may be gone already
             pass
+
+
+def _record_coordinates(path, cell, run_id: str) -> None:
+    """Copy a finished run's status.json (the truth) into the store's per-run coordinates."""
+    try:
+        _attributes.write_run_coordinates(path, cell, run_id)
+    except Exception as err:  # noqa: BLE001 - the run's data is safe; the next sweep on the store refreshes the copy
+        logging.getLogger(__name__).warning("per-run coordinates of run %s not updated (%s: %s)", run_id, type(err).__name__, err)
 
 
 def _collect(future, point, path, cancelled_error) -> dict:

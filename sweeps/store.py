@@ -9,6 +9,10 @@ Layout of a store directory ``PATH``::
          branch, phi
     PATH/<variable>             one array per scalar series, dims (delta, x_s, seed,
                                 branch, phi), chunks (1, 1, 1, 2, n_phi), fill NaN
+    PATH/run_id, status, steps, per-run coordinates over (delta, x_s, seed): the
+         dt, wall_s,            coordinator's copy of each status.json, so that plain
+         particle_steps         xarray sees them (sweeps.attributes; every array and the
+                                root carry CF-style attributes)
     PATH/runs/<run_id>/         one folder per run (outside the Zarr hierarchy):
         configurations/         Zarr group: kept configurations, arrays (K, N[, 3])
         status.json             parameters, code version, dt, steps, wall time,
@@ -37,6 +41,8 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 import zarr
+
+from sweeps import attributes as _attributes
 
 # the store keeps runs/, checkpoints/, reductions/ and the lock file beside the Zarr
 # hierarchy on purpose (plain files, one writer each); zarr says so on every open, and
@@ -354,6 +360,7 @@ def prepare_store(path, spec, variables, code_version: str = "unknown") -> dict[
         runs[p.run_id] = [p.delta, p.x_s, p.seed]
     info["runs"] = runs
     root.attrs[ATTRS_KEY] = info
+    _attributes.describe_store(root, path, info, spec, code_version)  # per-run coordinates, CF attributes
     runs_dir(path).mkdir(exist_ok=True)
     consolidate(path)
     return cells
@@ -434,7 +441,8 @@ def write_configurations(path, run_id: str, configs) -> None:
         "box": np.asarray([c.box for c in configs], np.float64),
     }
     for name, values in stacks.items():
-        arr = group.create_array(name, shape=values.shape, chunks=values.shape, dtype=values.dtype)
+        arr = group.create_array(name, shape=values.shape, chunks=values.shape, dtype=values.dtype,
+                                 attributes=_attributes.CONFIGURATIONS[name])
         arr[...] = values
 
 
@@ -443,6 +451,9 @@ def write_fine_series(path, run_id: str, fine) -> None:
     if fine is None:
         return
     target = run_dir(path, run_id) / "fine"
+    fine = fine.copy()
+    for name in fine.variables:
+        fine[name].attrs = {**fine[name].attrs, **_attributes.FINE.get(name, {})}
     fine.to_zarr(str(target), mode="w", zarr_format=3, consolidated=False)
 
 
@@ -467,6 +478,12 @@ def open_results(path, only_done: bool = True) -> xr.Dataset:
     over (delta, x_s, seed): run_id, status ("done", "failed", "missing") and the run
     metadata steps, dt, wall_s, particle_steps. With only_done, values of runs that are
     not done are NaN (a partially written run is never visible).
+
+    The recommended reader. Plain ``xarray.open_zarr(path)`` sees the same variables,
+    attributes and per-run coordinates, but those coordinates are the copy the sweep
+    coordinator keeps as runs finish (stale if it died; the next sweep on the store
+    refreshes them), and it masks nothing; this function reads every run's status.json,
+    the source of truth, and masks the runs that are not done.
     """
     path = Path(path)
     info = read_store_info(path)
@@ -495,10 +512,11 @@ def open_results(path, only_done: bool = True) -> xr.Dataset:
             value = record.get(name)
             if value is not None:
                 meta[name][cell] = value
+    attrs = _attributes.RUN_COORDINATES
     ds = ds.assign_coords(
-        run_id=(CELL_DIMS, run_ids.astype(str)),
-        status=(CELL_DIMS, status.astype(str)),
-        **{name: (CELL_DIMS, values) for name, values in meta.items()},
+        run_id=(CELL_DIMS, run_ids.astype(str), attrs["run_id"]),
+        status=(CELL_DIMS, status.astype(str), attrs["status"]),
+        **{name: (CELL_DIMS, values, attrs[name]) for name, values in meta.items()},
     )
     if only_done and not (status == "done").all():
         done = xr.DataArray(status == "done", dims=CELL_DIMS, coords={d: ds[d] for d in CELL_DIMS})

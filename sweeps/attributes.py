@@ -1,0 +1,293 @@
+"""CF-style attributes of the study store (docs/design.md "Self-describing store").
+
+Every array of the store carries ``long_name``, ``units`` and ``description`` (with the
+paper's equation or section), so that plain ``xarray.open_zarr`` shows what a variable
+is; the root group carries ``title``, ``source``, ``history``, ``protocol``,
+``references`` and the shared run parameters one attribute each. The tables here are
+the one place that says what a stored name means; sweeps.store applies them.
+
+Units follow the model's dimensionless units (granjam.params): length r_L (large
+radius), mass rho r_L^3, stiffness kappa, time sqrt(rho r_L^3 / kappa). "1" marks a
+dimensionless number (a count, a fraction, an order parameter, a label).
+"""
+
+from __future__ import annotations
+
+import math
+
+#: the paper, as the store's ``references`` attribute cites it
+PAPER = ("J. C. Petit and M. Sperl, Structural transitions in jammed asymmetric bidisperse "
+         "granular packings (observables: section 2; S(q): eq. 2; Q~l: eq. 3)")
+
+_PRESSURE = "kappa r_L^-1"  # force kappa r_L per area r_L^2
+_ENERGY = "kappa r_L^2"
+_TIME = "(rho r_L^3 / kappa)^(1/2)"
+
+
+def _a(long_name: str, units: str, description: str) -> dict:
+    return {"long_name": long_name, "units": units, "description": description}
+
+
+#: the store's dimension coordinates
+COORDINATES = {
+    "delta": _a("size ratio r_S / r_L", "1", "small over large particle radius (paper section 2)"),
+    "x_s": _a("volume concentration of small particles X_S", "1",
+              "X_S = N_S delta^3 / (N_L + N_S delta^3) (paper section 2)"),
+    "seed": _a("random seed", "1", "seed of the random initial placement; runs that differ only in it are replicas"),
+    "branch": _a("compression branch", "1", "load: phi increasing to phi_max; unload: phi decreasing back to phi_0"),
+    "phi": _a("packing fraction phi", "1",
+              "volume of the spheres over the box volume; samples on the grid k * phi_step (paper section 2)"),
+}
+
+#: per-run coordinates over (delta, x_s, seed), kept by the coordinator from runs/<run_id>/status.json
+RUN_COORDINATES = {
+    "run_id": _a("run identifier", "1",
+                 "16 hex digits of sha256 over the run's resolved parameters; its files are runs/<run_id>/; "
+                 "empty where the grid has no run"),
+    "status": _a("run status", "1",
+                 "done, failed or missing, copied by the sweep coordinator from runs/<run_id>/status.json "
+                 "(the source of truth) as runs finish; only done runs hold valid series"),
+    "steps": _a("integration steps of the run", "1", "time steps of all phases (compression, relaxation, load, unload)"),
+    "dt": _a("time step", _TIME, "dt_fraction times the smallest contact time of the run's pair types"),
+    "wall_s": _a("wall time of the run", "s", "wall-clock seconds of the protocol on one single-threaded worker"),
+    "particle_steps": _a("particle-steps of the run", "1", "steps times the particle number N (the cost measure)"),
+}
+
+_CONFIG_NAMES = {"all": "all particles, all contacts", "LL": "large particles, their large contacts",
+                 "SS": "small particles, their small contacts", "LS": "large particles, their small contacts",
+                 "SL": "small particles, their large contacts"}
+
+#: the scalar series of a run, dims (delta, x_s, seed, branch, phi)
+SERIES = {
+    "pressure": _a("pressure P", _PRESSURE,
+                   "virial pressure (2 E_kin + sum over contacts r_ij . F_ij) / (3 V), elastic and kinetic parts"),
+    "kinetic_energy": _a("kinetic energy E_kin", _ENERGY, "sum over particles of m v^2 / 2"),
+    "z": _a("mean coordination number", "1", "2 M / N with M contacts among all N particles, rattlers included"),
+    "overlap_mean": _a("mean overlap", "r_L", "mean of r_i + r_j - |r_ij| over contacts (0 without contacts)"),
+    "overlap_max": _a("largest overlap", "r_L", "largest r_i + r_j - |r_ij| over contacts (0 without contacts)"),
+    "contacts_LL": _a("large-large contacts", "1", "number of contacts between two large particles"),
+    "contacts_SS": _a("small-small contacts", "1", "number of contacts between two small particles"),
+    "contacts_LS": _a("large-small contacts", "1", "number of contacts between a large and a small particle"),
+    "n_L": _a("fraction of all particles that are large and in contact", "1",
+              "n_L = N^c_L / N: large particles with at least one contact over all N (paper section 3)"),
+    "n_S": _a("fraction of all particles that are small and in contact", "1",
+              "n_S = N^c_S / N: small particles with at least one contact over all N (paper section 3)"),
+    "n_L_nr": _a("fraction of all particles that are large and in the rattler-free backbone", "1",
+                 "as n_L after iterative removal of particles with fewer than 4 contacts"),
+    "n_S_nr": _a("fraction of all particles that are small and in the rattler-free backbone", "1",
+                 "as n_S after iterative removal of particles with fewer than 4 contacts"),
+    "rattlers": _a("rattlers", "1", "particles removed iteratively for fewer than 4 contacts, contactless ones included"),
+}
+for _config, _what in _CONFIG_NAMES.items():
+    for _ell in (3, 4, 6, 8):
+        SERIES[f"q_{_config}{_ell}"] = _a(
+            f"local contact orientational order Q~{_ell} ({_config})", "1",
+            f"paper eq. 3 at l = {_ell}, over {_what}; (1/N) sum with N all particles; a particle without such "
+            "contacts counts 0",
+        )
+
+#: a run's kept configurations (runs/<run_id>/configurations), dims (K[, N[, 3]])
+CONFIGURATIONS = {
+    "pos": _a("particle positions", "r_L", "centres in the periodic box [0, box)^3, shape (K, N, 3)"),
+    "radius": _a("particle radii", "r_L", "1 for large particles, delta for small ones"),
+    "species": _a("particle species", "1", "0 large, 1 small"),
+    "q6": _a("per-particle contact order q6", "1", "the bracket of paper eq. 3 at l = 6 over all contacts (0 without)"),
+    "phi": COORDINATES["phi"],
+    "box": _a("box edge", "r_L", "edge of the cubic periodic box"),
+}
+
+#: a run's fine unloading series (runs/<run_id>/fine), dim "sample"
+FINE = {name: SERIES[name] for name in ("pressure", "z", "n_L", "n_S", "n_L_nr", "n_S_nr")}
+FINE["phi"] = _a("packing fraction phi", "1", "unloading samples: every grid point and the sub-samples near transitions")
+
+#: partial structure factors (paper eq. 2), for any store part that keeps S(q)
+STRUCTURE = {
+    "q": _a("wave number q", "r_L^-1", "|q| of the shell, q = 2 pi |n| / box"),
+    "s": _a("total structure factor S(q)", "1", "S_LL + S_SS + 2 S_LS (paper eq. 2)"),
+    "s_ll": _a("partial structure factor S_LL(q)", "1", "paper eq. 2 for nu = beta = L, normalised by all N"),
+    "s_ss": _a("partial structure factor S_SS(q)", "1", "paper eq. 2 for nu = beta = S, normalised by all N"),
+    "s_ls": _a("partial structure factor S_LS(q)", "1", "paper eq. 2 for nu = L, beta = S, normalised by all N"),
+}
+
+#: what the root group's parameter attributes say where the shared value depends on (delta, x_s)
+PER_RUN = "per run: depends on (delta, x_s), see runs/<run_id>/status.json"
+
+
+def store_variable_attrs(name: str) -> dict:
+    """long_name, units and description of a root array of the store; {} for a name no table knows."""
+    for table in (COORDINATES, RUN_COORDINATES, SERIES):
+        if name in table:
+            return dict(table[name])
+    return {}
+
+
+def shared_parameters(run_params: dict, cells) -> dict:
+    """{RunParams field: value} shared by the store's runs (grid fields excluded), PER_RUN where they differ.
+
+    run_params : the store's shared [run] parameters (SweepSpec.run_defaults); cells :
+    (delta, x_s, seed) of its runs. Values are the resolved parameters (phi_0, phi_max and
+    rate_unload filled in per run, then compared).
+    """
+    from granjam.params import RunParams
+
+    given = {k: v for k, v in run_params.items() if v is not None}
+    resolved = [RunParams.from_dict({**given, "delta": d, "x_s": x, "seed": int(s)}).to_dict() for d, x, s in cells]
+    if not resolved:
+        return {k: v for k, v in run_params.items() if v is not None}
+    out = {}
+    for name in resolved[0]:
+        if name in ("delta", "x_s", "seed"):
+            continue
+        values = {r[name] for r in resolved}
+        out[name] = values.pop() if len(values) == 1 else PER_RUN
+    return out
+
+
+def protocol_text(params: dict) -> str:
+    """One readable sentence of the protocol with the store's shared parameters (paper section 2)."""
+    g = lambda name: _fmt(params.get(name, "?"))  # noqa: E731
+    return (
+        f"{g('n')} spheres placed at random at phi_ini = {g('phi_ini')} (velocity components uniform in "
+        f"[-v_ini, v_ini], v_ini = {g('v_ini')}), compressed isotropically at rate_compress = {g('rate_compress')} "
+        f"to phi_0 = {g('phi_0')}, relaxed at fixed "
+        f"box until the kinetic energy per particle falls below relax_ke = {g('relax_ke')} (at most relax_max_time "
+        f"= {g('relax_max_time')}), loaded at rate_load = "
+        f"{g('rate_load')} to phi_max = {g('phi_max')} and unloaded at rate_unload = {g('rate_unload')} back to "
+        f"phi_0; observables sampled every phi_step = {g('phi_step')} on both branches. Linear spring-dashpot "
+        f"contacts, kappa = {g('kappa')}, gamma_n = {g('gamma_n')}, background damping gamma_b = {g('gamma_b')}, "
+        f"dt = {g('dt_fraction')} t_c,min; rates in phi per unit time {_TIME}. Near a transition each grid "
+        f"interval is split into refine = {g('refine')} sub-samples (the runs' fine series) and the unloading runs "
+        f"adaptive_speedup = {g('adaptive_speedup')} times faster away from transitions (1: fixed rate) "
+        "(paper section 2; docs/design.md)."
+    )
+
+
+def _fmt(value) -> str:
+    if value == PER_RUN:
+        return "its default for each (delta, x_s)"
+    if isinstance(value, float) and math.isfinite(value):
+        return f"{value:g}"
+    return str(value)
+
+
+def root_attrs(name: str, description: str, params: dict, code_version: str) -> dict:
+    """The root group's readable attributes: title, source, protocol, references, comment, shared parameters.
+
+    params : shared_parameters() of the store.
+    """
+    out = {
+        "title": f"granjam sweep {name!r}: jamming of bidisperse frictionless sphere packings over (delta, x_s, seed)",
+        "source": f"granjam {code_version}",
+        "protocol": protocol_text(params),
+        "references": PAPER,
+        "comment": (
+            "dimensionless units: length r_L (large radius), mass rho r_L^3, stiffness kappa, time "
+            f"{_TIME}. Series of runs whose status is not 'done' are not valid: mask them with "
+            "ds.where(ds.status == 'done'), or read with sweeps.open_results (which does it from the "
+            "runs' status files)."
+        ),
+    }
+    if description:
+        out["summary"] = description
+    out.update(params)
+    return out
+
+
+# --------------------------------------------------------------------------- writes (coordinator only)
+
+_STRINGS = {"run_id": "", "status": "missing"}
+
+
+def describe_store(root, path, info: dict, spec, code_version: str) -> None:
+    """Write the per-run coordinates and every attribute of the store (coordinator only, under its lock).
+
+    root : the store's open root group (r+); info : its study attributes (runs index
+    included). Creates or resizes the per-run arrays run_id, status, steps, dt, wall_s,
+    particle_steps over (delta, x_s, seed), fills them from the runs' status.json, puts
+    long_name / units / description on every root array (series also get a CF
+    ``coordinates`` attribute naming the per-run arrays, so that xarray.open_zarr makes
+    them coordinates) and sets the root attributes; ``history`` gains one line per call.
+    The caller consolidates the metadata afterwards.
+    """
+    from sweeps import store as _store
+
+    shape = tuple(int(root[d].shape[0]) for d in _store.CELL_DIMS)
+    for name in RUN_COORDINATES:
+        if name not in root:
+            string = name in _STRINGS
+            root.create_array(name, shape=shape, chunks=shape, dtype=str if string else "float64",
+                              fill_value=_STRINGS[name] if string else math.nan, dimension_names=list(_store.CELL_DIMS))
+        elif tuple(root[name].shape) != shape:
+            root[name].resize(shape)
+    for name, values in run_coordinate_values(path, info, {d: root[d][:] for d in _store.CELL_DIMS}).items():
+        root[name][...] = values
+    series = set(info.get("series_variables", []))
+    names = list(COORDINATES) + list(RUN_COORDINATES) + sorted(series)
+    for name in names:
+        attrs = store_variable_attrs(name)
+        if name in series:
+            attrs["coordinates"] = " ".join(RUN_COORDINATES)
+        if name in root and attrs:
+            root[name].update_attributes(attrs)
+    cells = [tuple(v) for v in info.get("runs", {}).values()]
+    history = str(root.attrs.get("history", ""))
+    line = (f"{_store.now_iso()} granjam {code_version}: sweep {spec.name!r} prepared the store "
+            f"({len(spec.points())} runs in the spec, {len(cells)} in the store)")
+    params = shared_parameters(info["run_params"], cells)
+    attrs = root_attrs(spec.name, spec.description, params, code_version)
+    attrs["history"] = f"{history}\n{line}" if history else line
+    root.update_attributes(attrs)
+
+
+def run_coordinate_values(path, info: dict, coords: dict) -> dict:
+    """{name: array over (delta, x_s, seed)} of the per-run coordinates, read from the runs' status.json."""
+    import numpy as np
+
+    from sweeps import store as _store
+
+    shape = tuple(len(coords[d]) for d in _store.CELL_DIMS)
+    out = {name: np.full(shape, _STRINGS[name], dtype=object) if name in _STRINGS else np.full(shape, math.nan)
+           for name in RUN_COORDINATES}
+    for rid, key in info.get("runs", {}).items():
+        cell = tuple(_index_of(coords[d], v) for d, v in zip(_store.CELL_DIMS, key))
+        if min(cell) < 0:
+            continue
+        for name, value in _run_values(rid, _store.read_status(path, rid)).items():
+            out[name][cell] = value
+    return out
+
+
+def _index_of(values, value) -> int:
+    import numpy as np
+
+    hits = np.flatnonzero(np.isclose(values, value, rtol=0, atol=1e-12))
+    return int(hits[0]) if hits.size else -1
+
+
+def _run_values(run_id: str, record: dict | None) -> dict:
+    values = {"run_id": run_id, "status": (record or {}).get("status") or "missing"}
+    for name in RUN_COORDINATES:
+        if name not in _STRINGS:
+            value = (record or {}).get(name)
+            values[name] = float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else math.nan
+    return values
+
+
+def write_run_coordinates(path, cell: tuple[int, int, int], run_id: str) -> None:
+    """Copy run `run_id`'s status.json into the per-run coordinates at chunk index `cell` (coordinator only).
+
+    Writes only data chunks of the per-run arrays (never zarr.json: no metadata change,
+    no consolidation); the status.json it copies stays the source of truth.
+    """
+    import zarr
+
+    from sweeps import store as _store
+
+    root = zarr.open_group(str(path), mode="r+", zarr_format=3, use_consolidated=False)
+    for name, value in _run_values(run_id, _store.read_status(path, run_id)).items():
+        root[name][cell] = value
+
+
+__all__ = ["PAPER", "COORDINATES", "RUN_COORDINATES", "SERIES", "CONFIGURATIONS", "FINE", "STRUCTURE", "PER_RUN",
+           "store_variable_attrs", "shared_parameters", "protocol_text", "root_attrs", "describe_store",
+           "run_coordinate_values", "write_run_coordinates"]
