@@ -7,20 +7,65 @@ Each SLURM job is one single-threaded Dask worker (one core); the coordinator (t
 process, e.g. on the login node or in a small job of its own) submits one task per run.
 The store must be on a file system that every node mounts. A job that hits its wall time
 or is pre-empted costs only the part of its run since the last checkpoint: the task is
-retried on another worker and resumes from PATH/checkpoints/<run_id>.npz.
+retried on another worker and resumes from PATH/checkpoints/<run_id>.npz. Workers retire
+before the wall time on their own (`worker_lifetime`: walltime minus max(10 min, 5 %)).
 """
 
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 
+#: a worker retires this long before its job's wall time: max(MIN_MARGIN_S, MARGIN_FRACTION * walltime)
+MIN_MARGIN_S = 600
+MARGIN_FRACTION = 0.05
+#: workers' lifetimes are spread by +/- this much, so that they do not all retire at once
+STAGGER_S = 240
+#: the shortest lifetime worth a job
+MIN_LIFETIME_S = 300
 
-def make_slurm_client(jobs: int, queue: str | None, account: str | None, walltime: str, memory: str):
-    from dask_jobqueue import SLURMCluster  # not a granjam dependency: pip install dask-jobqueue
-    from distributed import Client
+_WALLTIME = re.compile(r"^(?:(?P<days>\d+)-)?(?P<rest>\d+(?::\d+){0,2})$")
 
-    cluster = SLURMCluster(
+
+def walltime_seconds(walltime: str) -> int:
+    """SLURM --time in seconds: MM, MM:SS, HH:MM:SS, D-HH, D-HH:MM or D-HH:MM:SS."""
+    match = _WALLTIME.match(str(walltime).strip())
+    if not match:
+        raise ValueError(f"--walltime: not a SLURM time (MM, HH:MM:SS, D-HH:MM:SS, ...), got {walltime!r}")
+    parts = [int(x) for x in match["rest"].split(":")]
+    if match["days"] is not None:
+        days = int(match["days"])
+        hours, minutes, seconds = (parts + [0, 0])[:3]
+        return ((days * 24 + hours) * 60 + minutes) * 60 + seconds
+    if len(parts) == 1:
+        return parts[0] * 60
+    if len(parts) == 2:
+        return parts[0] * 60 + parts[1]
+    return (parts[0] * 60 + parts[1]) * 60 + parts[2]
+
+
+def worker_lifetime(walltime: str) -> tuple[int, int]:
+    """(lifetime, stagger) in seconds of a worker in a job of this wall time.
+
+    lifetime = walltime - max(10 min, 5 % of walltime); the worker retires at lifetime
+    +/- stagger (4 min, less when the lifetime is short), so it always retires at least
+    6 minutes (the margin minus the stagger) before SLURM kills the job, leaving time for
+    the prologue (Numba warm-up) and a graceful close. Its running run resumes elsewhere
+    from its checkpoint. Raises ValueError for a wall time too short for a worker.
+    """
+    total = walltime_seconds(walltime)
+    lifetime = total - max(MIN_MARGIN_S, int(round(MARGIN_FRACTION * total)))
+    if lifetime < MIN_LIFETIME_S:
+        raise ValueError(f"--walltime: {walltime} leaves a worker less than {MIN_LIFETIME_S // 60} minutes "
+                         f"after the {MIN_MARGIN_S // 60}-minute margin; give at least 00:15:00")
+    return lifetime, min(STAGGER_S, lifetime // 4)
+
+
+def slurm_cluster_options(queue: str | None, account: str | None, walltime: str, memory: str) -> dict:
+    """Keyword arguments of dask_jobqueue.SLURMCluster: one single-threaded worker per job, lifetime from walltime."""
+    lifetime, stagger = worker_lifetime(walltime)
+    return dict(
         cores=1,
         processes=1,
         memory=memory,
@@ -32,9 +77,16 @@ def make_slurm_client(jobs: int, queue: str | None, account: str | None, walltim
             "python -m cluster.warmup",  # fill the Numba cache before the worker starts
         ],
         # retire workers before SLURM kills them; their runs resume elsewhere from checkpoints
-        worker_extra_args=["--lifetime", "55m" if walltime.startswith("01:") else "23h", "--lifetime-stagger", "4m"],
+        worker_extra_args=["--lifetime", f"{lifetime}s", "--lifetime-stagger", f"{stagger}s"],
         scheduler_options={"dashboard_address": ":8787"},
     )
+
+
+def make_slurm_client(jobs: int, queue: str | None, account: str | None, walltime: str, memory: str):
+    from dask_jobqueue import SLURMCluster  # not a granjam dependency: pip install dask-jobqueue
+    from distributed import Client
+
+    cluster = SLURMCluster(**slurm_cluster_options(queue, account, walltime, memory))
     cluster.adapt(minimum_jobs=1, maximum_jobs=jobs)
     return Client(cluster)
 
@@ -46,9 +98,14 @@ def main(argv=None) -> int:
     parser.add_argument("--jobs", type=int, default=16, help="maximum number of SLURM jobs (workers)")
     parser.add_argument("--queue")
     parser.add_argument("--account")
-    parser.add_argument("--walltime", default="24:00:00")
+    parser.add_argument("--walltime", default="24:00:00", help="job wall time; workers retire 10 min or 5 %% before it")
     parser.add_argument("--memory", default="4GB")
     args = parser.parse_args(argv)
+    try:
+        worker_lifetime(args.walltime)
+    except ValueError as err:
+        print(f"invalid arguments: {err}", file=sys.stderr)
+        return 2
 
     from sweeps.run import summary_table, run_sweep
     from sweeps.spec import load_spec
