@@ -109,6 +109,83 @@ STRUCTURE = {
     "s_ls": _a("partial structure factor S_LS(q)", "1", "paper eq. 2 for nu = L, beta = S, normalised by all N"),
 }
 
+_AT_PHI_J = "at the unloading sample at the lowest grid phi >= phi_J (dim at: phi_j, phi_j_2)"
+
+#: the report's reductions (<store>/reductions/<name>.zarr, sweeps.reductions), per run or per (delta, x_s)
+REDUCTIONS = {
+    "phi_j_L": _a("jamming density of the large particles phi_J^L", "1",
+                  "maximum of the five-point dn_L/dphi on unloading, parabolic sub-grid refinement (paper section 3)"),
+    "phi_j_S": _a("jamming density of the small particles phi_J^S", "1",
+                  "maximum of the five-point dn_S/dphi on unloading, parabolic sub-grid refinement (paper section 3)"),
+    "phi_j": _a("first jamming density phi_J", "1", "the lower of phi_J^L and phi_J^S with two transitions, else their mean"),
+    "phi_j_2": _a("second jamming density", "1", "the higher of phi_J^L and phi_J^S; runs with two transitions only"),
+    "gap": _a("jamming gap phi_J^S - phi_J^L", "1", "where both are found"),
+    "resolution": _a("resolution of phi_J on the grid", "1", "grid spacing that limits phi_J^L and phi_J^S (find_phi_j)"),
+    "phi_j_L_fine": _a("sub-grid jamming density of the large particles", "1",
+                       "sharpest step of n_L in the run's fine series within 2 grid steps of phi_J^L"),
+    "phi_j_S_fine": _a("sub-grid jamming density of the small particles", "1",
+                       "sharpest step of n_S in the run's fine series within 2 grid steps of phi_J^S"),
+    "fine_resolution": _a("resolution of the fine series", "1", "finest phi spacing of the run's fine series"),
+    "found_L": _a("phi_J^L found", "1", "a transition of the large particles stands out of the curve (find_phi_j)"),
+    "found_S": _a("phi_J^S found", "1", "a transition of the small particles stands out of the curve (find_phi_j)"),
+    "two_transitions": _a("two jamming transitions", "1", "both found and |phi_J^S - phi_J^L| > max(0.008, 3 dphi)"),
+    "done": _a("run done", "1", "the run's status.json says done"),
+    "failed": _a("run failed", "1", "the run's status.json says failed"),
+    "n_runs": _a("runs in the cell", "1", "runs of the store's specs at this (delta, x_s)"),
+    "n_done": _a("done runs in the cell", "1", "seeds whose run is done"),
+    "n_failed": _a("failed runs in the cell", "1", "seeds whose run failed"),
+    "two_fraction": _a("fraction of done seeds with two transitions", "1", "NaN without done seeds"),
+    "two_transitions_cell": _a("two transitions in the cell", "1", "two_fraction > 0.5"),
+    "x_star": _a("meeting concentration X*_S", "1",
+                 "zero of the interpolated gap between the last two-transition X_S and the next one (paper section 3)"),
+    "x_star_grid": _a("first sampled X_S past X*_S", "1", "lowest sampled X_S above the last two-transition cell"),
+    "x_s_end": _a("lowest X_S of the second transition line", "1", "the paper's X°_S"),
+    "phi_sampled": _a("packing fraction of the Q~l sample", "1", _AT_PHI_J),
+    "ell_LS": _a("degree l of the paper's LS column", "1", "8 for delta >= 0.4717 (nearer cubic), 6 below"),
+    "ell_SL": _a("degree l of the paper's SL column", "1", "8 for delta >= 0.4717 (nearer cubic), 3 below"),
+    "at": _a("where Q~l is sampled", "1", "index into the group attribute at: 0 phi_j, 1 phi_j_2"),
+}
+for _config in ("LL", "SS", "LS", "SL"):
+    REDUCTIONS[f"q_paper_{_config}"] = _a(
+        f"local contact orientational order Q~l ({_config}) at the paper's l", "1",
+        f"paper eq. 3 over {_CONFIG_NAMES[_config]}; l = 6 for LL and SS, ell_LS / ell_SL for LS / SL; {_AT_PHI_J}",
+    )
+
+#: seed statistics of a reduction variable <name>_<statistic> (sweeps.reductions.seed_statistics)
+STATISTICS = {
+    "mean": ("seed mean of {}", None),
+    "std": ("sample standard deviation over seeds of {}", None),
+    "count": ("seeds counted for {}", "1"),
+}
+
+
+def reduction_attrs(name: str) -> dict:
+    """long_name, units and description of a reductions variable; {} for a name no table knows."""
+    base, _, statistic = name.rpartition("_")
+    if statistic in STATISTICS and base:
+        attrs = reduction_attrs(base)
+        if not attrs:
+            return {}
+        long_name, units = STATISTICS[statistic]
+        return {"long_name": long_name.format(attrs["long_name"]), "units": units or attrs["units"],
+                "description": f"{statistic} over the done seeds where it is defined; of: {attrs['description']}"}
+    if name in REDUCTIONS:
+        return dict(REDUCTIONS[name])
+    if name in SERIES:
+        attrs = dict(SERIES[name])
+        attrs["description"] += "; " + _AT_PHI_J
+        return attrs
+    return dict(COORDINATES.get(name, {}))
+
+
+def describe_reduction(ds):
+    """A copy of reductions Dataset `ds` with long_name, units (and a description unless it has one) on every variable."""
+    out = ds.copy()
+    for name in out.variables:
+        out[name].attrs = {**reduction_attrs(str(name)), **out[name].attrs}
+    return out
+
+
 #: what the root group's parameter attributes say where the shared value depends on (delta, x_s)
 PER_RUN = "per run: depends on (delta, x_s), see runs/<run_id>/status.json"
 
@@ -290,4 +367,4 @@ def write_run_coordinates(path, cell: tuple[int, int, int], run_id: str) -> None
 
 __all__ = ["PAPER", "COORDINATES", "RUN_COORDINATES", "SERIES", "CONFIGURATIONS", "FINE", "STRUCTURE", "PER_RUN",
            "store_variable_attrs", "shared_parameters", "protocol_text", "root_attrs", "describe_store",
-           "run_coordinate_values", "write_run_coordinates"]
+           "run_coordinate_values", "write_run_coordinates", "REDUCTIONS", "reduction_attrs", "describe_reduction"]

@@ -64,6 +64,7 @@ import xarray as xr
 from granjam.analysis.jamming import find_phi_j, finite_run, five_point_derivative, sharpest_step
 from granjam.analysis.jamming import bulk_modulus as _bulk_modulus
 from granjam.params import particle_counts
+from sweeps.attributes import describe_reduction
 
 CELL_DIMS = ("delta", "x_s", "seed")
 
@@ -435,7 +436,7 @@ def write_reductions(store_path, datasets: dict[str, xr.Dataset]) -> dict[str, P
         tmp = folder / f".{name}.{uuid.uuid4().hex[:8]}.tmp"
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            _zarr_ready(ds).to_zarr(str(tmp), mode="w", zarr_format=3, consolidated=False)
+            describe_reduction(_zarr_ready(ds)).to_zarr(str(tmp), mode="w", zarr_format=3, consolidated=False)
         old = None
         if target.exists():
             old = folder / f".{name}.{uuid.uuid4().hex[:8]}.old"

@@ -112,6 +112,25 @@ def test_every_variable_and_coordinate_of_a_real_store_has_long_name_and_units(r
     assert_described(sweeps.open_results(path))
 
 
+def test_the_reductions_written_into_the_store_are_described(real_store):
+    from sweeps.reductions import jamming_lines, q_tilde_at_jamming, reductions_path, write_reductions
+    from sweeps.report.data import load_fine
+
+    path, _ = real_store
+    ds = sweeps.open_results(path)
+    jam = jamming_lines(ds, n=100)
+    jam = jamming_lines(ds, n=100, fine=load_fine(path, jam))  # as the report does: the sub-grid values too
+    q = q_tilde_at_jamming(ds, jam)
+    assert "phi_j_L_fine_mean" in jam and "q_paper_LS_std" in q
+    write_reductions(path, {"jamming": jam, "q_tilde": q})
+    for name in ("jamming", "q_tilde"):
+        assert_described(xr.open_zarr(str(reductions_path(path, name)), consolidated=False, zarr_format=3))
+    assert attributes.reduction_attrs("phi_j_L_std")["long_name"] == (
+        "sample standard deviation over seeds of jamming density of the large particles phi_J^L")
+    assert attributes.reduction_attrs("q_SS6_count")["units"] == "1"
+    assert attributes.reduction_attrs("no_such_mean") == {}
+
+
 def test_plain_xarray_sees_run_id_and_status_as_stored_coordinates(real_store):
     path, spec = real_store
     out = plain_xarray(path, (
