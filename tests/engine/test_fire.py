@@ -1,0 +1,107 @@
+"""FIRE 2.0 minimisation: analytic minima, unjammed and jammed packings, the step cap."""
+
+import math
+
+import numpy as np
+import pytest
+
+from granjam.analysis.lattices import fcc
+from granjam.engine.fire import OVERLAP_TOL, Fire, MinimizationError, minimize_packing
+from naive import contacts_brute_force, min_image
+
+DT_MONO = 0.0909  # RunParams(delta=1).dt, t_c(LL) / 50
+
+
+def naive_forces_and_energy(pos, radius, box):
+    """Elastic forces kappa xi n_hat (kappa = 1) and energy sum xi^2 / 2 by brute force."""
+    pair_i, pair_j, overlap = contacts_brute_force(pos, radius, box)
+    force = np.zeros_like(pos)
+    for i, j, xi in zip(pair_i, pair_j, overlap):
+        d = min_image(pos[i] - pos[j], box)
+        f = xi * d / np.linalg.norm(d)
+        force[i] += f
+        force[j] -= f
+    return force, 0.5 * float(np.sum(overlap**2)), overlap
+
+
+def test_two_overlapping_spheres_end_touching():
+    pos = np.array([[5.0, 5.0, 5.0], [6.8, 5.1, 5.0]])
+    out = minimize_packing(pos, np.ones(2), 10.0, dt=DT_MONO)
+    _, energy, overlap = naive_forces_and_energy(out.pos, np.ones(2), 10.0)
+    assert energy < 1e-20 and overlap.size == 0
+    assert out.info.criterion == "no overlap"
+    distance = np.linalg.norm(min_image(out.pos[0] - out.pos[1], 10.0))
+    assert 2.0 <= distance < 2.1  # pushed apart along their axis only as far as contact (and one step)
+    assert out.info.steps > 0
+
+
+@pytest.mark.parametrize("compression", [0.002, 0.02])
+def test_compressed_fcc_returns_to_its_analytic_energy(compression):
+    """A perturbed uniformly compressed FCC crystal relaxes to the perfect lattice:
+    12 contacts per particle, each at overlap 2r - a/sqrt(2), energy N * 12/2 * xi^2/2."""
+    lattice = fcc(3, compression=compression)
+    a = lattice.box / 3
+    xi = 2.0 - a / math.sqrt(2.0)
+    rng = np.random.default_rng(3)
+    start = lattice.pos + rng.normal(0.0, 0.2 * xi, lattice.pos.shape)
+    _, energy_start, _ = naive_forces_and_energy(np.mod(start, lattice.box), lattice.radius, lattice.box)
+    out = minimize_packing(start, lattice.radius, lattice.box, dt=DT_MONO)
+    force, energy, overlap = naive_forces_and_energy(out.pos, lattice.radius, lattice.box)
+    analytic = lattice.n * 6 * 0.5 * xi**2
+    assert energy_start > analytic * 1.01  # the perturbation had to be undone
+    assert energy == pytest.approx(analytic, rel=1e-9)
+    assert overlap.size == 6 * lattice.n
+    np.testing.assert_allclose(overlap, xi, rtol=1e-5)
+    assert out.info.criterion == "force balance"
+    assert np.max(np.linalg.norm(force, axis=1)) <= 1e-6 * xi
+
+
+def test_random_packing_below_jamming_minimises_to_no_contacts(packing_factory):
+    pos, _, radius, species, box = packing_factory(500, 0.5, 0.3, 0.5, 2)
+    dt = 0.02 * math.pi / math.sqrt(1.0 / (4.0 / 3.0 * math.pi * 0.5**3 / 2.0))  # ~ t_c(SS) / 50
+    out = minimize_packing(pos, radius, box, dt=dt, species=species)
+    force, energy, overlap = naive_forces_and_energy(out.pos, radius, box)
+    _, energy_start, _ = naive_forces_and_energy(pos, radius, box)
+    assert energy_start > 1.0
+    # zero up to round-off: no overlap above the stated tolerance, so no contacts are counted
+    assert np.all(overlap <= OVERLAP_TOL) and energy / len(pos) < 1e-20
+    assert np.max(np.linalg.norm(force, axis=1)) <= OVERLAP_TOL
+    assert out.info.criterion == "no overlap"
+
+
+def test_random_packing_above_jamming_balances_every_force(packing_factory):
+    pos, _, radius, species, box = packing_factory(500, 1.0, 0.0, 0.70, 4)
+    fire = Fire(force_tol=1e-7)
+    out = minimize_packing(pos, radius, box, dt=DT_MONO, fire=fire)
+    force, energy, overlap = naive_forces_and_energy(out.pos, radius, box)
+    assert out.info.criterion == "force balance"
+    assert energy > 1e-3 * len(pos)  # jammed: finite energy remains
+    assert np.mean(overlap) > 1e3 * OVERLAP_TOL
+    contacts_per_particle = 2 * overlap.size / len(pos)
+    assert contacts_per_particle > 6.0  # isostatic or more (rattlers included in the mean)
+    max_force = np.max(np.linalg.norm(force, axis=1))
+    assert max_force <= 1.01e-7 * np.mean(overlap)  # brute-force check of the stated criterion
+    np.testing.assert_allclose(out.force, force, atol=1e-12)
+
+
+def test_minimisation_is_deterministic_bit_for_bit(packing_factory):
+    pos, _, radius, species, box = packing_factory(300, 0.5, 0.3, 0.72, 7)
+    dt = 0.02 * math.pi / math.sqrt(1.0 / (4.0 / 3.0 * math.pi * 0.5**3 / 2.0))
+    a = minimize_packing(pos, radius, box, dt=dt, species=species)
+    b = minimize_packing(pos, radius, box, dt=dt, species=species)
+    np.testing.assert_array_equal(a.pos, b.pos)
+    np.testing.assert_array_equal(a.force, b.force)
+    assert a.info == b.info
+
+
+def test_step_cap_raises(packing_factory):
+    pos, _, radius, _, box = packing_factory(300, 1.0, 0.0, 0.70, 1)
+    with pytest.raises(MinimizationError, match="max_steps = 50"):
+        minimize_packing(pos, radius, box, dt=DT_MONO, fire=Fire(max_steps=50))
+
+
+def test_fire_settings_are_validated():
+    with pytest.raises(ValueError, match="force_tol"):
+        Fire(force_tol=0.0)
+    with pytest.raises(ValueError, match="max_steps"):
+        Fire(max_steps=0)
