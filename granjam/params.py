@@ -26,6 +26,9 @@ PHI_MONO = 0.64
 #: linear spring alone goes unstable at dt = t_c * 2/pi, and accuracy is lost long before
 DT_FRACTION_LIMIT = 0.1
 
+#: the run protocols (RunParams.protocol): MD at finite rates, or FIRE minimisations
+PROTOCOLS = ("dynamic", "quasistatic")
+
 
 class ParameterError(ValueError):
     """A run parameter is out of range; the message names the field."""
@@ -175,6 +178,14 @@ class RunParams:
     particles in contact changed by more than near_change over the last grid interval.
     Near a transition each grid interval is also split into `refine` sub-samples of the
     contact observables (the run's `fine` series).
+
+    protocol = "quasistatic" (granjam.protocol, docs/design.md "Quasi-static protocol")
+    replaces the relaxation, loading and unloading by affine steps of phi_step, each
+    followed by a FIRE 2.0 minimisation (max |F_i| <= fire_force_tol x the mean contact
+    force, or no overlap above granjam.engine.fire.OVERLAP_TOL; at most fire_max_steps
+    steps), and bisects every unloading interval where n_L or n_S changes by more than
+    near_change down to phi_resolution. The rate and time-step fields then only drive the
+    compression to phi_0 (dt is FIRE's starting step; its largest is 10 dt).
     """
 
     n: int = 6000
@@ -202,12 +213,19 @@ class RunParams:
     near_distance: float = 0.01
     near_change: float = 0.03
     refine: int = 4
+    protocol: str = "dynamic"
+    fire_force_tol: float = 1e-6
+    fire_max_steps: int = 1_000_000
+    phi_resolution: float = 1e-4
 
     def __post_init__(self):
         set_ = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731
         for f in fields(self):
             value = getattr(self, f.name)
-            if f.name in ("n", "seed", "refine"):
+            if f.name == "protocol":
+                if value not in PROTOCOLS:
+                    raise ParameterError("protocol", f"must be one of {', '.join(map(repr, PROTOCOLS))}, got {value!r}")
+            elif f.name in ("n", "seed", "refine", "fire_max_steps"):
                 if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
                     raise ParameterError(f.name, f"must be an integer, got {value!r}")
                 set_(f.name, int(value))
@@ -232,6 +250,11 @@ class RunParams:
         for name in ("gamma_n", "gamma_b", "v_ini", "relax_ke"):
             if getattr(self, name) < 0.0:
                 raise ParameterError(name, f"must be >= 0, got {getattr(self, name)}")
+        for name in ("fire_force_tol", "phi_resolution"):
+            if getattr(self, name) <= 0.0:
+                raise ParameterError(name, f"must be > 0, got {getattr(self, name)}")
+        if self.fire_max_steps < 1:
+            raise ParameterError("fire_max_steps", f"must be >= 1, got {self.fire_max_steps}")
         if self.refine < 1:
             raise ParameterError("refine", f"sub-samples per grid interval must be >= 1, got {self.refine}")
         if self.adaptive_speedup < 1.0:
@@ -340,7 +363,7 @@ def particle_volume(radius: np.ndarray) -> float:
 
 
 __all__ = [
-    "LARGE", "SMALL", "PAIR_TYPES", "PHI_MONO", "DT_FRACTION_LIMIT", "ParameterError", "RunParams",
+    "LARGE", "SMALL", "PAIR_TYPES", "PROTOCOLS", "PHI_MONO", "DT_FRACTION_LIMIT", "ParameterError", "RunParams",
     "particle_counts", "sphere_mass", "effective_mass", "contact_time", "restitution", "pair_masses",
     "pair_types_present", "min_contact_time", "furnas_x_star", "furnas_lower", "furnas_upper",
     "furnas_phi_j", "furnas_second_line", "default_phi_bounds", "radii_and_species", "box_length",

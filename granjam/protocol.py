@@ -9,6 +9,16 @@ samples the engine runs whole ramps inside Numba; Python only samples, checks an
 checkpoints. Every sample point is a *boundary*: the Verlet list is rebuilt there
 whether or not a checkpoint is written, so a run resumed from a checkpoint repeats the
 uninterrupted run bit for bit.
+
+protocol = "quasistatic" (docs/design.md "Quasi-static protocol"): the same placement and
+compression to phi_0; then, instead of relaxation, loading and unloading at a rate, affine
+steps of phi_step to every grid point, each followed by a FIRE 2.0 minimisation
+(granjam.engine.fire), with the observables of the minimised states (contacts: overlaps
+above engine.fire.OVERLAP_TOL). Where n_L or n_S changes by more than near_change over an
+unloading interval, the interval is bisected per species (O'Hern et al., PRE 68, 011306
+(2003)) down to phi_resolution, always decompressing from the jammed side of the bracket;
+the bisection samples join the run's `fine` series, where the reductions' sub-grid phi_J
+(`jamming.sharpest_step`) finds them.
 """
 
 from __future__ import annotations
@@ -23,6 +33,7 @@ from . import __version__
 from .analysis.contacts import contact_summary
 from .analysis.order import CONFIGS, ELLS, q_tilde
 from .engine import EngineError, Model, initial_forces, make_state, rebuild_now, run
+from .engine.fire import OVERLAP_TOL, Fire, MinimizationError, minimize
 from .engine.state import contacts, energies_and_pressure
 from .params import RunParams, box_length, radii_and_species
 
@@ -150,6 +161,14 @@ class _Run:
         relax_chunks = int(math.ceil(params.relax_max_time / (CHUNK_STEPS * params.dt)))
         n_samples = len(self.grid) - 1
         self.steps_estimate = n_compress + relax_chunks * CHUNK_STEPS // 4 + n_samples * (self.n_load + self.n_unload)
+        self.quasistatic = params.protocol == "quasistatic"
+        self.fire = Fire(force_tol=params.fire_force_tol, max_steps=params.fire_max_steps)
+        self.qs_counts = np.zeros(3, np.int64)  # minimisations, FIRE steps, bisection points
+        self.fine_resolution = params.phi_step / params.refine
+        if self.quasistatic:
+            self.fine_resolution = params.phi_step
+            while self.fine_resolution > params.phi_resolution * (1.0 + 1e-9):
+                self.fine_resolution /= 2.0
 
     # ---------------------------------------------------------------- helpers
 
@@ -165,6 +184,11 @@ class _Run:
     def report(self) -> None:
         if self.progress is not None:
             fraction = min(1.0, self.state.steps / max(1, self.steps_estimate))
+            if self.quasistatic:  # the FIRE cost is not known ahead: progress along the phases
+                n_samples = max(1, self.k1 - self.k0)
+                done = {"compress": min(1.0, self.state.steps / max(1, self.n_compress)), "relax": 1.0,
+                        "load": 1.0 + self.segment / n_samples, "unload": 2.0 + self.segment / n_samples}
+                fraction = min(1.0, done.get(PHASES[min(self.phase, 3)], 3.0) / 3.0)
             self.progress(PHASES[self.phase], self.state.phi, fraction)
 
     def boundary(self, branch: int | None = None, k: int = 0) -> None:
@@ -181,6 +205,9 @@ class _Run:
         """Contacts and scalar observables of the current state (engine slot order)."""
         state = self.state
         pair_i, pair_j, overlap = contacts(state)
+        if self.quasistatic:  # a minimised state: overlaps at round-off level are no contacts
+            keep = overlap > OVERLAP_TOL
+            pair_i, pair_j, overlap = pair_i[keep], pair_j[keep], overlap[keep]
         summary = contact_summary(pair_i, pair_j, overlap, state.species)
         summary.update(energies_and_pressure(state, pair_i, pair_j))
         if not all(math.isfinite(summary[v]) for v in ("pressure", "kinetic_energy")):
@@ -261,6 +288,14 @@ class _Run:
                 self.advance(n, p.phi_ini, dphi, first)
                 self.measure()
                 self.segment += 1
+            elif name == "relax" and self.quasistatic:
+                self.affine(self.grid[0])
+                self.minimise()
+                self.measure()
+                self.report()
+                self.next_phase()
+                self.boundary(0, self.k0)
+                continue
             elif name == "relax":
                 if self.segment == 0:
                     # land exactly on the first grid point (the ramp's last step rounds)
@@ -280,7 +315,11 @@ class _Run:
                     self.next_phase()
                     self.boundary(1, self.k1)
                     continue
-                self.advance(self.n_load, self.grid[k - self.k0], p.phi_step / self.n_load, 0)
+                if self.quasistatic:
+                    self.affine(self.grid[k + 1 - self.k0])
+                    self.minimise()
+                else:
+                    self.advance(self.n_load, self.grid[k - self.k0], p.phi_step / self.n_load, 0)
                 self.segment += 1
                 self.boundary(0, k + 1)
                 continue
@@ -289,7 +328,10 @@ class _Run:
                 if k <= self.k0:
                     self.phase += 1
                     break
-                self.unload_interval(k)
+                if self.quasistatic:
+                    self.quasistatic_interval(k)
+                else:
+                    self.unload_interval(k)
                 self.segment += 1
                 self.boundary(1, k - 1)
                 continue
@@ -330,6 +372,82 @@ class _Run:
                 self.fine_sample(round(phi_k - (s + 1) * p.phi_step / sub, 12))
         self.slow_intervals += int(near)
 
+    # ---------------------------------------------------------------- quasi-static
+
+    def minimise(self) -> None:
+        try:
+            info = minimize(self.state, self.fire)
+        except MinimizationError as err:
+            self.fail(str(err))
+        self.qs_counts[0] += 1
+        self.qs_counts[1] += info.steps
+
+    def affine(self, phi: float) -> None:
+        """Scale positions and box affinely to packing fraction phi; rebuild the list."""
+        state = self.state
+        new_box = box_length(state.radius, phi)
+        state.pos *= new_box / state.box
+        state.box_state[0] = new_box
+        rebuild_now(state)
+
+    def save_state(self) -> tuple:
+        s = self.state
+        return tuple(a.copy() for a in (s.pos, s.vel, s.force, s.radius, s.inv_mass, s.species, s.ids, s.box_state))
+
+    def restore_state(self, saved: tuple) -> None:
+        s = self.state
+        for target, value in zip((s.pos, s.vel, s.force, s.radius, s.inv_mass, s.species, s.ids, s.box_state), saved):
+            target[...] = value
+        rebuild_now(s)
+
+    def quasistatic_interval(self, k: int) -> None:
+        """Unload from grid point k to k - 1 by one affine step and a minimisation; bisect
+        the interval for every species whose contact fraction changed by > near_change."""
+        p = self.params
+        column = k - self.k0
+        upper = self.save_state()
+        self.affine(self.grid[column - 1])
+        self.minimise()
+        _, _, lower_summary = self.measure()
+        changed = [s for s, name in enumerate(("n_L", "n_S"))
+                   if abs(lower_summary[name] - self.series[name][1][column]) / self.share[s] > p.near_change]
+        if not changed:
+            return
+        lower = self.save_state()
+        cache = {}
+        for s in changed:
+            self.bisect(s, k, upper, lower_summary, cache)
+        self.restore_state(lower)
+
+    def bisect(self, s: int, k: int, upper: tuple, lower_summary: dict, cache: dict) -> None:
+        """Bracket the change of species s in (grid[k-1], grid[k]) to fine_resolution:
+        each midpoint is reached by one affine step from the bracket's upper (jammed) end."""
+        name = ("n_L", "n_S")[s]
+        column = k - self.k0
+        hi, lo = float(self.grid[column]), float(self.grid[column - 1])
+        y_hi = self.series[name][1][column] / self.share[s]
+        y_lo = lower_summary[name] / self.share[s]
+        threshold = 0.5 * (y_hi + y_lo)
+        side_hi = y_hi > threshold
+        hi_state = upper
+        while hi - lo > self.fine_resolution * (1.0 + 1e-6):
+            mid = round(0.5 * (hi + lo), 12)
+            if (hi, mid) in cache:
+                summary, mid_state = cache[(hi, mid)]
+            else:
+                self.restore_state(hi_state)
+                self.affine(mid)
+                self.minimise()
+                _, _, summary = self.measure()
+                mid_state = self.save_state()
+                cache[(hi, mid)] = (summary, mid_state)
+                self.fine_sample(mid, summary)
+                self.qs_counts[2] += 1
+            if (summary[name] / self.share[s] > threshold) == side_hi:
+                hi, hi_state = mid, mid_state
+            else:
+                lo = mid
+
     def fine_sample(self, phi: float, summary: dict | None = None) -> None:
         if summary is None:
             _, _, summary = self.measure()
@@ -359,6 +477,7 @@ class _Run:
         for v in FINE_VARS:
             out[f"fine/{v}"] = np.array(self.fine[v], dtype=np.float64)
         out["slow_intervals"] = np.array(self.slow_intervals)
+        out["qs_counts"] = self.qs_counts
         if self.previous is not None:
             out["previous_fractions"] = np.array(self.previous_fractions)
             _put_config(out, "previous", self.previous)
@@ -385,6 +504,8 @@ class _Run:
         for v in FINE_VARS:
             self.fine[v] = [float(x) for x in s[f"fine/{v}"]]
         self.slow_intervals = int(s["slow_intervals"])
+        if "qs_counts" in s:
+            self.qs_counts = np.array(s["qs_counts"], dtype=np.int64)
         if "previous_fractions" in s:
             self.previous_fractions = tuple(float(x) for x in s["previous_fractions"])
             self.previous = _get_config(s, "previous")
@@ -405,12 +526,15 @@ class _Run:
                  "relax_time": self.relax_time, "steps_per_sample_load": self.n_load,
                  "steps_per_sample_unload": self.n_unload, "steps_per_sample_fast": self.n_fast,
                  "slow_intervals": self.slow_intervals, "unload_intervals": self.k1 - self.k0}
+        if self.quasistatic:  # FIRE steps are counted in steps and particle_steps as well
+            stats.update({"protocol": "quasistatic", "minimizations": int(self.qs_counts[0]),
+                          "fire_steps": int(self.qs_counts[1]), "bisection_points": int(self.qs_counts[2])})
         ds = xr.Dataset(data, coords={"branch": list(BRANCHES), "phi": self.grid})
         ds.attrs.update({k: v for k, v in p.to_dict().items()})
         ds.attrs.update({"dt": p.dt, "code_version": __version__})
         fine = xr.Dataset({v: ("sample", np.array(self.fine[v])) for v in FINE_VARS[1:]},
                           coords={"phi": ("sample", np.array(self.fine["phi"]))})
-        fine.attrs["resolution"] = p.phi_step / p.refine
+        fine.attrs["resolution"] = self.fine_resolution
         return RunResult(params=p, series=ds, configs=list(self.configs), stats=stats, fine=fine)
 
 

@@ -1,0 +1,110 @@
+"""The quasi-static protocol: FIRE-minimised states on the phi grid, bisection, resume."""
+
+import numpy as np
+import pytest
+
+from granjam.analysis.jamming import find_phi_j, sharpest_step
+from granjam.engine.fire import OVERLAP_TOL
+from granjam.params import ParameterError, RunParams
+from granjam.protocol import SERIES_VARS, SimulationError, phi_grid, run_protocol
+from test_protocol import assert_same_result
+
+TINY_QS = dict(n=200, delta=1.0, x_s=0.0, seed=5, phi_0=0.60, phi_max=0.68, rate_compress=5e-3, phi_step=4e-3,
+               keep_every=0.02, protocol="quasistatic")
+
+
+@pytest.fixture(scope="module")
+def qs_run():
+    checkpoints = []
+    result = run_protocol(RunParams(**TINY_QS), checkpoint=checkpoints.append, checkpoint_interval_s=0.0)
+    return result, checkpoints
+
+
+def test_series_of_minimised_states(qs_run):
+    result, _ = qs_run
+    ds = result.series
+    assert set(SERIES_VARS) <= set(ds.data_vars)
+    np.testing.assert_array_equal(ds.phi.values, phi_grid(result.params))
+    assert np.all(ds.kinetic_energy.values == 0.0)  # minimised states are at rest
+    unload = ds.sel(branch="unload")
+    jammed = unload.n_L.values > 0.5
+    assert jammed.any() and (~jammed).any()
+    # jammed states: contacts well above the round-off tolerance, positive pressure;
+    # unjammed states: no contacts at all, zero pressure
+    assert np.all(unload.overlap_mean.values[jammed] > 1e3 * OVERLAP_TOL)
+    assert np.all(unload.pressure.values[jammed] > 0.0)
+    assert np.all(unload.z.values[~jammed] < 0.1) and np.all(unload.pressure.values[~jammed] < 1e-12)
+    # the pressure of a quasi-static packing grows monotonically above jamming
+    p = unload.pressure.values[jammed]
+    assert np.all(np.diff(p) > 0.0)
+
+
+def test_stats_count_fire_steps_as_particle_steps(qs_run):
+    result, _ = qs_run
+    stats = result.stats
+    assert stats["protocol"] == "quasistatic"
+    assert stats["minimizations"] >= 2 * (len(phi_grid(result.params)) - 1)
+    assert stats["fire_steps"] > stats["minimizations"]
+    compress_steps = int(round((0.60 - 0.3) / (5e-3 * stats["dt"])))
+    assert stats["steps"] == pytest.approx(compress_steps + stats["fire_steps"], abs=1)
+    assert stats["particle_steps"] == stats["steps"] * 200
+
+
+def test_bisection_places_the_jump_to_phi_resolution(qs_run):
+    result, _ = qs_run
+    fine = result.fine
+    assert fine.attrs["resolution"] <= 1e-4
+    assert result.stats["bisection_points"] >= 6  # 4e-3 -> 6.25e-5: six halvings
+    unload = result.series.sel(branch="unload")
+    jd = find_phi_j(unload.phi.values, unload.n_L.values, unload.n_S.values)
+    where, spacing = sharpest_step(fine.phi.values, fine.n_L.values, around=jd.phi_j_L, window=8e-3)
+    assert spacing <= 1e-4
+    # the bracket holds the whole jump: jammed above it, unjammed below it
+    phi, n_l = fine.phi.values, fine.n_L.values
+    assert n_l[phi > where + spacing / 2].min() > 0.5
+    assert n_l[phi < where - spacing / 2].max() < 0.5
+
+
+def test_quasistatic_run_is_deterministic(qs_run):
+    again = run_protocol(RunParams(**TINY_QS))
+    assert_same_result(qs_run[0], again)
+    np.testing.assert_array_equal(qs_run[0].fine.n_L.values, again.fine.n_L.values)
+
+
+@pytest.mark.parametrize("phase", [2, 3])
+def test_quasistatic_resume_is_bit_for_bit(qs_run, phase):
+    result, checkpoints = qs_run
+    candidates = [c for c in checkpoints if int(c["phase"]) == phase]
+    assert candidates
+    resumed = run_protocol(RunParams(**TINY_QS), resume=candidates[len(candidates) // 2])
+    assert_same_result(result, resumed)
+    np.testing.assert_array_equal(result.fine.phi.values, resumed.fine.phi.values)
+    np.testing.assert_array_equal(result.fine.n_L.values, resumed.fine.n_L.values)
+    assert resumed.stats["fire_steps"] == result.stats["fire_steps"]
+
+
+def test_fire_step_cap_fails_the_run():
+    with pytest.raises(SimulationError, match="max_steps = 3"):
+        run_protocol(RunParams(**{**TINY_QS, "fire_max_steps": 3, "phi_0": 0.66, "phi_max": 0.70}))
+
+
+def test_protocol_is_validated():
+    with pytest.raises(ParameterError, match="^protocol: "):
+        RunParams(protocol="fire")
+    with pytest.raises(ParameterError, match="^fire_force_tol: "):
+        RunParams(protocol="quasistatic", fire_force_tol=0.0)
+    assert RunParams().protocol == "dynamic"
+    assert RunParams(protocol="quasistatic").to_dict()["protocol"] == "quasistatic"
+
+
+@pytest.mark.slow
+def test_monodisperse_quasistatic_unloading_jams_near_0_64():
+    """N = 500: phi_J from the quasi-static unloading branch lies in [0.62, 0.66]."""
+    params = RunParams(n=500, delta=1.0, x_s=0.0, seed=1, phi_0=0.60, phi_max=0.68, rate_compress=2e-3,
+                       phi_step=2e-3, protocol="quasistatic")
+    result = run_protocol(params)
+    unload = result.series.sel(branch="unload")
+    jd = find_phi_j(unload.phi.values, unload.n_L.values, unload.n_S.values, n=500)
+    assert jd.found_L and 0.62 <= jd.phi_j_L <= 0.66
+    where, spacing = sharpest_step(result.fine.phi.values, result.fine.n_L.values, around=jd.phi_j_L, window=4e-3)
+    assert 0.62 <= where <= 0.66 and spacing <= 1e-4
