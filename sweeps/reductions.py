@@ -9,7 +9,8 @@ Rules (the report quotes them):
 phi_J per run
     `granjam.analysis.jamming.find_phi_j` on the unloading branch with
     share_large = max(N_L, 1)/N and share_small = max(N_S, 1)/N from
-    `granjam.params.particle_counts(n, delta, x_s)`. phi_j ("the" jamming density, first
+    `granjam.params.particle_counts(n, delta, x_s)` and the particle number n (the rules
+    of granjam.analysis.jamming, stated there once). phi_j ("the" jamming density, first
     on compression) is the lower of phi_J^L, phi_J^S when the run shows two transitions,
     else the mean of those found; phi_j_2 (the second transition, phi_J^S in every case
     of the paper) is the higher one, NaN for a single transition.
@@ -196,7 +197,7 @@ def jamming_lines(ds: xr.Dataset, n: int | None = None, fine: dict | None = None
         if finite_run(phi, n_l[cell], n_s[cell]) is None:
             reasons[(delta, x_s, seed)] = ("fewer than 5 finite samples", "fewer than 5 finite samples")
             continue
-        jam = find_phi_j(phi, n_l[cell], n_s[cell], share_large=share_l, share_small=share_s, **find_kwargs)
+        jam = find_phi_j(phi, n_l[cell], n_s[cell], share_large=share_l, share_small=share_s, n=n, **find_kwargs)
         out["phi_j_L"][cell], out["phi_j_S"][cell] = jam.phi_j_L, jam.phi_j_S
         out["resolution"][cell] = jam.resolution
         flags["found_L"][cell], flags["found_S"][cell] = jam.found_L, jam.found_S

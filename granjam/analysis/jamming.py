@@ -1,16 +1,33 @@
 """Jamming densities from n_L(phi) and n_S(phi), bulk modulus, Furnas model (paper section 3).
 
-phi_J of each species is the maximum of dn/dphi on the unloading branch, the derivative
-taken with the five-point finite difference (O(dphi^4)) the paper uses, the maximum
-refined below the grid spacing by a parabola through the peak and its two neighbours.
+This docstring is the one statement of the detection rule (README and reports point here).
 
-"No transition found" (found_* False, phi_j_* NaN) is returned, never an arbitrary
-number, when the maximum of dn/dphi
-  - lies on the first or last two grid points (the step is not inside the range), or
-  - does not stand out: below `peak_ratio` times the median |dn/dphi| of the curve
-    (a smooth ramp or noise), or
-  - carries too small a step: n rises by less than `min_jump` across the peak
-    (from `jump_window` below it to `jump_window` above it), or dn/dphi <= 0.
+A *step* of a species' contact fraction y = n / share (n_L / (N_L/N), n_S / (N_S/N)) on
+the unloading branch is a local maximum of dy/dphi, the derivative taken with the
+five-point finite difference (O(dphi^4)) the paper uses, its position refined below the
+grid spacing by a parabola through the peak and its two neighbours. A step counts only
+when
+  - it lies inside the range (not on the first or last two grid points) and dy/dphi > 0;
+  - it stands out: dy/dphi >= `peak_ratio` x the background, background = max(median
+    |dy/dphi| of the curve, 2q / (3 dphi)), with q = 1 / (particles of the species) when
+    the particle number n is given (else 0); 2q / (3 dphi) is the largest five-point
+    slope that one particle's change produces, so on a mostly flat curve (median 0) a
+    step still needs `peak_ratio` particles at once, and a creep of one particle per
+    sample is no step;
+  - it carries a real step: y rises by at least max(`min_jump`, `min_particles` x q)
+    from `jump_window` below the peak to `jump_window` above it (min_jump = 0.02 alone
+    is less than one particle of a species with 30 members);
+  - it is distinct from a steeper accepted step: more than the separation threshold
+    (below) away from it, with dy/dphi falling below `valley_ratio` x the lower of the two
+    peaks somewhere between them (one broad, noisy step is one step).
+
+phi_J^L is the steepest step of n_L. phi_J^S is the step of n_S at the *highest* phi: below
+X*_S the small particles jam inside the large network at a higher density (the paper's
+second line), and n_S usually also drops at phi_J^L, often by more (small particles
+attached to the large network), so the steepest n_S step alone would hide the second
+transition. With a single n_S step (one transition) both rules agree. "No transition
+found" (found_* False, phi_j_* NaN, a reason) is returned, never an arbitrary number,
+when no step of the species passes.
 
 Two transitions: both are found and |phi_J^S - phi_J^L| > max(min_separation, 3 dphi).
 The default min_separation = 0.008 is half the smallest separation the paper reports as
@@ -109,38 +126,90 @@ class JammingDensities:
         return {k: getattr(self, k) for k in self.__dataclass_fields__}
 
 
-def find_peak(phi, y, peak_ratio=3.0, min_jump=0.02, jump_window=0.01) -> PeakResult:
-    """phi at the maximum of dy/dphi with parabolic sub-grid refinement (see module rules)."""
+def _prepare(phi, y):
     sl = finite_run(phi, y)
     if sl is None:
-        return PeakResult(math.nan, False, math.nan, "fewer than 5 finite contiguous samples")
+        return None
     phi = np.asarray(phi, dtype=np.float64)[sl]
     y = np.asarray(y, dtype=np.float64)[sl]
     if phi[0] > phi[-1]:  # unloading order: work on increasing phi
         phi, y = phi[::-1], y[::-1]
     h = _uniform_spacing(phi)
-    d = five_point_derivative(phi, y)
-    k = int(np.argmax(d))
+    return phi, y, h, five_point_derivative(phi, y)
+
+
+def _test_step(phi, y, h, d, k, peak_ratio, min_jump, jump_window, quantum, min_particles) -> PeakResult:
+    """The module's acceptance tests for the local maximum of dy/dphi at index k."""
     slope = float(d[k])
     if not slope > 0.0:
         return PeakResult(math.nan, False, slope, "n does not increase with phi")
     if k < 2 or k > len(d) - 3:
         return PeakResult(math.nan, False, slope, "maximum slope at the edge of the phi range")
-    background = float(np.median(np.abs(d)))
+    background = max(float(np.median(np.abs(d))), 2.0 * quantum / (3.0 * h))
     if slope < peak_ratio * background:
-        return PeakResult(math.nan, False, slope, f"no peak: max slope < {peak_ratio} x median slope")
+        return PeakResult(math.nan, False, slope,
+                          f"no peak: max slope < {peak_ratio} x background (median slope, one particle per grid step)")
     w = max(2, int(round(jump_window / h)))
     jump = float(y[min(k + w, len(y) - 1)] - y[max(k - w, 0)])
-    if jump < min_jump:
-        return PeakResult(math.nan, False, slope, f"step {jump:.3g} below min_jump = {min_jump}")
+    need = max(min_jump, min_particles * quantum)
+    if jump < need:
+        return PeakResult(math.nan, False, slope, f"step {jump:.3g} below max(min_jump, min_particles / count) = {need:.3g}")
     denom = d[k - 1] - 2.0 * d[k] + d[k + 1]
     offset = 0.5 * (d[k - 1] - d[k + 1]) / denom if denom < 0.0 else 0.0
     offset = min(0.5, max(-0.5, offset))
     return PeakResult(float(phi[k] + offset * h), True, slope, "")
 
 
+def find_peak(phi, y, peak_ratio=3.0, min_jump=0.02, jump_window=0.01, count=None, min_particles=3) -> PeakResult:
+    """The steepest step of y(phi) (the maximum of dy/dphi) if it passes the module's tests.
+
+    phi, y : (n,) uniform grid, either order; count : particles of the species (sets the
+    one-particle quantum q = 1/count of y; None: q = 0).
+    """
+    prepared = _prepare(phi, y)
+    if prepared is None:
+        return PeakResult(math.nan, False, math.nan, "fewer than 5 finite contiguous samples")
+    phi, y, h, d = prepared
+    quantum = 1.0 / count if count else 0.0
+    return _test_step(phi, y, h, d, int(np.argmax(d)), peak_ratio, min_jump, jump_window, quantum, min_particles)
+
+
+def find_steps(phi, y, peak_ratio=3.0, min_jump=0.02, jump_window=0.01, count=None, min_particles=3,
+               separation=0.008, valley_ratio=0.5) -> list[PeakResult]:
+    """Every distinct step of y(phi) that passes the module's tests, in increasing phi.
+
+    Candidates are the local maxima of dy/dphi, taken steepest first; one is kept when it
+    passes the tests and is distinct from every step kept before (farther than
+    `separation`, with dy/dphi below valley_ratio x the lower peak somewhere between).
+    """
+    prepared = _prepare(phi, y)
+    if prepared is None:
+        return []
+    phi, y, h, d = prepared
+    quantum = 1.0 / count if count else 0.0
+    interior = np.arange(2, len(d) - 2)
+    candidates = [k for k in interior if d[k] > 0.0 and d[k] >= d[k - 1] and d[k] >= d[k + 1]]
+    candidates.sort(key=lambda k: (-d[k], k))
+    kept: list[tuple[int, PeakResult]] = []
+    for k in candidates:
+        result = _test_step(phi, y, h, d, k, peak_ratio, min_jump, jump_window, quantum, min_particles)
+        if not result.found:
+            continue
+        distinct = True
+        for k_other, other in kept:
+            a, b = sorted((k, k_other))
+            valley = float(np.min(d[a:b + 1]))
+            if abs(result.phi_j - other.phi_j) <= separation or valley >= valley_ratio * min(d[k], d[k_other]):
+                distinct = False
+                break
+        if distinct:
+            kept.append((k, result))
+    return [r for _, r in sorted(kept, key=lambda item: item[0])]
+
+
 def find_phi_j(phi, n_large, n_small, peak_ratio=3.0, min_jump=0.02, jump_window=0.01,
-               min_separation=0.008, share_large=1.0, share_small=1.0) -> JammingDensities:
+               min_separation=0.008, share_large=1.0, share_small=1.0, n=None, min_particles=3,
+               valley_ratio=0.5) -> JammingDensities:
     """Jamming densities phi_J^L and phi_J^S from the unloading branch (paper section 3).
 
     phi : (n,) uniform grid of packing fractions (either order); n_large, n_small : (n,)
@@ -148,7 +217,9 @@ def find_phi_j(phi, n_large, n_small, peak_ratio=3.0, min_jump=0.02, jump_window
     dropped (the longest finite contiguous part is used). Rules: module docstring.
     share_large, share_small : N_L / N and N_S / N. min_jump applies to n / share, the
     fraction of that species in contact: at delta = 0.15, X_S = 0.4 the large particles
-    are 0.5 % of N, so n_L itself never rises by more than 0.005.
+    are 0.5 % of N, so n_L itself never rises by more than 0.005. n : total particle
+    number N; with it each species' count round(share N) sets the one-particle floor of
+    the tests (module rules); phi_j_S is the highest-phi step of n_S.
     """
     phi = np.asarray(phi, dtype=np.float64)
     for name, arr in (("n_large", n_large), ("n_small", n_small)):
@@ -157,23 +228,31 @@ def find_phi_j(phi, n_large, n_small, peak_ratio=3.0, min_jump=0.02, jump_window
     for name, share in (("share_large", share_large), ("share_small", share_small)):
         if not 0.0 < share <= 1.0:
             raise ValueError(f"{name}: must be in (0, 1], got {share}")
-    large = find_peak(phi, np.asarray(n_large, dtype=np.float64) / share_large, peak_ratio, min_jump, jump_window)
-    small = find_peak(phi, np.asarray(n_small, dtype=np.float64) / share_small, peak_ratio, min_jump, jump_window)
+    if n is not None and not (isinstance(n, (int, np.integer)) and n >= 1):
+        raise ValueError(f"n: must be a particle number >= 1, got {n!r}")
+    count_l = max(1, int(round(share_large * n))) if n is not None else None
+    count_s = max(1, int(round(share_small * n))) if n is not None else None
     sl = finite_run(phi)
     resolution = abs(_uniform_spacing(phi[sl])) if sl is not None else math.nan
     threshold = max(min_separation, 3.0 * resolution) if sl is not None else min_separation
+    y_l = np.asarray(n_large, dtype=np.float64) / share_large
+    y_s = np.asarray(n_small, dtype=np.float64) / share_small
+    large = find_peak(phi, y_l, peak_ratio, min_jump, jump_window, count_l, min_particles)
+    steps = find_steps(phi, y_s, peak_ratio, min_jump, jump_window, count_s, min_particles, threshold, valley_ratio)
+    small = steps[-1] if steps else find_peak(phi, y_s, peak_ratio, min_jump, jump_window, count_s, min_particles)
     two = bool(large.found and small.found and abs(small.phi_j - large.phi_j) > threshold)
     return JammingDensities(large.phi_j, small.phi_j, large.found, small.found, two, resolution, threshold,
                             large.reason, small.reason)
 
 
-def sharpest_step(phi, y, around: float, window: float) -> tuple[float, float]:
+def sharpest_step(phi, y, around: float, window: float, min_rise: float = 0.0) -> tuple[float, float]:
     """Locate a step finer than the grid: the largest rise of y between consecutive samples.
 
     phi, y : (n,) samples in any order, not necessarily uniform (e.g. a run's `fine`
     series, sub-sampled near transitions). Only samples within `window` of `around` are
     used. Returns (phi at the middle of the sharpest rise, spacing of those two samples),
-    or (NaN, NaN) when fewer than two samples fall in the window.
+    or (NaN, NaN) when fewer than two samples fall in the window or y nowhere rises there
+    by more than `min_rise` (no rise: no step to locate).
     """
     phi = np.asarray(phi, dtype=np.float64)
     y = np.asarray(y, dtype=np.float64)
@@ -183,7 +262,10 @@ def sharpest_step(phi, y, around: float, window: float) -> tuple[float, float]:
         return math.nan, math.nan
     order = np.argsort(phi, kind="stable")
     phi, y = phi[order], y[order]
-    k = int(np.argmax(np.diff(y)))
+    rise = np.diff(y)
+    k = int(np.argmax(rise))
+    if not rise[k] > min_rise:
+        return math.nan, math.nan
     return float(0.5 * (phi[k] + phi[k + 1])), float(phi[k + 1] - phi[k])
 
 
@@ -205,7 +287,8 @@ def bulk_modulus(phi, pressure) -> np.ndarray:
 
 
 __all__ = [
-    "five_point_derivative", "finite_run", "PeakResult", "JammingDensities", "find_peak", "find_phi_j",
+    "five_point_derivative", "finite_run", "PeakResult", "JammingDensities", "find_peak", "find_steps", "find_phi_j",
+    "sharpest_step",
     "bulk_modulus", "PHI_MONO", "furnas_x_star", "furnas_lower", "furnas_upper", "furnas_phi_j",
     "furnas_second_line",
 ]

@@ -124,3 +124,78 @@ def test_sharpest_step_resolves_below_the_grid():
     assert resolution == pytest.approx(0.00025)
     assert abs(where - 0.64110) <= resolution / 2
     assert np.isnan(sharpest_step(phi, y, around=0.2, window=0.01)[0])
+
+
+def test_second_small_step_hidden_behind_a_larger_one_is_found():
+    """delta = 0.15, X_S < X*_S: n_S drops most at phi_J^L (small particles held by the large
+    network) and less at the higher phi_J^S; the steepest n_S step alone would hide the latter."""
+    rng = np.random.default_rng(1)
+    for noise in (0.0, 0.002):
+        n_l = step(PHI, 0.720, 0.002, 0.9) + noise * rng.standard_normal(PHI.size)
+        n_s = step(PHI, 0.720, 0.002, 0.55) + step(PHI, 0.850, 0.003, 0.3) + noise * rng.standard_normal(PHI.size)
+        jd = find_phi_j(PHI[::-1], n_l[::-1], n_s[::-1], n=3000)
+        assert jd.found_L and jd.found_S and jd.two_transitions, noise
+        assert jd.phi_j_L == pytest.approx(0.720, abs=5e-4)
+        assert jd.phi_j_S == pytest.approx(0.850, abs=5e-4)
+        # the old rule (the steepest step of each species) puts both at 0.720
+        from granjam.analysis.jamming import find_peak, find_steps
+
+        assert find_peak(PHI, n_s).phi_j == pytest.approx(0.720, abs=5e-4)
+        assert [round(s.phi_j, 2) for s in find_steps(PHI, n_s, count=2700)] == [0.72, 0.85]
+
+
+def test_one_transition_of_both_species_stays_one():
+    """X_S > X*_S: both species jam together, also with one broad noisy n_S step."""
+    rng = np.random.default_rng(2)
+    n_l = step(PHI, 0.766, 0.002, 0.9)
+    n_s = step(PHI, 0.767, 0.006, 0.9) + 0.003 * rng.standard_normal(PHI.size)
+    jd = find_phi_j(PHI, n_l, n_s, n=3000, share_large=0.5, share_small=0.5)
+    assert jd.found_L and jd.found_S and not jd.two_transitions
+    assert jd.phi_j_S == pytest.approx(0.767, abs=1e-3)
+
+
+def test_a_one_particle_change_of_a_small_species_is_no_transition():
+    """30 large particles: one of them touching from one sample on is 1/30 > min_jump = 0.02."""
+    from granjam.analysis.jamming import find_peak
+
+    one = np.where(np.arange(PHI.size) >= 150, 1.0 / 30.0, 0.0)  # y = n_L / share of 30 particles
+    assert find_phi_j(PHI, one, np.zeros_like(PHI)).found_L  # without the count the old rule accepts it
+    jd = find_phi_j(PHI, 0.1 * one, np.zeros_like(PHI), n=300, share_large=0.1, share_small=0.9)
+    assert not jd.found_L and math.isnan(jd.phi_j_L)
+    # the jump test on its own (stand-out test off): at least min_particles = 3 particles
+    two = 2 * one
+    assert find_peak(PHI, two, peak_ratio=0.0).found
+    result = find_peak(PHI, two, peak_ratio=0.0, count=30)
+    assert not result.found and "min_particles" in result.reason
+    assert find_peak(PHI, 3 * one, peak_ratio=0.0, count=30).found
+    # a real step of the same species (all 30 particles) is still found
+    jd = find_phi_j(PHI, 0.1 * step(PHI, 0.75, 0.002, 1.0), np.zeros_like(PHI), n=300, share_large=0.1,
+                    share_small=0.9)
+    assert jd.found_L and jd.phi_j_L == pytest.approx(0.75, abs=5e-4)
+
+
+def test_stand_out_test_is_not_vacuous_on_mostly_flat_curves():
+    """Mostly flat: the median slope is 0, so '3 x median' accepted any rise. A creep of one
+    particle per grid step (8 particles of 40 over 8 samples) is no transition."""
+    y = np.zeros_like(PHI)
+    y[100:108] = np.arange(1, 9) / 40.0
+    y[108:] = 8 / 40.0
+    old = find_phi_j(PHI, y, np.zeros_like(PHI))
+    assert old.found_L  # the old rule: median 0, jump 0.2 > 0.02
+    jd = find_phi_j(PHI, 0.1 * y, np.zeros_like(PHI), n=400, share_large=0.1, share_small=0.9)
+    assert not jd.found_L and "no peak" in jd.reason_L
+    # the same 8 particles joining within one grid step are a step
+    y_sharp = np.where(np.arange(PHI.size) >= 104, 8 / 40.0, 0.0)
+    jd = find_phi_j(PHI, 0.1 * y_sharp, np.zeros_like(PHI), n=400, share_large=0.1, share_small=0.9)
+    assert jd.found_L and jd.phi_j_L == pytest.approx(0.7035, abs=1e-3)
+
+
+def test_sharpest_step_answers_no_rise():
+    from granjam.analysis.jamming import sharpest_step
+
+    phi = np.round(np.arange(0.60, 0.70, 0.00025), 8)
+    for y in (np.full_like(phi, 0.9), 1.0 - (phi > 0.641)):  # flat, or only a fall
+        assert all(math.isnan(v) for v in sharpest_step(phi, y, around=0.641, window=0.005))
+    small = 0.01 * (phi > 0.641)
+    assert all(math.isnan(v) for v in sharpest_step(phi, small, around=0.641, window=0.005, min_rise=0.02))
+    assert sharpest_step(phi, small, around=0.641, window=0.005)[0] == pytest.approx(0.641125)
