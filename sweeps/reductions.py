@@ -63,6 +63,7 @@ import numpy as np
 import xarray as xr
 
 from granjam.analysis.jamming import find_phi_j, finite_run, five_point_derivative, sharpest_step
+from granjam.analysis import jamming as _jamming
 from granjam.analysis.jamming import bulk_modulus as _bulk_modulus
 from granjam.params import particle_counts
 from sweeps.attributes import describe_reduction
@@ -250,7 +251,8 @@ def jamming_lines(ds: xr.Dataset, n: int | None = None, fine: dict | None = None
     result["x_star_grid"] = xr.DataArray(x_grid, dims=("delta",), coords={"delta": coords["delta"]})
     result["x_s_end"] = xr.DataArray(x_end, dims=("delta",), coords={"delta": coords["delta"]})
     result.attrs.update({
-        "n": n, "rules": __doc__.split("Rules (the report quotes them):", 1)[-1].strip(),
+        "n": n, "rules": __doc__.split("Rules (the report quotes them):", 1)[-1].strip()
+        + "\n\nphi_J detection (granjam.analysis.jamming):\n\n" + _jamming.__doc__.strip(),
         "reasons": json.dumps({f"{d:g},{x:g},{s}": list(r) for (d, x, s), r in reasons.items()}),
         "find_kwargs": json.dumps(find_kwargs, sort_keys=True),
     })

@@ -63,8 +63,9 @@ def write_report(store_path, out_dir=None, sq_deltas=None, max_x_s: int = MAX_X_
         "q_phi_j_2": q_table(jam, q, "phi_j_2") if int(q.phi_sampled_count.sel(at="phi_j_2").sum()) else "",
         "q_all": q_all_table(jam, q),
     }
-    (out / "jamming.md").write_text(f"# Jamming densities\n\n{tables['jamming']}\n\n## X*_S\n\n{tables['x_star']}\n")
-    q_md = f"# Partial Q̃ℓ at φ_J\n\n{tables['q_phi_j']}\n"
+    made_by = f"Made by the {protocol_text(info.get('run_params', {}))}."
+    (out / "jamming.md").write_text(f"# Jamming densities\n\n{made_by}\n\n{tables['jamming']}\n\n## X*_S\n\n{tables['x_star']}\n")
+    q_md = f"# Partial Q̃ℓ at φ_J\n\n{made_by}\n\n{tables['q_phi_j']}\n"
     if tables["q_phi_j_2"]:
         q_md += f"\n## At the second transition\n\n{tables['q_phi_j_2']}\n"
     (out / "q_tilde.md").write_text(q_md + f"\n## Every stored ℓ\n\n{tables['q_all']}\n")
@@ -108,6 +109,16 @@ def _status_section(ds, records) -> tuple[str, dict]:
     return "\n".join(text), counts
 
 
+def protocol_text(params: dict) -> str:
+    """Which protocol made a store's runs, in words (stores without the field are dynamic)."""
+    if params.get("protocol", "dynamic") == "quasistatic":
+        return (f"quasi-static protocol (FIRE 2.0 minimisation after every affine step of Δφ = {params.get('phi_step')}, "
+                f"max |F_i| ≤ {params.get('fire_force_tol')} × mean contact force; unloading intervals where n_L or n_S "
+                f"changes bisected to {params.get('phi_resolution')})")
+    unload = params.get("rate_unload") or (params.get("rate_load") or 0.0) / 10.0
+    return f"dynamic protocol (rate_load {params.get('rate_load')}, rate_unload {unload:g})"
+
+
 def _index_text(path, info, ds, jam, records, tables, figures, csvs, reduction_paths, out, deltas, max_x_s, elapsed) -> str:
     from granjam import __version__
 
@@ -126,6 +137,7 @@ def _index_text(path, info, ds, jam, records, tables, figures, csvs, reduction_p
         f"- grid: δ = {', '.join(f'{d:g}' for d in ds.delta.values)}; X_S = {', '.join(f'{x:g}' for x in ds.x_s.values)}; "
         f"seeds = {', '.join(str(int(s)) for s in ds.seed.values)}",
         f"- φ grid: {float(ds.phi.min()):.4g} … {float(ds.phi.max()):.4g} in steps of {info.get('phi_step')}",
+        f"- {protocol_text(params)}",
         "- shared run parameters (`granjam.params.RunParams`; φ_0, φ_max null = the per-(δ, X_S) default):",
         "",
         "```json",
@@ -146,8 +158,9 @@ def _index_text(path, info, ds, jam, records, tables, figures, csvs, reduction_p
         "",
         "## Jamming densities",
         "",
-        "φ_J^L, φ_J^S: maximum of ∂n/∂φ on the unloading branch (five-point derivative, parabolic sub-grid refinement), "
-        "per run; mean ± sample standard deviation over the seeds where the transition was found (count in "
+        f"Made by the {protocol_text(params)}. "
+        "φ_J^L: the steepest step of n_L, φ_J^S: the highest-φ step of n_S on the unloading branch (five-point "
+        "derivative, parabolic sub-grid refinement; the full rule is under Rules), per run; mean ± sample standard deviation over the seeds where the transition was found (count in "
         "parentheses). φ_J is the first (or only) transition, φ_J,2 the second one. 'missing': no done run in the "
         "cell; 'not found': the runs show no step.",
         ""]
@@ -167,7 +180,7 @@ def _index_text(path, info, ds, jam, records, tables, figures, csvs, reduction_p
         "",
         "## Partial Q̃ℓ at φ_J",
         "",
-        f"Unloading sample at the lowest grid φ ≥ φ_J, mean ± std over seeds. LL, SS at ℓ = 6; LS/SL at ℓ = 8/8 for "
+        f"Made by the {protocol_text(params)}. Unloading sample at the lowest grid φ ≥ φ_J, mean ± std over seeds. LL, SS at ℓ = 6; LS/SL at ℓ = 8/8 for "
         f"δ ≥ {R.MIXED_ELL_THRESHOLD:.4f} (cubic CsCl-like lattice, ideal at δ = 0.732), 6/3 below (triangular/hexagonal, "
         "ideal at δ = 0.211): the nearer ideal size ratio decides.",
         "",

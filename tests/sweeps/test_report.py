@@ -71,7 +71,7 @@ def test_reductions_on_a_store_equal_the_analysis_on_the_same_series(study):
         n_large, n_small = particle_counts(200, point.delta, point.x_s)
         unload = ds.sel(delta=point.delta, x_s=point.x_s, seed=point.seed, branch="unload").dropna("phi", how="all")
         ref = find_phi_j(unload.phi.values, unload.n_L.values, unload.n_S.values,
-                         share_large=max(n_large, 1) / 200, share_small=max(n_small, 1) / 200)
+                         share_large=max(n_large, 1) / 200, share_small=max(n_small, 1) / 200, n=200)
         run = jam.sel(delta=point.delta, x_s=point.x_s, seed=point.seed)
         np.testing.assert_equal([float(run.phi_j_L), float(run.phi_j_S)], [ref.phi_j_L, ref.phi_j_S])
         assert bool(run.two_transitions) == ref.two_transitions and bool(run.done)
@@ -79,7 +79,8 @@ def test_reductions_on_a_store_equal_the_analysis_on_the_same_series(study):
     point = the_spec.points()[-1]
     direct = run_protocol(point.params).series.sel(branch="unload")
     n_large, n_small = particle_counts(200, point.delta, point.x_s)
-    ref = find_phi_j(direct.phi.values, direct.n_L.values, direct.n_S.values, share_large=n_large / 200, share_small=n_small / 200)
+    ref = find_phi_j(direct.phi.values, direct.n_L.values, direct.n_S.values, share_large=n_large / 200,
+                     share_small=n_small / 200, n=200)
     run = jam.sel(delta=point.delta, x_s=point.x_s, seed=point.seed)
     assert float(run.phi_j_L) == ref.phi_j_L and float(run.phi_j_S) == ref.phi_j_S
     assert ref.found_L and ref.found_S and 0.6 < ref.phi_j_L < 0.7  # a real transition on this tiny grid

@@ -1,0 +1,71 @@
+"""A quasi-static study through the sweep service: store, reductions, report, one protocol per store."""
+
+import numpy as np
+import pytest
+
+import sweeps
+from sweeps import reductions as R
+from sweeps import store
+from sweeps.report import write_report
+
+pytestmark = pytest.mark.slow
+
+SPEC = """\
+[sweep]
+name = "tiny-quasistatic"
+checkpoint_interval_s = 60.0
+
+[grid]
+delta = [1.0]
+x_s = [0.0]
+seeds = 2
+
+[run]
+n = 200
+phi_0 = 0.6
+phi_max = 0.68
+rate_compress = 5e-3
+phi_step = 0.004
+keep_every = 0.02
+{protocol}
+"""
+
+
+@pytest.fixture(scope="module")
+def qs_study(tmp_path_factory, dask_client):
+    path = tmp_path_factory.mktemp("qs") / "qs.zarr"
+    spec = sweeps.parse_spec(SPEC.format(protocol='protocol = "quasistatic"'), "qs.toml")
+    assert sweeps.run_sweep(spec, store=path, client=dask_client, progress=False).ok
+    return path, spec
+
+
+def test_quasistatic_store_reductions_use_the_bisection(qs_study):
+    path, _ = qs_study
+    ds = sweeps.open_results(path)
+    assert float(ds.kinetic_energy.max()) == 0.0  # every stored state is a minimum
+    records = sweeps.run_records(path)
+    assert all(r["status"] == "done" for r in records.values())
+    fine = {(1.0, 0.0, s): store.load_fine_series(path, 1.0, 0.0, s) for s in (0, 1)}
+    jam = R.jamming_lines(ds, fine=fine)
+    assert bool(jam.found_L.all())
+    assert float(jam.fine_resolution.max()) <= 1e-4
+    grid = jam.phi_j_L.values.ravel()
+    sub = jam.phi_j_L_fine.values.ravel()
+    assert np.all(np.abs(sub - grid) < 0.008) and np.all((0.6 < sub) & (sub < 0.68))
+
+
+def test_report_names_the_protocol(qs_study):
+    path, _ = qs_study
+    index = write_report(path, path.parent / "report")
+    text = index.read_text()
+    assert text.count("quasi-static protocol (FIRE 2.0") >= 3  # spec, jamming table, Q~l table
+    assert "quasi-static protocol" in (path.parent / "report" / "jamming.md").read_text()
+
+
+def test_one_protocol_per_store(qs_study):
+    path, _ = qs_study
+    dynamic = sweeps.parse_spec(SPEC.format(protocol=""), "dyn.toml")
+    with pytest.raises(store.StoreError, match="protocol: store 'quasistatic' vs spec 'dynamic'"):
+        store.check_compatible(store.read_store_info(path), dynamic)
+    assert {p.run_id for p in dynamic.points()}.isdisjoint(
+        p.run_id for p in sweeps.parse_spec(SPEC.format(protocol='protocol = "quasistatic"'), "qs.toml").points())
