@@ -1,0 +1,212 @@
+"""The second jamming line at delta = 0.15: quasi-static against dynamic (issue 9's study).
+
+    python benchmarks/second_line_study.py list                       # pieces, runs done per store
+    python benchmarks/second_line_study.py run qs_n3000 --hours 2     # one piece: ~2 h, then stop
+    python benchmarks/second_line_study.py reduce                     # tables from whatever is done
+
+Every piece of the study is a sweep spec under sweeps/specs/ (one store per spec under
+results/second_line/, so one protocol and one parameter set per store):
+
+  qs_n3000, dyn_r1e-4_n3000, dyn_r3e-5_n3000, dyn_r1e-5_n3000
+      delta = 0.15, X_S in {0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4}, N = 3000, 3 seeds:
+      quasi-static against the dynamic protocol at three unloading rates;
+  qs_phimax086_n3000, dyn_r3e-5_phimax086_n3000
+      phi_max = 0.86 at X_S <= 0.2 (the stores above use the default 0.92 there);
+  final_qs_n6000
+      the final table at the paper's N = 6000 (quasi-static; edit its protocol if the
+      study picks another);
+  ref_mono_*_n2000, ref_d073_x04_*_n2000
+      monodisperse and delta = 0.73, X_S = 0.4 at N = 2000: quasi-static against the
+      dynamic rates 3e-5 and 1e-5.
+
+`run SPEC --hours H` runs `python -m sweeps.run sweeps/specs/SPEC.toml` for at most H hours
+and then interrupts it: finished runs are in the store, running ones resume from their
+last checkpoint (every 300 s) when the same command runs again, so a study of any size is
+paid in pieces of H hours. `reduce` writes benchmarks/results/second_line_study.{md,json}:
+per store and X_S, phi_J^L and phi_J^S (grid rule and sub-grid value, mean +- standard
+error over the seeds where found), the two-transition fraction and the cost per run
+(particle-steps, core-hours), with the command that made it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+SPECS = ROOT / "sweeps" / "specs"  # --specs DIR replaces it (e.g. a smoke study)
+ORDER = ("qs_n3000", "dyn_r1e-4_n3000", "dyn_r3e-5_n3000", "dyn_r1e-5_n3000", "qs_phimax086_n3000",
+         "dyn_r3e-5_phimax086_n3000", "ref_mono_qs_n2000", "ref_mono_dyn_r3e-5_n2000", "ref_mono_dyn_r1e-5_n2000",
+         "ref_d073_x04_qs_n2000", "ref_d073_x04_dyn_r3e-5_n2000", "ref_d073_x04_dyn_r1e-5_n2000", "final_qs_n6000")
+
+
+def pieces() -> list[str]:
+    """Spec names of the study, in the order they are worth running."""
+    found = sorted(p.stem for p in SPECS.glob("*.toml"))
+    return [name for name in ORDER if name in found] + [name for name in found if name not in ORDER]
+
+
+def load(name: str):
+    from sweeps.spec import load_spec
+
+    return load_spec(SPECS / f"{name}.toml")
+
+
+def store_path(spec, base: Path) -> Path:
+    return (base / spec.store).resolve() if not Path(spec.store).is_absolute() else Path(spec.store)
+
+
+def status(name: str, base: Path) -> dict:
+    import sweeps
+
+    spec = load(name)
+    path = store_path(spec, base)
+    done = 0
+    if path.exists():
+        done = sum(r.get("status") == "done" for r in sweeps.run_records(path).values())
+    return {"piece": name, "runs": len(spec), "done": done, "store": str(path)}
+
+
+def run_piece(name: str, hours: float, workers: int | None, base: Path) -> int:
+    """Run one spec for at most `hours`, then interrupt it (the store resumes)."""
+    command = [sys.executable, "-m", "sweeps.run", str(SPECS / f"{name}.toml")]
+    if workers:
+        command += ["--workers", str(workers)]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT)] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p])}
+    process = subprocess.Popen(command, cwd=base, env=env)
+    try:
+        return process.wait(timeout=hours * 3600.0)
+    except subprocess.TimeoutExpired:
+        process.send_signal(signal.SIGINT)
+        try:
+            process.wait(timeout=120.0)
+        except subprocess.TimeoutExpired:
+            process.terminate()
+            process.wait()
+        print(f"{name}: stopped after {hours} h; run the same command again to continue", flush=True)
+        return 130
+
+
+def _mean_sem(values) -> tuple[float, float, int]:
+    values = np.asarray([v for v in values if np.isfinite(v)], dtype=float)
+    if values.size == 0:
+        return math.nan, math.nan, 0
+    sem = float(values.std(ddof=1) / math.sqrt(values.size)) if values.size > 1 else math.nan
+    return float(values.mean()), sem, int(values.size)
+
+
+def reduce_piece(name: str, base: Path) -> list[dict]:
+    """Per X_S of one store: phi_J^L, phi_J^S (grid, sub-grid), two-transition fraction, cost."""
+    import sweeps
+    from sweeps import reductions as R
+    from sweeps.store import load_fine_series
+
+    spec = load(name)
+    path = store_path(spec, base)
+    if not path.exists():
+        return []
+    ds = sweeps.open_results(path)
+    fine = {}
+    for delta in ds.delta.values:
+        for x_s in ds.x_s.values:
+            for seed in ds.seed.values:
+                if str(ds.status.sel(delta=delta, x_s=x_s, seed=seed).values) == "done":
+                    sample = load_fine_series(path, float(delta), float(x_s), int(seed))
+                    if sample is not None:
+                        fine[(float(delta), float(x_s), int(seed))] = sample
+    jam = R.jamming_lines(ds, fine=fine or None)
+    params = spec.run_defaults
+    rows = []
+    for delta in ds.delta.values:
+        for x_s in ds.x_s.values:
+            cell = jam.sel(delta=delta, x_s=x_s)
+            runs = ds.sel(delta=delta, x_s=x_s)
+            done = cell.done.values.astype(bool)
+            if not done.any():
+                continue
+            row = {"piece": name, "protocol": params.get("protocol", "dynamic"), "rate_unload": params.get("rate_unload"),
+                   "phi_max": params.get("phi_max"), "n": params["n"], "delta": float(delta), "x_s": float(x_s),
+                   "done": int(done.sum()), "runs": len(spec.seeds)}
+            for key, found in (("phi_j_L", "found_L"), ("phi_j_S", "found_S"), ("phi_j_L_fine", "found_L"),
+                               ("phi_j_S_fine", "found_S")):
+                if key not in cell:
+                    continue
+                ok = done & cell[found].values.astype(bool)
+                row[key], row[f"{key}_sem"], row[f"{key}_count"] = _mean_sem(cell[key].values[ok])
+            row["two_fraction"] = float(cell.two_fraction)
+            row["particle_steps"] = float(np.nanmean(runs.particle_steps.values[done]))
+            row["core_hours"] = float(np.nanmean(runs.wall_s.values[done])) / 3600.0
+            rows.append(row)
+    return rows
+
+
+def _fmt(row, key) -> str:
+    value, sem = row.get(key, math.nan), row.get(f"{key}_sem", math.nan)
+    if not np.isfinite(value):
+        return "not found"
+    return f"{value:.4f}" + (f" ± {sem:.4f}" if np.isfinite(sem) else "") + f" ({row.get(f'{key}_count', 0)})"
+
+
+def markdown(rows: list[dict]) -> str:
+    head = ("| piece | protocol | rate_unload | φ_max | N | X_S | done/runs | φ_J^L | φ_J^L (fine) | φ_J^S | φ_J^S (fine) "
+            "| two transitions | particle-steps / run | core-h / run |\n|" + "---|" * 14)
+    lines = [head]
+    for r in rows:
+        rate = "—" if r["protocol"] == "quasistatic" else f"{r['rate_unload']:g}"
+        phi_max = "default" if r["phi_max"] is None else f"{r['phi_max']:g}"
+        lines.append(f"| {r['piece']} | {r['protocol']} | {rate} | {phi_max} | {r['n']} | {r['x_s']:g} | "
+                     f"{r['done']}/{r['runs']} | {_fmt(r, 'phi_j_L')} | {_fmt(r, 'phi_j_L_fine')} | {_fmt(r, 'phi_j_S')} | "
+                     f"{_fmt(r, 'phi_j_S_fine')} | {r['two_fraction']:.2f} | {r['particle_steps']:.3g} | {r['core_hours']:.3g} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("action", choices=("list", "run", "reduce"))
+    parser.add_argument("piece", nargs="?", help="spec name under sweeps/specs (run)")
+    parser.add_argument("--hours", type=float, default=2.0, help="wall-time budget of one piece (run)")
+    parser.add_argument("--workers", type=int, default=None, help="LocalCluster workers (default: one per core)")
+    parser.add_argument("--base", default=str(ROOT), help="directory the specs' relative store paths start from")
+    parser.add_argument("--results", default=str(ROOT / "benchmarks" / "results"))
+    parser.add_argument("--specs", default=str(SPECS), help="folder of the study's spec files")
+    args = parser.parse_args(argv)
+    global SPECS
+    SPECS = Path(args.specs)
+    base = Path(args.base)
+    if args.action == "list":
+        for name in pieces():
+            s = status(name, base)
+            print(f"{name:32s} {s['done']:3d}/{s['runs']:<3d} done   {s['store']}")
+        return 0
+    if args.action == "run":
+        if args.piece not in pieces():
+            print(f"piece: expected one of {', '.join(pieces())}, got {args.piece!r}", file=sys.stderr)
+            return 2
+        t0 = time.time()
+        code = run_piece(args.piece, args.hours, args.workers, base)
+        print(f"{args.piece}: exit {code} after {(time.time() - t0) / 3600:.2f} h", flush=True)
+        return 0 if code in (0, 130) else code
+    rows = [row for name in pieces() for row in reduce_piece(name, base)]
+    command = "python benchmarks/second_line_study.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    results = Path(args.results)
+    results.mkdir(parents=True, exist_ok=True)
+    (results / "second_line_study.json").write_text(json.dumps({"command": command, "cores": os.cpu_count(),
+                                                                "rows": rows}, indent=1))
+    (results / "second_line_study.md").write_text(f"Command: `{command}` ({os.cpu_count()} cores)\n\n" + markdown(rows))
+    print(markdown(rows))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,49 @@
+"""The committed study specs (sweeps/specs/) parse, and cover what issue 9's study needs."""
+
+from pathlib import Path
+
+import pytest
+
+from sweeps.spec import load_spec
+
+SPECS = Path(__file__).resolve().parents[2] / "sweeps" / "specs"
+X_S = (0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4)
+
+
+def all_specs():
+    return {p.stem: load_spec(p) for p in sorted(SPECS.glob("*.toml"))}
+
+
+def test_every_spec_is_valid_and_has_its_own_store():
+    specs = all_specs()  # load_spec validates every run of every spec
+    assert len(specs) >= 10
+    stores = [s.store for s in specs.values()]
+    assert len(set(stores)) == len(stores)
+    for name, spec in specs.items():
+        assert spec.name == name and spec.checkpoint_interval_s <= 600.0  # pieces resume from recent checkpoints
+
+
+def test_second_line_study_design():
+    specs = all_specs()
+    main = {name: s for name, s in specs.items() if name.endswith("_n3000") and "phimax" not in name}
+    protocols = sorted((s.run_defaults["protocol"], s.run_defaults["rate_unload"]) for s in main.values())
+    assert [p for p, _ in protocols].count("quasistatic") == 1
+    assert sorted(r for p, r in protocols if p == "dynamic") == [1e-5, 3e-5, 1e-4]
+    for spec in main.values():
+        assert spec.delta == (0.15,) and spec.x_s == X_S and len(spec.seeds) >= 3
+        assert spec.run_defaults["n"] == 3000
+    for spec in (specs["qs_phimax086_n3000"], specs["dyn_r3e-5_phimax086_n3000"]):
+        assert spec.run_defaults["phi_max"] == 0.86 and max(spec.x_s) <= 0.2
+    # the default phi_max at X_S <= 0.2 is the other value of the comparison
+    point = next(p for p in specs["qs_n3000"].points() if p.x_s == 0.2)
+    assert point.params.phi_max == 0.92
+    assert specs["final_qs_n6000"].run_defaults["n"] == 6000
+
+
+@pytest.mark.parametrize("scene", ["mono", "d073_x04"])
+def test_reference_scenes(scene):
+    specs = all_specs()
+    qs = specs[f"ref_{scene}_qs_n2000"]
+    assert qs.run_defaults["protocol"] == "quasistatic" and qs.run_defaults["n"] == 2000
+    rates = sorted(specs[f"ref_{scene}_dyn_r{r}_n2000"].run_defaults["rate_unload"] for r in ("3e-5", "1e-5"))
+    assert rates == [1e-5, 3e-5]
