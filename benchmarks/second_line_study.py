@@ -172,6 +172,7 @@ def markdown(rows: list[dict]) -> str:
 
 
 def main(argv=None) -> int:
+    global SPECS
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("action", choices=("list", "run", "reduce"))
     parser.add_argument("piece", nargs="?", help="spec name under sweeps/specs (run)")
@@ -181,7 +182,6 @@ def main(argv=None) -> int:
     parser.add_argument("--results", default=str(ROOT / "benchmarks" / "results"))
     parser.add_argument("--specs", default=str(SPECS), help="folder of the study's spec files")
     args = parser.parse_args(argv)
-    global SPECS
     SPECS = Path(args.specs)
     base = Path(args.base)
     if args.action == "list":
