@@ -281,7 +281,7 @@ def minimize(state, fire: Fire = Fire()) -> Minimized:
     velocities and state.force the elastic force of the minimum. Convergence rule: module
     docstring. Raises MinimizationError at the step cap or on non-finite values.
     """
-    from .state import _grow_list, _nlist, _particles
+    from .state import rebuild_now
 
     if state.counters[it.PENDING]:
         raise RuntimeError("cannot minimise in the middle of a dynamics step")
@@ -304,10 +304,11 @@ def minimize(state, fire: Fire = Fire()) -> Minimized:
     count[C_MAX_STEPS] = fire.max_steps
     state.vel[:] = 0.0
     while True:
-        status = fire_steps(_particles(state), _nlist(state), state.work, state.sim, state.box_state,
-                            state.counters, params, count)
+        particles = (state.pos, state.vel, state.force, state.radius, state.inv_mass, state.species, state.ids)
+        nlist = (state.start, state.owner, state.neighbors, state.ref)
+        status = fire_steps(particles, nlist, state.work, state.sim, state.box_state, state.counters, params, count)
         if status == FIRE_LIST_OVERFLOW:
-            _grow_list(state)
+            rebuild_now(state)  # grows the list until the build fits; the forces follow in fire_steps
             continue
         break
     state.vel[:] = 0.0

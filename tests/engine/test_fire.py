@@ -105,3 +105,23 @@ def test_fire_settings_are_validated():
         Fire(force_tol=0.0)
     with pytest.raises(ValueError, match="max_steps"):
         Fire(max_steps=0)
+
+
+def test_list_overflow_during_minimisation_changes_nothing(packing_factory):
+    """The kernel reports a full Verlet list; the driver grows it and the result is the same."""
+    from granjam.engine.fire import minimize
+    from granjam.engine.state import Model, make_state
+
+    pos, _, radius, species, box = packing_factory(300, 1.0, 0.0, 0.70, 5)
+    model = Model(dt=DT_MONO, gamma_n=0.0, gamma_b=0.0)
+    results = []
+    for capacity in (None, 16):
+        state = make_state(pos, np.zeros_like(pos), radius, box, model, species=species, box_max=box)
+        if capacity is not None:
+            state.neighbors = np.zeros(capacity, np.int64)
+            state.owner = np.zeros(capacity, np.int64)
+        info = minimize(state)
+        assert state.neighbors.shape[0] > 300  # grown (or large enough from the start)
+        results.append((info, state.in_caller_order(state.pos)))
+    assert results[0][0] == results[1][0]
+    np.testing.assert_array_equal(results[0][1], results[1][1])
