@@ -37,7 +37,7 @@ def one(params: RunParams) -> dict:
     fine = result.fine
     sub, resolution = (sharpest_step(fine.phi.values, fine.n_L.values, jd.phi_j_L, 2 * params.phi_step)
                        if jd.found_L else (float("nan"), float("nan")))
-    return {"protocol": params.protocol, "seed": params.seed, "n": params.n, "rate_unload": params.rate_unload,
+    return {"protocol": params.protocol, "fire_force_tol": params.fire_force_tol, "seed": params.seed, "n": params.n, "rate_unload": params.rate_unload,
             "particle_steps": result.stats["particle_steps"], "steps": result.stats["steps"], "wall_s": wall,
             "phi_j_L": jd.phi_j_L, "phi_j_L_fine": sub, "fine_resolution": resolution,
             "stats": {k: v for k, v in result.stats.items() if isinstance(v, (int, float, str))}}
@@ -49,13 +49,19 @@ def main(argv=None) -> int:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0])
     parser.add_argument("--rate-unload", type=float, default=1e-5)
     parser.add_argument("--protocols", default="quasistatic,dynamic")
+    parser.add_argument("--fire-force-tol", type=float, nargs="+", default=[1e-6],
+                        help="quasi-static runs at each of these FIRE tolerances")
     parser.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "quasistatic_target.json"))
     args = parser.parse_args(argv)
     rows = []
     for seed in args.seeds:
+        settings = []
         for protocol in args.protocols.split(","):
-            extra = {"protocol": "quasistatic"} if protocol == "quasistatic" else {
-                "rate_unload": args.rate_unload, "rate_load": 10 * args.rate_unload}
+            if protocol == "quasistatic":
+                settings += [{"protocol": "quasistatic", "fire_force_tol": tol} for tol in args.fire_force_tol]
+            else:
+                settings.append({"rate_unload": args.rate_unload, "rate_load": 10 * args.rate_unload})
+        for extra in settings:
             params = RunParams(n=args.n, delta=1.0, x_s=0.0, seed=seed, **extra)
             rows.append(one(params))
             print(json.dumps({k: v for k, v in rows[-1].items() if k != "stats"}), flush=True)
