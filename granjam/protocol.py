@@ -29,13 +29,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import __version__
 from .analysis.contacts import contact_summary
 from .analysis.order import CONFIGS, ELLS, q_tilde
 from .engine import EngineError, Model, initial_forces, make_state, rebuild_now, run
 from .engine.fire import OVERLAP_TOL, Fire, MinimizationError, minimize
 from .engine.state import contacts, energies_and_pressure
 from .params import RunParams, box_length, radii_and_species
+from .provenance import code_version
 
 PHASES = ("compress", "relax", "load", "unload")
 BRANCHES = ("load", "unload")
@@ -464,7 +464,7 @@ class _Run:
     def to_checkpoint(self) -> dict:
         s = self.state
         out = {
-            "format": np.array(1), "code_version": np.array(__version__),
+            "format": np.array(1), "code_version": np.array(code_version()),
             "params": np.array(repr(sorted(self.params.to_dict().items()))),
             "pos": s.pos, "vel": s.vel, "force": s.force, "radius": s.radius, "species": s.species, "ids": s.ids,
             "box_state": s.box_state, "counters": s.counters,
@@ -522,7 +522,7 @@ class _Run:
         data = {v: (("branch", "phi"), self.series[v]) for v in SERIES_VARS}
         wall = self.wall_before + time.perf_counter() - self.t_start
         stats = {"steps": self.state.steps, "dt": p.dt, "wall_s": wall, "particle_steps": self.state.steps * p.n,
-                 "rebuilds": self.state.rebuilds, "code_version": __version__,
+                 "rebuilds": self.state.rebuilds, "code_version": code_version(),
                  "relax_time": self.relax_time, "steps_per_sample_load": self.n_load,
                  "steps_per_sample_unload": self.n_unload, "steps_per_sample_fast": self.n_fast,
                  "slow_intervals": self.slow_intervals, "unload_intervals": self.k1 - self.k0}
@@ -531,7 +531,7 @@ class _Run:
                           "fire_steps": int(self.qs_counts[1]), "bisection_points": int(self.qs_counts[2])})
         ds = xr.Dataset(data, coords={"branch": list(BRANCHES), "phi": self.grid})
         ds.attrs.update({k: v for k, v in p.to_dict().items()})
-        ds.attrs.update({"dt": p.dt, "code_version": __version__})
+        ds.attrs.update({"dt": p.dt, "code_version": code_version()})
         fine = xr.Dataset({v: ("sample", np.array(self.fine[v])) for v in FINE_VARS[1:]},
                           coords={"phi": ("sample", np.array(self.fine["phi"]))})
         fine.attrs["resolution"] = self.fine_resolution

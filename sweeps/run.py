@@ -18,6 +18,7 @@ import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from granjam.provenance import code_version
 from sweeps import attributes as _attributes
 from sweeps import store as _store
 from sweeps.spec import SpecError, SweepSpec, load_spec
@@ -183,15 +184,6 @@ def summary_table(spec: SweepSpec, report: SweepReport):
 # --------------------------------------------------------------------------- coordinator
 
 
-def _code_version() -> str:
-    try:
-        from granjam import __version__
-
-        return __version__
-    except ImportError:
-        return "unknown"
-
-
 def make_local_cluster(workers: int | None = None):
     """LocalCluster of `workers` (default: one per core) single-threaded worker processes."""
     from distributed import LocalCluster
@@ -234,7 +226,7 @@ def run_sweep(
         except Exception as err:  # noqa: BLE001 - fall back to what the store has, or the documented list
             logging.getLogger(__name__).warning("probing the series variables failed (%s)", err)
             variables = info["series_variables"] if info is not None else CONTRACT_VARIABLES
-        cells = _store.prepare_store(path, spec, variables, _code_version())
+        cells = _store.prepare_store(path, spec, variables, code_version())
         records = {p.run_id: _store.read_status(path, p.run_id) for p in points}
         todo = [p for p in points if not (records[p.run_id] and records[p.run_id].get("status") == "done")]
         todo_ids = {p.run_id for p in todo}

@@ -15,7 +15,7 @@ from sweeps import store as _store
 from sweeps.report.data import KeptConfigurations, load_fine
 from sweeps.report.figures import (MAX_X_S, chosen_deltas, figure_bulk_modulus, figure_derivatives, figure_n_contact,
                                    figure_phi_j, figures_q6_distribution, figures_q_tilde_vs_phi, figures_structure_factor)
-from sweeps.report.provenance import compute_cost, git_version
+from sweeps.report.provenance import compute_cost, versions_section
 from sweeps.report.tables import jamming_table, md_table, q_all_table, q_table, write_csvs, x_star_table
 from sweeps.store import StoreError
 
@@ -120,11 +120,10 @@ def protocol_text(params: dict) -> str:
 
 
 def _index_text(path, info, ds, jam, records, tables, figures, csvs, reduction_paths, out, deltas, max_x_s, elapsed) -> str:
-    from granjam import __version__
+    from granjam.provenance import code_version
 
     status_md, counts = _status_section(ds, records)
     cost = compute_cost(records)
-    run_versions = sorted({str(r.get("code_version")) for r in records.values() if r.get("status") == "done"})
     params = info.get("run_params", {})
     lines = [
         f"# Sweep report: {path.name}",
@@ -146,8 +145,8 @@ def _index_text(path, info, ds, jam, records, tables, figures, csvs, reduction_p
         "",
         "## Code version and compute cost",
         "",
-        f"- store created by granjam {info.get('code_version', '?')}; runs by {', '.join(run_versions) or '—'}; "
-        f"report by granjam {__version__} (git {git_version()})",
+        f"- store created by granjam {info.get('code_version', '?')}; report by granjam {code_version()}",
+        versions_section(records),
         f"- compute (done runs): {cost['core_hours']:.4g} core-hours ({cost['wall_s']:.1f} s of single-threaded workers), "
         f"{cost['particle_steps']:.4g} particle-steps"
         + (f", {cost['rate']:.3g} particle-steps/s per core" if math.isfinite(cost["rate"]) else ""),

@@ -3,26 +3,41 @@
 from __future__ import annotations
 
 import math
-import subprocess
-from pathlib import Path
 
-
-def git_version() -> str:
-    root = Path(__file__).resolve().parents[1]
-    try:
-        head = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=5)
-        if head.returncode != 0:
-            return "no commit"
-        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
-                               capture_output=True, text=True, timeout=5)
-        return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
+from sweeps.report.tables import md_table
 
 
 def compute_cost(records: dict) -> dict:
+    """Sums over the done runs' records: wall seconds, core-hours, particle-steps and their rate."""
     done = [r for r in records.values() if r.get("status") == "done"]
     wall = float(sum(r.get("wall_s") or 0.0 for r in done))
     steps = int(sum(r.get("particle_steps") or 0 for r in done))
     return {"runs": len(done), "wall_s": wall, "core_hours": wall / 3600.0, "particle_steps": steps,
             "rate": steps / wall if wall > 0 else math.nan}
+
+
+def versions_by_group(records: dict) -> dict[tuple[float, float], dict[str, int]]:
+    """{(delta, x_s): {code_version: done runs}} over the done runs' records (granjam.provenance.code_version)."""
+    groups: dict[tuple[float, float], dict[str, int]] = {}
+    for r in records.values():
+        if r.get("status") != "done":
+            continue
+        versions = groups.setdefault((float(r["delta"]), float(r["x_s"])), {})
+        version = str(r.get("code_version") or "unknown")
+        versions[version] = versions.get(version, 0) + 1
+    return dict(sorted(groups.items()))
+
+
+def versions_section(records: dict) -> str:
+    """Markdown: one line when every done run has the same code_version, else a warning and a table per (delta, x_s)."""
+    groups = versions_by_group(records)
+    every = sorted({v for versions in groups.values() for v in versions})
+    if not every:
+        return "- runs: no done run"
+    if len(every) == 1:
+        return f"- runs: all {sum(sum(v.values()) for v in groups.values())} done runs by granjam {every[0]}"
+    rows = [[f"{d:g}", f"{x:g}", ", ".join(f"{v} ({n})" for v, n in sorted(versions.items()))]
+            for (d, x), versions in groups.items()]
+    return "\n".join([f"- **the done runs span {len(every)} code versions** ({', '.join(every)}); "
+                      "results made by different code are pooled in the tables below:", "",
+                      md_table(["δ", "X_S", "code version (done runs)"], rows), ""])
