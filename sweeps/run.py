@@ -259,8 +259,11 @@ def _compute(spec, path, todo, cells, client, runner, report, progress, console)
     from distributed.client import FutureCancelledError
 
     display = Progress(report.total, report.total - len(todo), console=console, enabled=progress)
-    if progress and getattr(client, "dashboard_link", None):
-        display.console.print(f"dask dashboard: {client.dashboard_link}", highlight=False)
+    link = getattr(client, "dashboard_link", None)
+    if link:  # at start, whether or not progress is shown
+        display.console.print(f"dask dashboard: {link}", highlight=False)
+    if progress:
+        display.console.print(f"from another terminal: python -m sweeps.status {path}", highlight=False, soft_wrap=True)
     client.subscribe_topic(PROGRESS_TOPIC, display.on_event)
     futures, submitted = {}, []
     for p in todo:

@@ -21,6 +21,8 @@ from sweeps import store as _store
 DEFAULT_RUNNER = "granjam.protocol:run_protocol"
 PROGRESS_TOPIC = "granjam-sweep-progress"
 PROGRESS_INTERVAL_S = 1.0
+#: wall seconds between updates of runs/<run_id>/running.json (read by python -m sweeps.status)
+RUNNING_INTERVAL_S = 10.0
 
 
 @dataclass(frozen=True)
@@ -68,7 +70,9 @@ def execute_run(task: RunTask) -> dict:
     t_start = time.time()
     host, pid = socket.gethostname(), os.getpid()
     base = {"run_id": task.run_id, "delta": task.params["delta"], "x_s": task.params["x_s"], "seed": task.params["seed"], "params": task.params, "host": host, "pid": pid}
-    _store.write_json_atomic(_store.running_path(task.store, task.run_id), {"pid": pid, "host": host, "started": _store.now_iso()})
+    running = {"pid": pid, "host": host, "started": _store.now_iso(), "phase": None, "phi": None, "fraction": 0.0,
+               "updated": _store.now_iso(), "last_checkpoint": None}
+    _store.write_json_atomic(_store.running_path(task.store, task.run_id), running)
     _log_event({"run_id": task.run_id, "event": "start", "fraction": 0.0})
 
     resume = _store.load_checkpoint(task.store, task.run_id)
@@ -77,14 +81,27 @@ def execute_run(task: RunTask) -> dict:
     def checkpoint(state):
         _store.save_checkpoint(task.store, task.run_id, state)
         checkpoints["n"] += 1
+        running.update(last_checkpoint=_store.now_iso(), updated=_store.now_iso())
+        _write_running()
 
-    last = {"t": 0.0}
+    last = {"t": 0.0, "written": time.monotonic()}
+
+    def _write_running():
+        try:
+            _store.write_json_atomic(_store.running_path(task.store, task.run_id), running)
+        except OSError:
+            pass  # only the status display misses an update
 
     def progress(phase, phi, fraction):
         now = time.monotonic()
         if now - last["t"] >= PROGRESS_INTERVAL_S:
             last["t"] = now
             _log_event({"run_id": task.run_id, "event": "progress", "phase": phase, "phi": float(phi), "fraction": float(fraction)})
+        running.update(phase=phase, phi=float(phi), fraction=float(fraction))
+        if now - last["written"] >= RUNNING_INTERVAL_S:
+            last["written"] = now
+            running["updated"] = _store.now_iso()
+            _write_running()
 
     try:
         run_protocol = _resolve(task.runner)

@@ -1,0 +1,269 @@
+"""`python -m sweeps.status STORE [--json]`: where a sweep stands, from another terminal, while it runs or after.
+
+Reads only files: the store's run list, each run's status.json (its status string, read
+generically: done, failed, damaged or whatever a later tool writes), running.json (a
+worker is on the run: phase, phi, fraction, last checkpoint; updated every
+sweeps.tasks.RUNNING_INTERVAL_S) and sweep.lock (the coordinator and its start time).
+A running.json left by a dead process on this host counts as missing ("interrupted").
+Where open_results reports a run status other than done / failed / missing (e.g. a
+damaged run), that status is used. Exit 0; 2 when STORE is not a sweep store.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import json
+import math
+import os
+import socket
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from sweeps import store as _store
+
+#: statuses always shown as columns, in this order; any other status found gets a column too
+STATUS_COLUMNS = ("done", "running", "failed", "damaged", "missing")
+
+
+@dataclass
+class RunState:
+    """One run of the store as the status command sees it."""
+
+    run_id: str
+    delta: float
+    x_s: float
+    seed: int
+    status: str
+    record: dict | None = None
+    running: dict | None = None  # running.json
+    note: str = ""
+
+
+@dataclass
+class SweepStatus:
+    """Counts per (delta, x_s) and overall, the running runs, elapsed and remaining time."""
+
+    store: Path
+    runs: list[RunState]
+    columns: list[str]
+    counts: dict[tuple[float, float], dict[str, int]]
+    totals: dict[str, int]
+    elapsed_s: float | None
+    remaining_s: float | None
+    coordinator: dict | None
+    notes: list[str] = field(default_factory=list)
+
+
+def _parse_time(text) -> _dt.datetime | None:
+    try:
+        value = _dt.datetime.fromisoformat(str(text))
+    except (TypeError, ValueError):
+        return None
+    return value if value.tzinfo else value.replace(tzinfo=_dt.timezone.utc)
+
+
+def _read_json(file: Path) -> dict | None:
+    try:
+        return json.loads(file.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def _pid_alive(pid) -> bool:
+    try:
+        os.kill(int(pid), 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OSError, TypeError, ValueError):
+        return True
+    return True
+
+
+def _dataset_statuses(path) -> dict[str, str]:
+    """{run_id: status} from open_results where it reports more than done / failed / missing."""
+    try:
+        ds = _store.open_results(path)
+    except Exception:  # noqa: BLE001 - a store being written may not open; the files suffice
+        return {}
+    out = {}
+    for rid, status in zip(ds.run_id.values.ravel(), ds.status.values.ravel()):
+        if rid and str(status) not in ("done", "failed", "missing"):
+            out[str(rid)] = str(status)
+    return out
+
+
+def sweep_status(store_path, now: _dt.datetime | None = None) -> SweepStatus:
+    """Read where the sweep of store_path stands (module docstring); StoreError if it is not a store."""
+    path = Path(store_path)
+    info = _store.read_store_info(path)
+    if info is None:
+        raise _store.StoreError(f"{path} is not a granjam sweep store (no {path / 'zarr.json'})")
+    now = now or _dt.datetime.now(_dt.timezone.utc)
+    host = socket.gethostname()
+    from_dataset = _dataset_statuses(path)
+    runs = []
+    for rid, (delta, x_s, seed) in info.get("runs", {}).items():
+        record = _store.read_status(path, rid)
+        running = _read_json(_store.running_path(path, rid))
+        state = RunState(rid, float(delta), float(x_s), int(seed), "missing", record, running)
+        if record is not None:
+            state.status = str(record.get("status") or "missing")
+        elif running is not None:
+            if running.get("host") == host and not _pid_alive(running.get("pid")):
+                state.note = "interrupted"
+            else:
+                state.status = "running"
+        if rid in from_dataset:
+            state.status = from_dataset[rid]
+        runs.append(state)
+    columns = list(STATUS_COLUMNS) + sorted({r.status for r in runs} - set(STATUS_COLUMNS))
+    counts: dict[tuple[float, float], dict[str, int]] = {}
+    for r in sorted(runs, key=lambda r: (r.delta, r.x_s, r.seed)):
+        cell = counts.setdefault((r.delta, r.x_s), dict.fromkeys(columns, 0))
+        cell[r.status] += 1
+    totals = {c: sum(cell[c] for cell in counts.values()) for c in columns}
+    coordinator = _read_json(_store.lock_path(path))
+    elapsed = _elapsed(runs, coordinator, now)
+    remaining, notes = _remaining(runs, now)
+    return SweepStatus(path, runs, columns, counts, totals, elapsed, remaining, coordinator, notes)
+
+
+def _elapsed(runs, coordinator, now) -> float | None:
+    """Since the coordinator's start while it holds the lock, else from the first run start to the last finish (or now)."""
+    if coordinator and _parse_time(coordinator.get("started")):
+        return (now - _parse_time(coordinator["started"])).total_seconds()
+    starts = [_parse_time((r.record or r.running or {}).get("started")) for r in runs]
+    starts = [t for t in starts if t is not None]
+    if not starts:
+        return None
+    if any(r.status == "running" for r in runs):
+        end = now
+    else:
+        ends = [_parse_time((r.record or {}).get("finished")) for r in runs]
+        ends = [t for t in ends if t is not None]
+        end = max(ends) if ends else now
+    return max(0.0, (end - min(starts)).total_seconds())
+
+
+def _remaining(runs, now) -> tuple[float | None, list[str]]:
+    """Wall seconds left: the missing and running runs' expected cost over the running workers.
+
+    A run's expected wall time is the mean wall_s of the done runs of its (delta, x_s),
+    else of all done runs, else (running runs) its own elapsed time over its fraction.
+    """
+    done = [r for r in runs if r.status == "done" and (r.record or {}).get("wall_s")]
+    by_cell: dict[tuple[float, float], list[float]] = {}
+    for r in done:
+        by_cell.setdefault((r.delta, r.x_s), []).append(float(r.record["wall_s"]))
+    overall = [w for ws in by_cell.values() for w in ws]
+    left = [r for r in runs if r.status in ("running", "missing")]
+    if not left:
+        return 0.0, []
+    work, unknown = 0.0, 0
+    for r in left:
+        walls = by_cell.get((r.delta, r.x_s)) or overall
+        fraction = float((r.running or {}).get("fraction") or 0.0) if r.status == "running" else 0.0
+        if walls:
+            work += sum(walls) / len(walls) * (1.0 - min(max(fraction, 0.0), 1.0))
+        elif r.status == "running" and fraction > 0.01 and _parse_time(r.running.get("started")):
+            spent = (now - _parse_time(r.running["started"])).total_seconds()
+            work += spent / fraction * (1.0 - fraction)
+        else:
+            unknown += 1
+    workers = sum(1 for r in runs if r.status == "running")
+    notes = []
+    if unknown:
+        notes.append(f"{unknown} run(s) without a cost estimate yet (no done run to compare with)")
+    if workers == 0:
+        notes.append(f"nothing is running: {len(left)} run(s) left, about {work / 3600:.3g} core-hours; "
+                     "run the sweep's spec again to complete them")
+        return None, notes
+    if unknown == len(left):
+        return None, notes
+    return work / workers, notes
+
+
+def _hms(seconds) -> str:
+    if seconds is None or not math.isfinite(seconds):
+        return "unknown"
+    seconds = int(round(seconds))
+    return f"{seconds // 3600:d}:{seconds // 60 % 60:02d}:{seconds % 60:02d}"
+
+
+def _aligned(header, rows) -> list[str]:
+    widths = [max(len(str(x)) for x in col) for col in zip(header, *rows)]
+    line = lambda cells: "  ".join(str(c).rjust(w) for c, w in zip(cells, widths))  # noqa: E731
+    return [line(header)] + [line(r) for r in rows]
+
+
+def format_status(status: SweepStatus) -> str:
+    """The text `python -m sweeps.status` prints."""
+    cols = status.columns
+    out = [f"store {status.store}"]
+    if status.coordinator:
+        c = status.coordinator
+        out.append(f"sweep running: coordinator pid {c.get('pid')} on {c.get('host')} since {c.get('started')}")
+    rows = [[f"{d:g}", f"{x:g}"] + [cell[c] for c in cols] + [sum(cell.values())] for (d, x), cell in status.counts.items()]
+    rows.append(["all", ""] + [status.totals[c] for c in cols] + [sum(status.totals.values())])
+    out += [""] + _aligned(["delta", "x_s"] + cols + ["total"], rows)
+    running = [r for r in status.runs if r.status == "running"]
+    if running:
+        out += ["", "running runs:"]
+        rows = []
+        for r in sorted(running, key=lambda r: (r.delta, r.x_s, r.seed)):
+            info = r.running or {}
+            phi = info.get("phi")
+            rows.append([r.run_id, f"{r.delta:g}", f"{r.x_s:g}", r.seed, f"{info.get('host')}:{info.get('pid')}",
+                         info.get("phase") or "starting", f"{phi:.4f}" if isinstance(phi, (int, float)) else "-",
+                         f"{100 * float(info.get('fraction') or 0):.0f}%", info.get("last_checkpoint") or "none yet",
+                         info.get("updated") or "-"])
+        out += _aligned(["run_id", "delta", "x_s", "seed", "worker", "phase", "phi", "done", "last checkpoint", "updated"], rows)
+    interrupted = [r for r in status.runs if r.note == "interrupted"]
+    if interrupted:
+        out += ["", f"interrupted (counted as missing; they resume from their checkpoint): "
+                    f"{', '.join(r.run_id for r in interrupted)}"]
+    failed = [r for r in status.runs if r.status not in ("done", "running", "missing")]
+    if failed:
+        out += ["", "not done:"]
+        out += [f"  {r.run_id} (delta {r.delta:g}, x_s {r.x_s:g}, seed {r.seed}) {r.status}: "
+                f"{(r.record or {}).get('reason', '')}".rstrip() for r in failed]
+    out += ["", f"elapsed {_hms(status.elapsed_s)}, estimated remaining {_hms(status.remaining_s)}"]
+    out += status.notes
+    t = status.totals
+    out.append(f"{t['done']} done, {t['running']} running, {t['failed']} failed, {t['damaged']} damaged, "
+               f"{t['missing']} missing of {sum(t.values())} runs")
+    return "\n".join(out)
+
+
+def to_json(status: SweepStatus) -> dict:
+    """A JSON-friendly summary: totals, per-cell counts, running runs, elapsed_s, remaining_s."""
+    return {
+        "store": str(status.store), "totals": status.totals,
+        "cells": [{"delta": d, "x_s": x, **cell} for (d, x), cell in status.counts.items()],
+        "running": [{"run_id": r.run_id, "delta": r.delta, "x_s": r.x_s, "seed": r.seed, **(r.running or {})}
+                    for r in status.runs if r.status == "running"],
+        "elapsed_s": status.elapsed_s, "remaining_s": status.remaining_s, "notes": status.notes,
+    }
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m sweeps.status",
+                                     description="Counts of done, running, failed, damaged and missing runs of a store "
+                                     "per (delta, x_s); the running runs' phase, phi and last checkpoint; elapsed and "
+                                     "estimated remaining time.")
+    parser.add_argument("store", help="the study store")
+    parser.add_argument("--json", action="store_true", help="print one JSON object instead of the tables")
+    args = parser.parse_args(argv)
+    try:
+        status = sweep_status(args.store)
+    except _store.StoreError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(json.dumps(to_json(status)) if args.json else format_status(status))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
