@@ -151,36 +151,41 @@ def _remaining(runs, now) -> tuple[float | None, list[str]]:
     """Wall seconds left: the missing and running runs' expected cost over the running workers.
 
     A run's expected wall time is the mean wall_s of the done runs of its (delta, x_s),
-    else of all done runs, else (running runs) its own elapsed time over its fraction.
+    else of all done runs, else the mean projected total (elapsed / fraction) of the
+    running runs that are past 1 %; a running run counts for its unfinished fraction.
     """
-    done = [r for r in runs if r.status == "done" and (r.record or {}).get("wall_s")]
     by_cell: dict[tuple[float, float], list[float]] = {}
-    for r in done:
-        by_cell.setdefault((r.delta, r.x_s), []).append(float(r.record["wall_s"]))
+    for r in runs:
+        if r.status == "done" and (r.record or {}).get("wall_s"):
+            by_cell.setdefault((r.delta, r.x_s), []).append(float(r.record["wall_s"]))
     overall = [w for ws in by_cell.values() for w in ws]
     left = [r for r in runs if r.status in ("running", "missing")]
     if not left:
         return 0.0, []
+    fraction = {r.run_id: min(max(float((r.running or {}).get("fraction") or 0.0), 0.0), 1.0) for r in left}
+    projected = []
+    for r in left:
+        started = _parse_time((r.running or {}).get("started"))
+        if r.status == "running" and fraction[r.run_id] > 0.01 and started is not None:
+            projected.append((now - started).total_seconds() / fraction[r.run_id])
     work, unknown = 0.0, 0
     for r in left:
-        walls = by_cell.get((r.delta, r.x_s)) or overall
-        fraction = float((r.running or {}).get("fraction") or 0.0) if r.status == "running" else 0.0
+        walls = by_cell.get((r.delta, r.x_s)) or overall or projected
         if walls:
-            work += sum(walls) / len(walls) * (1.0 - min(max(fraction, 0.0), 1.0))
-        elif r.status == "running" and fraction > 0.01 and _parse_time(r.running.get("started")):
-            spent = (now - _parse_time(r.running["started"])).total_seconds()
-            work += spent / fraction * (1.0 - fraction)
+            done_part = fraction[r.run_id] if r.status == "running" else 0.0
+            work += sum(walls) / len(walls) * (1.0 - done_part)
         else:
             unknown += 1
     workers = sum(1 for r in runs if r.status == "running")
     notes = []
+    if not overall and projected:
+        notes.append("estimate from the running runs' progress so far (no done run yet)")
     if unknown:
-        notes.append(f"{unknown} run(s) without a cost estimate yet (no done run to compare with)")
+        notes.append(f"no estimate yet for {unknown} run(s): no done run and no running run past 1 %")
+        return None, notes
     if workers == 0:
         notes.append(f"nothing is running: {len(left)} run(s) left, about {work / 3600:.3g} core-hours; "
                      "run the sweep's spec again to complete them")
-        return None, notes
-    if unknown == len(left):
         return None, notes
     return work / workers, notes
 

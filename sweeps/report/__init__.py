@@ -13,7 +13,8 @@ outside the store's Zarr hierarchy) and writes into OUT (default: a folder
     x_star.csv           X*_S and X°_S per delta
     q_tilde.csv/.md      partial Q~l at phi_J (and at the second transition): mean, std, seeds
     q_tilde_runs.csv     the same per run
-    figures/*.png        Figs. 4, 5, 6, 7-9, 10-11, 13-14 of the paper and the bulk modulus
+    figures/*.png        Figs. 3, 4, 5, 6, 7-9, 10-11 (P(Q~6) and packing views), 13-14 of the paper
+                         and the bulk modulus
 
 Runs that are not done are NaN in every reduction and shown as "missing" (with the count
 of done seeds per cell), never as zeros; failed runs are listed with their reason.
@@ -22,9 +23,10 @@ ratios (default: the store's delta nearest to 0.15 and nearest to 0.73, the pape
 for at most `max_x_s` X_S values each and one seed (the lowest done seed of the cell);
 P(Q~6) pools every done seed.
 
-Modules: tables (Markdown and CSV), figures (the paper's figures), plotting (matplotlib
-helpers), data (kept configurations and fine series of done runs), provenance (compute
-cost, code versions), build (write_report and the index), cli (the command line).
+Modules: tables (Markdown and CSV), figures (the paper's figures), views (pictures of
+kept packings), plotting (matplotlib helpers), data (kept configurations and fine series
+of done runs), provenance (compute cost, code versions), build (write_report and the
+index), cli (the command line).
 """
 
 from sweeps.report.build import default_out_dir, write_report

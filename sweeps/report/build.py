@@ -16,8 +16,13 @@ from sweeps.report.data import KeptConfigurations, load_fine
 from sweeps.report.figures import (MAX_X_S, chosen_deltas, figure_bulk_modulus, figure_derivatives, figure_n_contact,
                                    figure_phi_j, figures_q6_distribution, figures_q_tilde_vs_phi, figures_structure_factor)
 from sweeps.report.provenance import compute_cost, versions_section
+from sweeps.report.views import figure_packings_at_phi_max, figures_packings_at_jamming
 from sweeps.report.tables import jamming_table, md_table, q_all_table, q_table, write_csvs, x_star_table
 from sweeps.store import StoreError
+
+#: which particles the Q~l tables are over (the P(Q~6) figures show this set and the backbone)
+Q_TABLE_SET = ("all particles in contact, rattlers and single-contact particles included (paper eq. 3, "
+               "normalised by all N particles)")
 
 
 def default_out_dir(store_path) -> Path:
@@ -65,7 +70,7 @@ def write_report(store_path, out_dir=None, sq_deltas=None, max_x_s: int = MAX_X_
     }
     made_by = f"Made by the {protocol_text(info.get('run_params', {}))}."
     (out / "jamming.md").write_text(f"# Jamming densities\n\n{made_by}\n\n{tables['jamming']}\n\n## X*_S\n\n{tables['x_star']}\n")
-    q_md = f"# Partial Q̃ℓ at φ_J\n\n{made_by}\n\n{tables['q_phi_j']}\n"
+    q_md = f"# Partial Q̃ℓ at φ_J\n\n{made_by} Over {Q_TABLE_SET}.\n\n{tables['q_phi_j']}\n"
     if tables["q_phi_j_2"]:
         q_md += f"\n## At the second transition\n\n{tables['q_phi_j_2']}\n"
     (out / "q_tilde.md").write_text(q_md + f"\n## Every stored ℓ\n\n{tables['q_all']}\n")
@@ -77,6 +82,8 @@ def write_report(store_path, out_dir=None, sq_deltas=None, max_x_s: int = MAX_X_
     figures += figures_q6_distribution(jam, configs, out, deltas, max_x_s)
     figures += figures_q_tilde_vs_phi(ds, jam, out)
     figures.append(figure_bulk_modulus(ds, jam, out))
+    figures.append(figure_packings_at_phi_max(jam, configs, out))
+    figures += figures_packings_at_jamming(jam, configs, out, deltas, max_x_s)
 
     index = out / "report.md"
     index.write_text(_index_text(path, info, ds, jam, records, tables, figures, csvs, reduction_paths, out,
@@ -179,7 +186,7 @@ def _index_text(path, info, ds, jam, records, tables, figures, csvs, reduction_p
         "",
         "## Partial Q̃ℓ at φ_J",
         "",
-        f"Made by the {protocol_text(params)}. Unloading sample at the lowest grid φ ≥ φ_J, mean ± std over seeds. LL, SS at ℓ = 6; LS/SL at ℓ = 8/8 for "
+        f"Made by the {protocol_text(params)}. Unloading sample at the lowest grid φ ≥ φ_J, mean ± std over seeds, over {Q_TABLE_SET}. LL, SS at ℓ = 6; LS/SL at ℓ = 8/8 for "
         f"δ ≥ {R.MIXED_ELL_THRESHOLD:.4f} (cubic CsCl-like lattice, ideal at δ = 0.732), 6/3 below (triangular/hexagonal, "
         "ideal at δ = 0.211): the nearer ideal size ratio decides.",
         "",

@@ -120,7 +120,7 @@ def figure_phi_j(jam, out: Path) -> Figure:
                   "(two-transition runs). Solid line: Furnas model, dash-dotted: its additional line, dashed: φ_J^mono = 0.64.")
 
 
-def _jump_configs(configs, target: float):
+def jump_configs(configs, target: float):
     """(config at phi_J, species letter) among jump_L / jump_S nearest to target; (None, None) if none."""
     best, letter = None, None
     for c in configs:
@@ -179,7 +179,7 @@ def figures_structure_factor(jam, configs: KeptConfigurations, out: Path, deltas
         for color, x_s in zip(colors, xs):
             seed = done_seeds(jam, delta, x_s)[0]
             target = float(jam.phi_j.sel(delta=delta, x_s=x_s, seed=seed))
-            config, _ = _jump_configs(configs.get(delta, x_s, seed), target)
+            config, _ = jump_configs(configs.get(delta, x_s, seed), target)
             if config is None:
                 continue
             sf = structure_factors(config.pos, config.box, config.species, q_max=q_max)
@@ -199,8 +199,8 @@ def figures_structure_factor(jam, configs: KeptConfigurations, out: Path, deltas
     if cell is not None:
         delta, x_s, seed = cell
         kept = configs.get(delta, x_s, seed)
-        first, letter = _jump_configs(kept, float(jam.phi_j.sel(delta=delta, x_s=x_s, seed=seed)))
-        second, _ = _jump_configs([c for c in kept if first is None or c.label != first.label],
+        first, letter = jump_configs(kept, float(jam.phi_j.sel(delta=delta, x_s=x_s, seed=seed)))
+        second, _ = jump_configs([c for c in kept if first is None or c.label != first.label],
                                   float(jam.phi_j_2.sel(delta=delta, x_s=x_s, seed=seed)))
         before = _below(kept, letter) if letter else None
         for config, text, color, style in ((before, "before", "tab:gray", "--"), (first, "at first $\\phi_J$", "tab:blue", "-"),
@@ -235,55 +235,85 @@ def _fig9_cell(jam, deltas):
     return None
 
 
+#: the two particle sets of the P(Q~6) figures: key, panel title
+Q6_SETS = (("contact", "all particles in contact"),
+           ("backbone", "without rattlers and single-contact particles"))
+
+
+def q6_sets(config) -> dict[str, np.ndarray]:
+    """Masks (N,) bool of Q6_SETS for a kept configuration: particles with >= 1 contact; the
+    backbone left by iterative rattler removal (>= 4 contacts among non-rattlers, so no
+    single-contact particle), granjam.analysis.contacts.backbone."""
+    from granjam.analysis.contacts import backbone, contacts_per_particle, find_contacts
+
+    pair_i, pair_j, _ = find_contacts(config.pos, config.radius, config.box)
+    n = config.pos.shape[0]
+    alive, _ = backbone(pair_i, pair_j, n)
+    return {"contact": contacts_per_particle(pair_i, pair_j, n) > 0, "backbone": alive}
+
+
 def figures_q6_distribution(jam, configs: KeptConfigurations, out: Path, deltas, max_x_s: int) -> list[Figure]:
-    """Figs. 10-11: P(Q~6) of large and small particles at phi_J (pooled over done seeds)."""
+    """Figs. 10-11: P(Q~6) of large and small particles at phi_J (pooled over done seeds), for the
+    two particle sets of Q6_SETS side by side (left: all in contact, right: backbone)."""
     from granjam.analysis.order import q6_histograms
 
     figures = []
     for delta in deltas:
         xs = pick_x_s([x for x in jam.x_s.values if int(jam.n_done.sel(delta=delta, x_s=x))], max_x_s)
-        fig, axes = new_figure(max(len(xs), 1), ncols_max=2, width=4.6)
+        fig, axes = new_figure(2 * max(len(xs), 1), ncols_max=2, width=4.6)
         if not xs:
             no_data(axes[0])
-        for ax, x_s in zip(axes, xs):
-            pools = {"phi_j": ([], []), "phi_j_2": ([], [])}
+            no_data(axes[1])
+        for row, x_s in enumerate(xs):
+            pools = {at: {"q6": [], "species": [], **{key: [] for key, _ in Q6_SETS}} for at in ("phi_j", "phi_j_2")}
             for seed in done_seeds(jam, delta, x_s):
                 kept = configs.get(delta, x_s, seed)
-                first, _ = _jump_configs(kept, float(jam.phi_j.sel(delta=delta, x_s=x_s, seed=seed)))
-                if first is not None:
-                    pools["phi_j"][0].append(first.q6)
-                    pools["phi_j"][1].append(first.species)
-                    target = float(jam.phi_j_2.sel(delta=delta, x_s=x_s, seed=seed))
-                    second, _ = _jump_configs([c for c in kept if c.label != first.label], target)
-                    if second is not None:
-                        pools["phi_j_2"][0].append(second.q6)
-                        pools["phi_j_2"][1].append(second.species)
-            drawn = False
-            for at, style, text in (("phi_j", "-", "at $\\phi_J$"), ("phi_j_2", "--", "at second $\\phi_J$")):
-                q6s, species = pools[at]
-                if not q6s:
+                first, _ = jump_configs(kept, float(jam.phi_j.sel(delta=delta, x_s=x_s, seed=seed)))
+                if first is None:
                     continue
-                h = q6_histograms(np.concatenate(q6s), np.concatenate(species), bins=40)
-                centres = 0.5 * (h.edges[1:] + h.edges[:-1])
-                for values, count, color, who in ((h.large, h.n_large, "tab:blue", "large"), (h.small, h.n_small, "tab:orange", "small")):
-                    if count:
-                        ax.plot(centres, values, style, color=color, lw=1.2, label=f"{who} {text} ({count})")
-                        drawn = True
-            ax.axvline(HCP_Q6, ls="--", color="0.4", lw=0.8)
-            ax.axvline(FCC_Q6, ls=":", color="0.4", lw=0.8)
-            ax.set_title(f"$X_\\mathrm{{S}}$ = {x_s:g}")
-            ax.set_xlabel(r"$\tilde{Q}_6$")
-            ax.set_ylabel(r"$P(\tilde{Q}_6)$")
-            if drawn:
-                ax.legend(fontsize=7)
-            else:
-                no_data(ax, "no kept configuration")
+                second, _ = jump_configs([c for c in kept if c.label != first.label],
+                                         float(jam.phi_j_2.sel(delta=delta, x_s=x_s, seed=seed)))
+                for at, config in (("phi_j", first), ("phi_j_2", second)):
+                    if config is None:
+                        continue
+                    pools[at]["q6"].append(config.q6)
+                    pools[at]["species"].append(config.species)
+                    for key, mask in q6_sets(config).items():
+                        pools[at][key].append(mask)
+            for ax, (key, title) in zip(axes[2 * row:2 * row + 2], Q6_SETS):
+                drawn = False
+                for at, style, text in (("phi_j", "-", "at $\\phi_J$"), ("phi_j_2", "--", "at second $\\phi_J$")):
+                    pool = pools[at]
+                    if not pool["q6"]:
+                        continue
+                    h = q6_histograms(np.concatenate(pool["q6"]), np.concatenate(pool["species"]), bins=40,
+                                      contacts=np.concatenate(pool[key]).astype(np.int64))
+                    centres = 0.5 * (h.edges[1:] + h.edges[:-1])
+                    for values, count, color, who in ((h.large, h.n_large, "tab:blue", "large"),
+                                                      (h.small, h.n_small, "tab:orange", "small")):
+                        if count:
+                            ax.plot(centres, values, style, color=color, lw=1.2, label=f"{who} {text} ({count})")
+                            drawn = True
+                ax.axvline(HCP_Q6, ls="--", color="0.4", lw=0.8)
+                ax.axvline(FCC_Q6, ls=":", color="0.4", lw=0.8)
+                ax.set_title(f"$X_\\mathrm{{S}}$ = {x_s:g}: {title}", fontsize=9)
+                ax.set_xlabel(r"$\tilde{Q}_6$")
+                ax.set_ylabel(r"$P(\tilde{Q}_6)$")
+                if drawn:
+                    ax.legend(fontsize=7)
+                elif pools["phi_j"]["q6"]:
+                    no_data(ax, "no particle in this set at φ_J")
+                else:
+                    no_data(ax, "no kept configuration")
         fig.suptitle(f"Distribution of $\\tilde{{Q}}_6$ per species at jamming, δ = {delta:g}")
         name = f"figures/fig10_11_p_q6_delta{delta:g}.png"
         save_figure(fig, out / name)
         figures.append(Figure(f"p_q6_{delta:g}", f"Figs. 10-11: P(Q̃6) per species, δ = {delta:g}", name,
-                              "Pooled over the done seeds (particle counts in the legend); particles without contacts are "
-                              "left out. Dashed / dotted lines: Q̃6 of HCP (0.48) and FCC (0.57)."))
+                              "Pooled over the done seeds (particle counts in the legend). Left: every particle with at "
+                              "least one contact (single-contact particles give the spike at Q̃6 = 1); right: the backbone "
+                              "after iterative rattler removal (at least 4 contacts, so no single-contact particle). "
+                              "Q̃6 of a particle is over all its contacts. Dashed / dotted lines: Q̃6 of HCP (0.48) and "
+                              "FCC (0.57)."))
     return figures
 
 

@@ -108,7 +108,8 @@ def test_report_writes_tables_figures_and_reductions_without_touching_the_store(
     names = {Path(e).name for e in embedded}
     for expected in ("fig04_n_vs_phi.png", "fig05_dn_dphi.png", "fig06_phi_j_vs_x_s.png", "fig07_08_sq_delta0.5.png",
                      "fig07_08_sq_delta0.73.png", "fig09_sq_before_at.png", "fig10_11_p_q6_delta0.73.png",
-                     "fig13_14_q_tilde_delta0.5.png", "fig13_14_q_tilde_delta0.73.png", "bulk_modulus.png"):
+                     "fig13_14_q_tilde_delta0.5.png", "fig13_14_q_tilde_delta0.73.png", "bulk_modulus.png",
+                     "fig03_packings_phi_max.png", "fig10_11_packings_delta0.5.png", "fig10_11_packings_delta0.73.png"):
         assert expected in names
     for rel in embedded:
         image = imread(index.parent / rel)
@@ -129,6 +130,11 @@ def test_report_writes_tables_figures_and_reductions_without_touching_the_store(
     q = R.open_reductions(path, "q_tilde")
     assert list(q.at.values) == ["phi_j", "phi_j_2"] and {"q_LL6_mean", "q_paper_SL_std", "phi_sampled_count"} <= set(q.data_vars)
     assert "| 0.73 | 0.1 | 2/2 | 8/8 |" in text  # the paper's l for delta = 0.73
+    assert "all particles in contact, rattlers and single-contact particles included" in text  # the tables say which
+    # provenance: one code version for every run of this store, the one this checkout reports
+    from granjam.provenance import code_version
+
+    assert f"all 8 done runs by granjam {code_version()}" in text and f"report by granjam {code_version()}" in text
     for name in ("q_tilde.csv", "q_tilde_runs.csv", "jamming_runs.csv", "x_star.csv", "q_tilde.md"):
         assert (index.parent / name).stat().st_size > 0
     # the store is untouched and still opens
