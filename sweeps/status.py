@@ -1,4 +1,5 @@
-"""`python -m sweeps.status STORE [--json]`: where a sweep stands, from another terminal, while it runs or after.
+"""`python -m sweeps.status STORE [--json]`: where a sweep stands, from another terminal, while it runs or after
+(docs/design.md, "Packings, status and provenance").
 
 Reads only files: the store's run list, each run's status.json (its status string, read
 generically: done, failed, damaged or whatever a later tool writes), running.json (a

@@ -1,5 +1,7 @@
 """Pictures of kept packings: slabs at phi_J coloured by Q~6 (the paper's Figs. 10-11 (c)-(f)) and at phi_max (Fig. 3).
 
+Design: docs/design.md, "Packings, status and provenance".
+
 A view is a slab through the middle of the periodic box, perpendicular to z, seen from
 +z: the particles whose centre lies within the slab, drawn as discs of their radius in
 box units (nearer particles on top). The slab is one diameter thick for the species
