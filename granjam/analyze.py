@@ -13,6 +13,8 @@ import argparse
 import json
 import math
 import sys
+import zipfile
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -40,21 +42,49 @@ def species_from_radius(radius: np.ndarray) -> np.ndarray:
 
 
 def load_npz(path) -> Packing:
-    with np.load(path) as data:
-        for key in ("pos", "radius", "box"):
-            if key not in data:
-                raise ValueError(f"{path}: missing array {key!r} (need pos, radius, box; species optional)")
-        pos = np.asarray(data["pos"], np.float64)
-        radius = np.asarray(data["radius"], np.float64)
-        box = np.asarray(data["box"], np.float64).ravel()
-        species = np.asarray(data["species"], np.int8) if "species" in data else species_from_radius(radius)
+    """A packing from a .npz (pos, radius, box[, species]); ValueError naming the file if unreadable."""
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            for key in ("pos", "radius", "box"):
+                if key not in data:
+                    raise ValueError(f"{path}: missing array {key!r} (need pos, radius, box; species optional)")
+            pos = np.asarray(data["pos"], np.float64)
+            radius = np.asarray(data["radius"], np.float64)
+            box = np.asarray(data["box"], np.float64).ravel()
+            species = np.asarray(data["species"], np.int8) if "species" in data else None
+    except (OSError, EOFError, KeyError, zipfile.BadZipFile, zlib.error) as err:
+        raise ValueError(f"{path}: not a readable .npz file ({type(err).__name__}: {err or 'empty or truncated'})") from None
+    except ValueError as err:
+        if str(err).startswith(str(path)):
+            raise
+        raise ValueError(f"{path}: not a readable .npz file ({err})") from None
     if box.size == 3:
         if not np.allclose(box, box[0], rtol=1e-9):
             raise ValueError(f"{path}: box must be cubic, got edges {box}")
         box = box[:1]
     if box.size != 1:
         raise ValueError(f"{path}: box must be a scalar edge length, got shape {box.shape}")
+    check_arrays(path, pos, radius, species, float(box[0]))
+    if species is None:
+        species = species_from_radius(radius)
     return Packing(pos, radius, species, float(box[0]))
+
+
+def check_arrays(path, pos, radius, species, box: float) -> None:
+    """Refuse (ValueError naming the file and the array) a packing the analysis cannot take."""
+    if radius.ndim != 1 or radius.size == 0:
+        raise ValueError(f"{path}: radius: need a non-empty (N,) array, got shape {radius.shape} (a packing needs N >= 1 particles)")
+    n = radius.size
+    if pos.shape != (n, 3):
+        raise ValueError(f"{path}: pos: need shape ({n}, 3) to match radius, got {pos.shape}")
+    if species is not None and species.shape != (n,):
+        raise ValueError(f"{path}: species: need shape ({n},) to match radius, got {species.shape}")
+    if not np.isfinite(pos).all():
+        raise ValueError(f"{path}: pos: non-finite values")
+    if not (np.isfinite(radius).all() and (radius > 0).all()):
+        raise ValueError(f"{path}: radius: every radius must be finite and > 0")
+    if not (math.isfinite(box) and box > 0):
+        raise ValueError(f"{path}: box: must be a finite edge length > 0, got {box}")
 
 
 def load_lammps_dump(path) -> Packing:
@@ -69,16 +99,23 @@ def load_lammps_dump(path) -> Packing:
     while k < len(frame):
         line = frame[k]
         if line.startswith("ITEM: NUMBER OF ATOMS"):
-            n = int(frame[k + 1])
+            n = _dump_int(path, frame, k + 1, "NUMBER OF ATOMS")
+            if n < 1:
+                raise ValueError(f"{path}: NUMBER OF ATOMS is {n}: a packing needs N >= 1 particles")
             k += 2
         elif line.startswith("ITEM: BOX BOUNDS"):
             if "xy" in line.split():
                 raise ValueError(f"{path}: triclinic boxes are not supported")
-            bounds = np.array([[float(v) for v in frame[k + 1 + a].split()[:2]] for a in range(3)])
+            bounds = np.array([_dump_floats(path, frame, k + 1 + a, "BOX BOUNDS", 2) for a in range(3)])
             k += 4
         elif line.startswith("ITEM: ATOMS"):
             columns = line.split()[2:]
-            rows = np.array([[float(v) for v in frame[k + 1 + a].split()] for a in range(n)])
+            if n is None:
+                raise ValueError(f"{path}: ATOMS section before NUMBER OF ATOMS")
+            have = len(frame) - (k + 1)
+            if have < n:
+                raise ValueError(f"{path}: NUMBER OF ATOMS is {n} but the ATOMS section has only {have} row(s) (truncated dump?)")
+            rows = np.array([_dump_floats(path, frame, k + 1 + a, "ATOMS", len(columns)) for a in range(n)])
             break
         else:
             k += 1
@@ -101,7 +138,33 @@ def load_lammps_dump(path) -> Packing:
         order = np.argsort(rows[:, col["id"]], kind="stable")
         rows, pos = rows[order], pos[order]
     radius = rows[:, col["radius"]].astype(np.float64)
+    check_arrays(path, pos, radius, None, float(edges[0]))
     return Packing(np.ascontiguousarray(pos), radius, species_from_radius(radius), float(edges[0]))
+
+
+def _dump_line(path, frame, k: int, section: str) -> str:
+    if k >= len(frame):
+        raise ValueError(f"{path}: the dump ends inside {section} (truncated file?)")
+    return frame[k]
+
+
+def _dump_int(path, frame, k: int, section: str) -> int:
+    line = _dump_line(path, frame, k, section)
+    try:
+        return int(line)
+    except ValueError:
+        raise ValueError(f"{path}: {section}: not an integer: {line!r}") from None
+
+
+def _dump_floats(path, frame, k: int, section: str, count: int) -> list[float]:
+    """The first `count` numbers of dump line k (at least `count` required)."""
+    words = _dump_line(path, frame, k, section).split()
+    if len(words) < count:
+        raise ValueError(f"{path}: {section}: line {k + 1} of the last frame has {len(words)} value(s), need {count} (truncated dump?)")
+    try:
+        return [float(v) for v in words[:count]]
+    except ValueError:
+        raise ValueError(f"{path}: {section}: line {k + 1} of the last frame is not numeric: {frame[k]!r}") from None
 
 
 def load_packing(path) -> Packing:
@@ -179,7 +242,7 @@ def main(argv=None) -> int:
     try:
         packing = load_packing(args.file)
         result = analyze_packing(packing)
-    except (ValueError, FileNotFoundError) as err:
+    except (ValueError, OSError) as err:  # unreadable, truncated or inconsistent file: bad input
         print(f"error: {err}", file=sys.stderr)
         return 2
     if args.json:

@@ -63,3 +63,61 @@ def test_bad_input_names_the_problem(tmp_path, capsys):
     np.savez(path, pos=np.zeros((2, 3)), box=10.0)
     assert analyze.main([str(path)]) == 2
     assert "radius" in capsys.readouterr().err
+
+
+def _valid_npz(path):
+    lat = lattices.cscl()
+    np.savez(path, pos=lat.pos, radius=lat.radius, box=lat.box)
+    return path
+
+
+@pytest.mark.parametrize("case", ["empty", "truncated", "garbage", "n0", "shape"])
+def test_bad_npz_is_refused_with_exit_2_naming_the_file(tmp_path, capsys, case):
+    path = tmp_path / "bad.npz"
+    if case == "empty":
+        path.write_bytes(b"")
+    elif case == "truncated":
+        whole = _valid_npz(tmp_path / "whole.npz").read_bytes()
+        path.write_bytes(whole[: len(whole) // 2])
+    elif case == "garbage":
+        path.write_bytes(b"PK\x03\x04" + b"\x00" * 100)
+    elif case == "n0":
+        np.savez(path, pos=np.zeros((0, 3)), radius=np.zeros(0), box=10.0)
+    else:
+        np.savez(path, pos=np.zeros((4, 3)), radius=np.ones(5), box=10.0)
+    assert analyze.main([str(path), "--json"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {path}: ") and err.count("\n") == 1
+    expected = {"empty": "not a readable .npz", "truncated": "not a readable .npz", "garbage": "not a readable .npz",
+                "n0": "N >= 1", "shape": "pos: need shape (5, 3)"}[case]
+    assert expected in err
+
+
+def _dump_text(n_declared, rows, cut=None):
+    text = f"ITEM: TIMESTEP\n0\nITEM: NUMBER OF ATOMS\n{n_declared}\nITEM: BOX BOUNDS pp pp pp\n0 4\n0 4\n0 4\nITEM: ATOMS id type radius x y z\n"
+    text += "".join(f"{k + 1} 1 0.5 {k % 4 + 0.5} {k // 4 % 4 + 0.5} {k // 16 + 0.5}\n" for k in range(rows))
+    return text if cut is None else text[:cut]
+
+
+@pytest.mark.parametrize("case,expected", [
+    ("more_atoms_than_rows", "NUMBER OF ATOMS is 20 but the ATOMS section has only 16 row(s)"),
+    ("cut_mid_row", "has 4 value(s), need 6"),
+    ("cut_in_header", "ends inside BOX BOUNDS"),
+    ("n0", "NUMBER OF ATOMS is 0"),
+])
+def test_bad_lammps_dump_is_refused_with_exit_2(tmp_path, case, expected):
+    path = tmp_path / "bad.dump"
+    whole = _dump_text(16, 16)
+    text = {"more_atoms_than_rows": _dump_text(20, 16), "cut_mid_row": whole[: whole.rindex(" ", 0, len(whole) - 6)],
+            "cut_in_header": whole[: whole.index("0 4\n0 4") + 4], "n0": _dump_text(0, 0)}[case]
+    path.write_text(text)
+    import subprocess
+    import sys
+
+    cli = subprocess.run([sys.executable, "-m", "granjam.analyze", str(path)], capture_output=True, text=True, timeout=120)
+    assert cli.returncode == 2, cli.stderr
+    assert "Traceback" not in cli.stderr and cli.stderr.count("\n") == 1
+    assert expected in cli.stderr and str(path) in cli.stderr
+    # the whole dump is fine
+    path.write_text(whole)
+    assert analyze.main([str(path), "--json"]) == 0
