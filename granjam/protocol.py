@@ -63,6 +63,14 @@ class SimulationError(RuntimeError):
         super().__init__(f"{reason} in phase {phase!r} at step {step}, phi = {phi:.6f}")
 
 
+class RunInterrupted(RuntimeError):
+    """The caller asked the run to stop (run_protocol's `stop`); a checkpoint was written first."""
+
+    def __init__(self, phase: str, step: int, phi: float):
+        self.phase, self.step, self.phi = phase, step, phi
+        super().__init__(f"stopped on request in phase {phase!r} at step {step}, phi = {phi:.6f}")
+
+
 @dataclass(frozen=True)
 class Configuration:
     """A kept packing; arrays in particle-id order, positions wrapped into [0, box)."""
@@ -128,10 +136,11 @@ def _model(params: RunParams) -> Model:
 class _Run:
     """Mutable bookkeeping of one protocol run (kept private: the API is run_protocol)."""
 
-    def __init__(self, params: RunParams, progress, checkpoint, checkpoint_interval_s: float):
+    def __init__(self, params: RunParams, progress, checkpoint, checkpoint_interval_s: float, stop=None):
         self.params = params
         self.progress = progress
         self.checkpoint = checkpoint
+        self.stop = stop
         self.interval = checkpoint_interval_s
         self.grid = phi_grid(params)
         self.k0, self.k1 = grid_indices(params)
@@ -197,9 +206,12 @@ class _Run:
         if branch is not None:
             self.sample(branch, k)
         self.report()
-        if self.checkpoint is not None and time.perf_counter() - self.last_checkpoint >= self.interval:
+        stopping = self.stop is not None and self.stop()
+        if self.checkpoint is not None and (stopping or time.perf_counter() - self.last_checkpoint >= self.interval):
             self.checkpoint(self.to_checkpoint())
             self.last_checkpoint = time.perf_counter()
+        if stopping:
+            raise RunInterrupted(PHASES[self.phase], self.state.steps, self.state.phi)
 
     def measure(self):
         """Contacts and scalar observables of the current state (engine slot order)."""
@@ -561,20 +573,22 @@ def _get_config(saved: dict, key: str) -> Configuration:
 
 
 def run_protocol(params: RunParams, progress=None, checkpoint=None, checkpoint_interval_s: float = 300.0,
-                 resume: dict | None = None) -> RunResult:
+                 resume: dict | None = None, stop=None) -> RunResult:
     """Run the full protocol for `params` and return its series and kept configurations.
 
     progress(phase, phi, fraction) is called at every boundary. checkpoint(state) is
     called with a dict of numpy arrays at a boundary once checkpoint_interval_s of wall
     time has passed since the last one; `run_protocol(params, resume=state)` continues
     from it and returns bit for bit what the uninterrupted run returns (stats aside).
-    Raises SimulationError when the run becomes unstable.
+    stop() is asked at every boundary; when it returns True the run writes a checkpoint
+    (if checkpoint is given) and raises RunInterrupted. Raises SimulationError when the
+    run becomes unstable.
     """
     if not isinstance(params, RunParams):
         raise TypeError(f"params: expected RunParams, got {type(params).__name__}")
     if checkpoint_interval_s < 0:
         raise ValueError(f"checkpoint_interval_s: must be >= 0, got {checkpoint_interval_s}")
-    job = _Run(params, progress, checkpoint, checkpoint_interval_s)
+    job = _Run(params, progress, checkpoint, checkpoint_interval_s, stop)
     if resume is None:
         job.start()
     else:

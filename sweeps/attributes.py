@@ -45,11 +45,15 @@ RUN_COORDINATES = {
                  "16 hex digits of sha256 over the run's resolved parameters; its files are runs/<run_id>/; "
                  "empty where the grid has no run"),
     "status": _a("run status", "1",
-                 "done, failed or missing, copied by the sweep coordinator from runs/<run_id>/status.json "
+                 "done, damaged (done, but a file it wrote is missing or altered), failed or missing, copied by the "
+                 "sweep coordinator from runs/<run_id>/status.json "
                  "(the source of truth) as runs finish; only done runs hold valid series"),
     "steps": _a("integration steps of the run", "1", "time steps of all phases (compression, relaxation, load, unload)"),
     "dt": _a("time step", _TIME, "dt_fraction times the smallest contact time of the run's pair types"),
-    "wall_s": _a("wall time of the run", "s", "wall-clock seconds of the protocol on one single-threaded worker"),
+    "wall_s": _a("wall time of the run", "s",
+                 "wall-clock seconds of the protocol on one single-threaded worker, Numba compilation excluded (compile_s)"),
+    "compile_s": _a("compile time of the run", "s",
+                    "wall-clock seconds the run spent compiling or loading Numba kernels (first run on a fresh worker)"),
     "particle_steps": _a("particle-steps of the run", "1", "steps times the particle number N (the cost measure)"),
 }
 

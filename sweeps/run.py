@@ -11,10 +11,12 @@ from __future__ import annotations
 import argparse
 import logging
 import os
+import signal
 import sys
 import threading
 import time
 import uuid
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -43,6 +45,7 @@ class SweepReport:
     records: dict  # run_id -> status record (None when missing)
     computed: list = field(default_factory=list)  # run ids submitted by this invocation
     skipped: list = field(default_factory=list)  # run ids already done
+    damaged: dict = field(default_factory=dict)  # run id -> problems of done runs found damaged (recomputed)
     elapsed_s: float = 0.0
 
     @property
@@ -135,14 +138,14 @@ class Progress:
 
     def _ticker(self):
         while not self._stop.wait(self.interval_s):
-            self.console.print(self.line(), highlight=False)
+            self.console.print(self.line(), highlight=False, markup=False)
 
     def __exit__(self, *exc):
         self._stop.set()
         if self._live is not None:
             self._live.__exit__(*exc)
         elif self.enabled:
-            self.console.print(self.line(), highlight=False)
+            self.console.print(self.line(), highlight=False, markup=False)
 
 
 def _hms(seconds: float) -> str:
@@ -153,8 +156,9 @@ def _hms(seconds: float) -> str:
 def summary_table(spec: SweepSpec, report: SweepReport):
     """A rich Table per (delta, x_s): runs done/failed/missing, mean wall time, particle-steps/s; then failures."""
     from rich.table import Table
+    from rich.text import Text
 
-    table = Table(title=f"sweep {spec.name!r}: {report.done}/{report.total} done, {report.failed} failed  (store {report.store})")
+    table = Table(title=Text(f"sweep {spec.name!r}: {report.done}/{report.total} done, {report.failed} failed  (store {report.store})"))
     for col in ("delta", "x_s", "done", "failed", "missing", "mean wall [s]", "particle-steps/s"):
         table.add_column(col, justify="right")
     failures = []
@@ -177,7 +181,7 @@ def summary_table(spec: SweepSpec, report: SweepReport):
         for col in ("run_id", "delta", "x_s", "seed", "reason"):
             fail_table.add_column(col)
         for r in failures:
-            fail_table.add_row(r["run_id"], f"{r['delta']:g}", f"{r['x_s']:g}", str(r["seed"]), r.get("reason", ""))
+            fail_table.add_row(r["run_id"], f"{r['delta']:g}", f"{r['x_s']:g}", str(r["seed"]), Text(r.get("reason", "")))
     return table, fail_table
 
 
@@ -189,10 +193,53 @@ def make_local_cluster(workers: int | None = None):
     from distributed import LocalCluster
 
     n = workers or os.cpu_count() or 1
+    warnings.filterwarnings("ignore", message=r"Port \d+ is already in use")  # it takes another port and says which below
     return LocalCluster(
         n_workers=n, threads_per_worker=1, processes=True, env=dict(WORKER_ENV),
         dashboard_address=":8787", silence_logs=logging.ERROR,
     )
+
+
+#: seconds to wait for a scheduler (--scheduler) to answer before exit code 4
+CONNECT_TIMEOUT_S = 10.0
+#: seconds an interrupted sweep waits for its running runs to checkpoint and stop
+STOP_GRACE_S = 30.0
+#: Dask's own retry allowance is this much above max_worker_losses, so the count that
+#: decides is the sweep's (attempts that started, sweeps.tasks.worker_losses)
+DASK_RETRY_SLACK = 10
+
+
+class ClusterUnreachable(RuntimeError):
+    """The Dask scheduler named with --scheduler did not answer (exit code 4)."""
+
+
+class SweepInterrupted(Exception):
+    """The sweep was interrupted (SIGINT); `report` holds what was done and what was checkpointed."""
+
+    def __init__(self, report: "SweepReport", checkpointed: int, unsettled: int):
+        self.report, self.checkpointed, self.unsettled = report, checkpointed, unsettled
+        super().__init__("interrupted")
+
+
+def connect(scheduler: str, timeout_s: float = CONNECT_TIMEOUT_S, workers: int | None = None):
+    """A distributed.Client of the scheduler at `scheduler`; ClusterUnreachable after timeout_s."""
+    from distributed import Client
+
+    try:
+        client = Client(scheduler, timeout=timeout_s)
+    except ValueError as err:
+        raise ValueError(f"--scheduler {scheduler}: not a scheduler address ({err}); e.g. tcp://127.0.0.1:8786") from None
+    except (OSError, TimeoutError) as err:
+        raise ClusterUnreachable(f"scheduler {scheduler}: no answer within {timeout_s:g} s ({type(err).__name__}: {err}); "
+                                 "start it or name another with --scheduler") from None
+    if workers:
+        try:
+            client.wait_for_workers(workers, timeout=max(timeout_s, 60.0))
+        except TimeoutError:
+            have = len(client.scheduler_info().get("workers", {}))
+            client.close()
+            raise ClusterUnreachable(f"scheduler {scheduler}: {have} worker(s) after {max(timeout_s, 60.0):g} s, --workers asked for {workers}") from None
+    return client
 
 
 def run_sweep(
@@ -204,87 +251,140 @@ def run_sweep(
     runner: str = DEFAULT_RUNNER,
     progress: bool = True,
     console=None,
+    connect_timeout_s: float = CONNECT_TIMEOUT_S,
+    verify: bool = False,
 ) -> SweepReport:
     """Run every run of `spec` that the store does not hold as done; return the report.
 
     client : a distributed.Client to use; otherwise one is made for `scheduler` (an
-    address) or for a new LocalCluster of `workers` processes (default: one per core).
-    Raises StoreError (contradicting parameters, store locked) before any compute.
+    address, ClusterUnreachable after connect_timeout_s) or for a new LocalCluster of
+    `workers` processes (default: one per core). Everything that can be refused is
+    refused before the store is touched: StorePathError (bad path, unreadable store
+    files), StoreError (contradicting parameters, store locked), ClusterUnreachable.
+    SIGINT raises SweepInterrupted once running runs have checkpointed and the lock is released.
+    Done runs are checked first (file sizes; with verify also crc32); damaged ones are recomputed.
     """
     import dask
-    from distributed import Client
+    import distributed  # noqa: F401 - loads its config defaults before dask.config.set below
 
     path = Path(store if store is not None else spec.store)
+    _store.check_store_path(path)
     info = _store.read_store_info(path)
     if info is not None:
         _store.check_compatible(info, spec)  # refuse before taking the lock or starting anything
     t0 = time.monotonic()
     points = spec.points()
-    with _store.StoreLock(path):
-        try:
-            variables = probe_series_variables(points[0].params.to_dict(), runner)
-        except Exception as err:  # noqa: BLE001 - fall back to what the store has, or the documented list
-            logging.getLogger(__name__).warning("probing the series variables failed (%s)", err)
-            variables = info["series_variables"] if info is not None else CONTRACT_VARIABLES
-        cells = _store.prepare_store(path, spec, variables, code_version())
-        records = {p.run_id: _store.read_status(path, p.run_id) for p in points}
-        todo = [p for p in points if not (records[p.run_id] and records[p.run_id].get("status") == "done")]
-        todo_ids = {p.run_id for p in todo}
-        report = SweepReport(store=path, total=len(points), records=records, skipped=[p.run_id for p in points if p.run_id not in todo_ids])
-        if todo:
-            own_client = own_cluster = None
+    own_client = own_cluster = None
+    if client is None and scheduler:
+        own_client = client = connect(scheduler, connect_timeout_s, workers)
+    try:
+        with _store.StoreLock(path):
             try:
+                variables = probe_series_variables(points[0].params.to_dict(), runner)
+            except Exception as err:  # noqa: BLE001 - fall back to what the store has, or the documented list
+                logging.getLogger(__name__).warning("probing the series variables failed (%s)", err)
+                variables = info["series_variables"] if info is not None else CONTRACT_VARIABLES
+            cells = _store.prepare_store(path, spec, variables, code_version())
+            records = {p.run_id: _store.read_status(path, p.run_id) for p in points}
+            damaged = {}
+            for p in points:  # a done run is done only while its files are intact (sizes; crc32 with verify)
+                record = records[p.run_id]
+                if record and record.get("status") == "done":
+                    problems = _store.check_run_files(path, record, verify)
+                    if problems:
+                        records[p.run_id] = _store.mark_damaged(path, record, problems)
+                        damaged[p.run_id] = problems
+            todo = [p for p in points if not (records[p.run_id] and records[p.run_id].get("status") == "done")]
+            todo_ids = {p.run_id for p in todo}
+            stored_variables = _store.read_store_info(path)["series_variables"]
+            for p in todo:  # what an earlier attempt left (partial or damaged chunks) is never read back
+                _store.clear_run_data(path, p.run_id, cells[p.key], stored_variables)
+            report = SweepReport(store=path, total=len(points), records=records, damaged=damaged,
+                                 skipped=[p.run_id for p in points if p.run_id not in todo_ids])
+            if todo:
                 if client is None:
-                    if scheduler:
-                        own_client = client = Client(scheduler)
-                        if workers:
-                            client.wait_for_workers(workers, timeout=300)
-                    else:
-                        with dask.config.set({"distributed.scheduler.allowed-failures": spec.max_worker_losses}):
-                            own_cluster = make_local_cluster(workers)
-                        own_client = client = Client(own_cluster)
+                    allowed = spec.max_worker_losses + DASK_RETRY_SLACK
+                    with dask.config.set({"distributed.scheduler.allowed-failures": allowed}), _sigint_ignored():
+                        own_cluster = make_local_cluster(workers)  # its worker processes inherit SIGINT ignored
+                    own_client = client = _client_of(own_cluster)
                 _compute(spec, path, todo, cells, client, runner, report, progress, console)
-            finally:
-                if own_client is not None:
-                    own_client.close()
-                if own_cluster is not None:
-                    own_cluster.close()
+    finally:
+        if own_client is not None:
+            own_client.close()
+        if own_cluster is not None:
+            own_cluster.close()
     report.elapsed_s = time.monotonic() - t0
     return report
 
 
+def _client_of(cluster):
+    from distributed import Client
+
+    return Client(cluster)
+
+
+class _sigint_ignored:
+    """SIGINT ignored inside (main thread only): processes started here inherit it, so a
+    Ctrl-C to the whole process group reaches the coordinator alone, which stops them."""
+
+    def __enter__(self):
+        self.saved = None
+        if threading.current_thread() is threading.main_thread():
+            self.saved = signal.signal(signal.SIGINT, signal.SIG_IGN)
+        return self
+
+    def __exit__(self, *exc):
+        if self.saved is not None:
+            signal.signal(signal.SIGINT, self.saved)
+
+
 def _compute(spec, path, todo, cells, client, runner, report, progress, console) -> None:
-    """Submit one task per run, handle results as they complete, update the display."""
+    """Submit one task per run, handle results as they complete, update the display.
+
+    On KeyboardInterrupt: ask the running tasks to checkpoint and stop (STORE/stop-<token>),
+    wait up to STOP_GRACE_S for them, cancel the rest and raise SweepInterrupted.
+    """
     from distributed import as_completed
     from distributed.client import FutureCancelledError
 
     display = Progress(report.total, report.total - len(todo), console=console, enabled=progress)
     link = getattr(client, "dashboard_link", None)
     if link:  # at start, whether or not progress is shown
-        display.console.print(f"dask dashboard: {link}", highlight=False)
+        display.console.print(f"dask dashboard: {link}", highlight=False, markup=False)
     if progress:
-        display.console.print(f"from another terminal: python -m sweeps.status {path}", highlight=False, soft_wrap=True)
+        display.console.print(f"from another terminal: python -m sweeps.status {path}", highlight=False, markup=False, soft_wrap=True)
     client.subscribe_topic(PROGRESS_TOPIC, display.on_event)
+    invocation = uuid.uuid4().hex[:12]
     futures, submitted = {}, []
     for p in todo:
         task = RunTask(
             store=str(path.resolve()), run_id=p.run_id, params=p.params.to_dict(), cell=cells[p.key],
             phi_step=spec.phi_step, checkpoint_interval_s=spec.checkpoint_interval_s, runner=runner,
+            invocation=invocation, max_worker_losses=spec.max_worker_losses,
         )
         # a fresh key per invocation: a result still held from an earlier one is never reused
-        future = client.submit(execute_run, task, key=f"granjam-run-{p.run_id}-{uuid.uuid4().hex[:8]}", retries=0)
+        future = client.submit(execute_run, task, key=f"granjam-run-{p.run_id}-{invocation}", retries=0)
         futures[future.key] = p
         submitted.append(future)
         report.computed.append(p.run_id)
+    pending = set(submitted)
+    stop_file = _store.stop_path(path, invocation)
     try:
         with display:
-            for future in as_completed(submitted, raise_errors=False):
-                p = futures[future.key]
-                record = _collect(future, p, path, FutureCancelledError)
-                report.records[p.run_id] = record
-                _record_coordinates(path, cells[p.key], p.run_id)
-                display.finished(p.run_id, record.get("status", "failed"))
+            try:
+                for future in as_completed(submitted, raise_errors=False):
+                    pending.discard(future)
+                    p = futures[future.key]
+                    record = _collect(future, p, path, FutureCancelledError)
+                    report.records[p.run_id] = record
+                    _record_coordinates(path, cells[p.key], p.run_id)
+                    display.finished(p.run_id, record.get("status", "failed"))
+            except KeyboardInterrupt:
+                stop_file.touch()
+                checkpointed, unsettled = _settle(pending, futures, path, report, client)
+                raise SweepInterrupted(report, checkpointed, unsettled) from None
     finally:
+        stop_file.unlink(missing_ok=True)
         try:
             client.unsubscribe_topic(PROGRESS_TOPIC)
         except Exception:  # noqa: BLE001 - the client may be gone already
@@ -297,6 +397,32 @@ def _record_coordinates(path, cell, run_id: str) -> None:
         _attributes.write_run_coordinates(path, cell, run_id)
     except Exception as err:  # noqa: BLE001 - the run's data is safe; the next sweep on the store refreshes the copy
         logging.getLogger(__name__).warning("per-run coordinates of run %s not updated (%s: %s)", run_id, type(err).__name__, err)
+
+
+def _settle(pending, futures, path, report, client) -> tuple[int, int]:
+    """After a stop request: collect what the running tasks return within STOP_GRACE_S
+    (done runs are kept, interrupted ones have checkpointed), cancel the others.
+    Returns (checkpointed, unsettled): runs that stopped at a checkpoint, runs still busy."""
+    from distributed import wait
+
+    checkpointed = 0
+    try:
+        wait(list(pending), timeout=STOP_GRACE_S)
+    except (TimeoutError, KeyboardInterrupt):  # a second Ctrl-C: stop waiting
+        pass
+    unsettled = 0
+    for future in list(pending):
+        p = futures[future.key]
+        if future.status == "finished":
+            record = future.result()
+            if record.get("status") == "interrupted":
+                checkpointed += 1
+            elif record.get("status") in ("done", "failed"):
+                report.records[p.run_id] = record
+        elif future.status == "pending" and _store.running_path(path, p.run_id).exists():
+            unsettled += 1
+    client.cancel(list(pending), force=True)
+    return checkpointed, unsettled
 
 
 def _collect(future, point, path, cancelled_error) -> dict:
@@ -324,16 +450,29 @@ def _collect(future, point, path, cancelled_error) -> dict:
 # --------------------------------------------------------------------------- CLI
 
 
+def _say(console, label: str, style: str, message: str) -> None:
+    """One line: a styled label, then the message as plain text (no rich markup: "[grid]" stays)."""
+    from rich.text import Text
+
+    console.print(Text.assemble((label + ":", style), " ", message), highlight=False, soft_wrap=True)
+
+
 def main(argv=None) -> int:
+    """The CLI; exit codes: 0 all runs done, 1 some runs failed, 2 bad input, 3 store conflict,
+    4 cluster unreachable, 130 interrupted (see README "Exit codes")."""
     parser = argparse.ArgumentParser(
         prog="python -m sweeps.run",
         description="Run a granjam sweep: one Dask task per (delta, x_s, seed) not yet done in the store; "
-        "re-running resumes, a larger grid extends the store. Exit code 0 only if every run is done.",
+        "re-running resumes, a larger grid extends the store. Exit codes: 0 all runs done, 1 some runs failed, "
+        "2 bad input, 3 store conflict, 4 cluster unreachable, 130 interrupted.",
     )
     parser.add_argument("spec", nargs="?", help="sweep spec (TOML); default: the embedded sweeps/default.toml")
     parser.add_argument("--store", help="store path (default: [sweep] store of the spec)")
     parser.add_argument("--workers", type=int, help="LocalCluster worker processes (default: one per core); with --scheduler: wait for this many")
     parser.add_argument("--scheduler", help="address of a running Dask scheduler, e.g. tcp://127.0.0.1:8786")
+    parser.add_argument("--connect-timeout", type=float, default=CONNECT_TIMEOUT_S,
+                        help=f"seconds to wait for --scheduler to answer (default {CONNECT_TIMEOUT_S:g}); then exit code 4")
+    parser.add_argument("--verify", action="store_true", help="check the crc32 of every file of every done run (sizes are always checked)")
     parser.add_argument("--no-progress", action="store_true", help="no live progress display")
     parser.add_argument("--no-report", action="store_true", help="do not write the report (python -m sweeps.report) at the end")
     parser.add_argument("--runner", default=DEFAULT_RUNNER, help=argparse.SUPPRESS)
@@ -342,32 +481,71 @@ def main(argv=None) -> int:
 
     console = Console(stderr=True)
     try:
+        return _main(args, console)
+    except KeyboardInterrupt:  # before or after the compute loop (the loop itself raises SweepInterrupted)
+        _say(console, "interrupted", "bold yellow", "finished runs are kept in the store and the lock is released; "
+             "run the same command again to resume")
+        return 130
+
+
+def _main(args, console) -> int:
+    try:
         spec = load_spec(args.spec)
     except SpecError as err:
-        console.print(f"[bold red]invalid spec[/] {err}", highlight=False)
+        _say(console, "invalid spec", "bold red", str(err))
         return 2
     if args.workers is not None and args.workers < 1:
-        console.print("[bold red]error[/] --workers: must be >= 1", highlight=False)
+        _say(console, "error", "bold red", f"--workers: must be >= 1, got {args.workers}")
         return 2
+    if not args.connect_timeout > 0:
+        _say(console, "error", "bold red", f"--connect-timeout: must be > 0 seconds, got {args.connect_timeout}")
+        return 2
+    for note in spec.notes:
+        _say(console, "note", "bold", note)
     try:
-        report = run_sweep(spec, store=args.store, scheduler=args.scheduler, workers=args.workers, runner=args.runner, progress=not args.no_progress, console=console)
+        report = run_sweep(spec, store=args.store, scheduler=args.scheduler, workers=args.workers, runner=args.runner,
+                           progress=not args.no_progress, console=console, connect_timeout_s=args.connect_timeout,
+                           verify=args.verify)
+    except _store.StorePathError as err:
+        _say(console, "bad input", "bold red", str(err))
+        return 2
+    except ValueError as err:  # a malformed --scheduler address
+        _say(console, "error", "bold red", str(err))
+        return 2
     except _store.StoreError as err:
-        console.print(f"[bold red]refused[/] {err}", highlight=False)
+        _say(console, "refused", "bold red", str(err))
         return 3
+    except ClusterUnreachable as err:
+        _say(console, "cluster unreachable", "bold red", str(err))
+        return 4
+    except SweepInterrupted as stop:
+        done = stop.report.done
+        busy = f", {stop.unsettled} still running (they resume from their last checkpoint)" if stop.unsettled else ""
+        _say(console, "interrupted", "bold yellow",
+             f"{done}/{stop.report.total} runs done and kept, {stop.checkpointed} running run(s) checkpointed{busy}, "
+             f"lock released; run the same command again to resume (store {stop.report.store})")
+        return 130
+    from rich.console import Console
+
     table, failures = summary_table(spec, report)
     out = Console()
     out.print(table)
     if failures is not None:
         out.print(failures)
-    out.print(f"{len(report.computed)} run(s) computed, {len(report.skipped)} already done, in {_hms(report.elapsed_s)}", highlight=False)
+    for rid, problems in report.damaged.items():
+        _say(console, "damaged", "bold yellow", f"{problems[0]}" + (f" (and {len(problems) - 1} more)" if len(problems) > 1 else "")
+             + f"; run {rid} recomputed")
+    of_them = f" ({len(report.damaged)} of them damaged)" if report.damaged else ""
+    out.print(f"{len(report.computed)} run(s) computed{of_them}, {len(report.skipped)} already done, in {_hms(report.elapsed_s)}",
+              highlight=False, markup=False)
     if not args.no_report:
         from sweeps.report import write_report
 
         try:
             index = write_report(report.store)
-            out.print(f"report: {index}", highlight=False, soft_wrap=True)
+            out.print(f"report: {index}", highlight=False, markup=False, soft_wrap=True)
         except Exception as err:  # noqa: BLE001 - the sweep's data is safe; say why the report is missing
-            console.print(f"[bold yellow]report not written[/] {type(err).__name__}: {err}", highlight=False)
+            _say(console, "report not written", "bold yellow", f"{type(err).__name__}: {err}")
     return 0 if report.ok else 1
 
 

@@ -37,6 +37,16 @@ from granjam.params import ParameterError, RunParams
 #: bumped when the meaning of stored data changes; part of every run id
 STORE_SCHEMA = 1
 
+#: grid values (delta, x_s) are rounded to this many decimals: the canonical value is the
+#: run's parameter, its identity and its store coordinate, so 0.1000000000001 is the cell 0.1
+GRID_DECIMALS = 10
+
+
+def canonical_grid_value(value: float) -> float:
+    """The canonical form of a delta or x_s grid value: rounded to GRID_DECIMALS decimals."""
+    return round(float(value), GRID_DECIMALS) + 0.0  # + 0.0: -0.0 is 0.0
+
+
 #: RunParams fields that the grid sets (they may not appear in [run])
 GRID_FIELDS = {"delta": "delta", "x_s": "x_s", "seed": "seeds"}
 
@@ -101,6 +111,7 @@ class SweepSpec:
     seeds: tuple[int, ...]
     run: dict  # the [run] table as given (RunParams keys other than the grid fields)
     source: str | None = None
+    notes: tuple[str, ...] = ()  # what parsing changed (grid values rounded), for the CLI to print
 
     @property
     def run_defaults(self) -> dict:
@@ -194,7 +205,8 @@ def parse_spec(text: str, source: str | None = None) -> SweepSpec:
     if "grid" not in data:
         raise SpecError("grid", "missing [grid] table with delta, x_s and seeds", source)
     grid = data["grid"]
-    axes = {}
+    axes, given_axes = {}, {}
+    notes = []
     for key in grid:
         if key not in ("delta", "x_s", "seeds"):
             fail("grid", key, "unknown key (allowed: delta, x_s, seeds)")
@@ -206,10 +218,18 @@ def parse_spec(text: str, source: str | None = None) -> SweepSpec:
             values = [values]
         if not isinstance(values, list) or not values or not all(_is_number(v) for v in values):
             fail("grid", key, f"must be a non-empty list of numbers, got {values!r}")
-        values = [float(v) for v in values]
-        if len(set(values)) != len(values):
-            fail("grid", key, f"repeated values in {values}")
+        given = [float(v) for v in values]
+        values = [canonical_grid_value(v) for v in given]
+        first = {}
+        for g, v in zip(given, values):
+            if v in first:
+                same = "repeated value" if first[v] == g else f"{first[v]!r} and {g!r} are the same grid value"
+                fail("grid", key, f"{same} (grid values are rounded to {GRID_DECIMALS} decimals); give each value once")
+            first[v] = g
+            if v != g:
+                notes.append(f"grid.{key}: {g!r} is taken as {v!r} (grid values are rounded to {GRID_DECIMALS} decimals)")
         axes[key] = tuple(values)
+        given_axes[key] = tuple(given)
     seeds = grid.get("seeds", 1)
     if isinstance(seeds, int) and not isinstance(seeds, bool):
         if seeds < 1:
@@ -239,10 +259,12 @@ def parse_spec(text: str, source: str | None = None) -> SweepSpec:
         seeds=tuple(seeds),
         run=run,
         source=source,
+        notes=tuple(notes),
     )
-    # every run must be valid before anything is computed
-    for delta in spec.delta:
-        for x_s in spec.x_s:
+    # every run must be valid before anything is computed, with the grid values as given
+    # (so that rounding never turns an invalid value into a valid one) and as canonical
+    for delta in sorted(set(spec.delta) | set(given_axes["delta"])):
+        for x_s in sorted(set(spec.x_s) | set(given_axes["x_s"])):
             for seed in spec.seeds:
                 try:
                     RunParams.from_dict({**run, "delta": delta, "x_s": x_s, "seed": seed})
@@ -270,4 +292,4 @@ def load_spec(path: str | Path | None = None) -> SweepSpec:
     return parse_spec(text, str(path))
 
 
-__all__ = ["STORE_SCHEMA", "SpecError", "RunPoint", "SweepSpec", "run_id", "parse_spec", "load_spec"]
+__all__ = ["STORE_SCHEMA", "GRID_DECIMALS", "canonical_grid_value", "SpecError", "RunPoint", "SweepSpec", "run_id", "parse_spec", "load_spec"]

@@ -33,9 +33,9 @@ import datetime as _dt
 import json
 import math
 import os
-import socket
 import tempfile
 import warnings
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -43,6 +43,8 @@ import xarray as xr
 import zarr
 
 from sweeps import attributes as _attributes
+from sweeps.lock import StoreError, StoreLock, StoreLockedError, StorePathError, lock_path  # noqa: F401 - re-exported
+from sweeps.spec import GRID_DECIMALS
 
 # the store keeps runs/, checkpoints/, reductions/ and the lock file beside the Zarr
 # hierarchy on purpose (plain files, one writer each); zarr says so on every open, and
@@ -55,15 +57,11 @@ CELL_DIMS = ("delta", "x_s", "seed")
 SERIES_DIMS = CELL_DIMS + ("branch", "phi")
 ATTRS_KEY = "granjam_sweep"
 #: per-run metadata that open_results attaches as (delta, x_s, seed) coordinates
-RUN_FIELDS = ("steps", "dt", "wall_s", "particle_steps")
+RUN_FIELDS = ("steps", "dt", "wall_s", "compile_s", "particle_steps")
 
 
-class StoreError(RuntimeError):
-    """The store cannot be used for this spec (message says why and what to do)."""
-
-
-class StoreLockedError(StoreError):
-    """Another sweep holds the store's lock."""
+class StoreReadError(StoreError):
+    """A stored file cannot be read back; the message names the run id, the variable and the file."""
 
 
 # --------------------------------------------------------------------------- paths
@@ -85,12 +83,13 @@ def running_path(path, run_id: str) -> Path:
     return run_dir(path, run_id) / "running.json"
 
 
+def stop_path(path, invocation: str) -> Path:
+    """The file by which coordinator invocation `invocation` asks its running tasks to checkpoint and stop."""
+    return Path(path) / f"stop-{invocation}"
+
+
 def checkpoint_path(path, run_id: str) -> Path:
     return Path(path) / "checkpoints" / f"{run_id}.npz"
-
-
-def lock_path(path) -> Path:
-    return Path(path) / "sweep.lock"
 
 
 # --------------------------------------------------------------------------- small files
@@ -165,74 +164,6 @@ def remove_checkpoint(path, run_id: str) -> None:
     checkpoint_path(path, run_id).unlink(missing_ok=True)
 
 
-# --------------------------------------------------------------------------- lock
-
-
-class StoreLock:
-    """Exclusive lock of a store for one coordinator: PATH/sweep.lock with pid, host and start.
-
-    A lock left by a dead process on this host is stale and taken over; a lock from another
-    host is refused (remove the file by hand if that sweep is gone).
-    """
-
-    def __init__(self, path):
-        self.file = lock_path(path)
-        self.held = False
-
-    def acquire(self) -> "StoreLock":
-        self.file.parent.mkdir(parents=True, exist_ok=True)
-        me = {"pid": os.getpid(), "host": socket.gethostname(), "started": now_iso()}
-        for _ in range(3):
-            try:
-                fd = os.open(self.file, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
-            except FileExistsError:
-                other = self._read()
-                if other is not None and self._is_stale(other):
-                    self.file.unlink(missing_ok=True)
-                    continue
-                who = f"pid {other.get('pid')} on {other.get('host')} since {other.get('started')}" if other else "an unknown process"
-                raise StoreLockedError(
-                    f"store {self.file.parent} is being written by another sweep ({who}); "
-                    f"wait for it, name another store with --store, or delete {self.file} if that sweep is gone"
-                ) from None
-            with os.fdopen(fd, "w") as handle:
-                json.dump(me, handle)
-            self.held = True
-            return self
-        raise StoreLockedError(f"could not take the lock {self.file}")
-
-    def _read(self) -> dict | None:
-        try:
-            return json.loads(self.file.read_text())
-        except (OSError, json.JSONDecodeError):
-            return None
-
-    @staticmethod
-    def _is_stale(other: dict) -> bool:
-        if other.get("host") != socket.gethostname():
-            return False
-        try:
-            os.kill(int(other["pid"]), 0)
-        except ProcessLookupError:
-            return True
-        except (PermissionError, KeyError, ValueError, TypeError):
-            return False
-        return False
-
-    def release(self) -> None:
-        if self.held:
-            other = self._read()
-            if other is None or other.get("pid") == os.getpid():
-                self.file.unlink(missing_ok=True)
-            self.held = False
-
-    def __enter__(self):
-        return self.acquire()
-
-    def __exit__(self, *exc):
-        self.release()
-
-
 # --------------------------------------------------------------------------- template (coordinator)
 
 
@@ -252,12 +183,36 @@ def _open_root(path, mode="r+"):
     return zarr.open_group(str(path), mode=mode, zarr_format=3, use_consolidated=False)
 
 
+def check_store_path(path) -> None:
+    """Refuse (StorePathError) a store path that is a file, lies under a file or cannot be created."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise StorePathError(f"store {path}: is a file, not a store directory; name a directory with --store")
+    parent = path
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise StorePathError(f"store {path}: lies under the file {parent}, which is not a directory; name another --store")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        what = "is not writable" if parent == path else f"cannot be created: {parent} is not writable"
+        raise StorePathError(f"store {path}: {what}; name another --store")
+
+
 def read_store_info(path) -> dict | None:
-    """The study attributes of an existing store, or None when PATH holds no store yet."""
-    if not (Path(path) / "zarr.json").exists():
+    """The study attributes of an existing store, or None when PATH holds no store yet.
+
+    Raises StorePathError when the store's zarr.json cannot be read or parsed.
+    """
+    meta = Path(path) / "zarr.json"
+    if not meta.exists():
         return None
-    root = _open_root(path, mode="r")
-    info = root.attrs.get(ATTRS_KEY)
+    try:
+        json.loads(meta.read_text())
+        root = _open_root(path, mode="r")
+        info = root.attrs.get(ATTRS_KEY)
+    except (OSError, ValueError, TypeError, KeyError) as err:
+        raise StorePathError(f"store {path}: cannot read {meta} ({type(err).__name__}: {err}); "
+                             "restore it from a backup or name a new store") from None
     if info is None:
         raise StoreError(f"{path} is a Zarr group but not a granjam sweep store (no '{ATTRS_KEY}' attribute)")
     return dict(info)
@@ -275,9 +230,9 @@ def check_compatible(info: dict, spec) -> None:
             "a store holds one study: name a new store with --store (or [sweep] store) to run these parameters"
         )
     stored_runs = info.get("runs", {})
-    by_cell = {tuple(v): k for k, v in stored_runs.items()}
+    by_cell = {_cell_key(*v): k for k, v in stored_runs.items()}
     for point in spec.points():
-        other = by_cell.get((point.delta, point.x_s, point.seed))
+        other = by_cell.get(_cell_key(*point.key))
         if other is not None and other != point.run_id:
             raise StoreError(
                 f"run (delta={point.delta}, x_s={point.x_s}, seed={point.seed}) resolves to different parameters "
@@ -286,8 +241,13 @@ def check_compatible(info: dict, spec) -> None:
 
 
 def _index_of(values: np.ndarray, value) -> int:
-    hits = np.flatnonzero(np.isclose(values, value, rtol=0, atol=1e-12))
+    """Index of the coordinate equal to `value` once both are canonical (spec.canonical_grid_value), or -1."""
+    hits = np.flatnonzero(np.round(np.asarray(values, dtype=np.float64), GRID_DECIMALS) == round(float(value), GRID_DECIMALS))
     return int(hits[0]) if hits.size else -1
+
+
+def _cell_key(delta, x_s, seed) -> tuple:
+    return (round(float(delta), GRID_DECIMALS), round(float(x_s), GRID_DECIMALS), int(seed))
 
 
 def prepare_store(path, spec, variables, code_version: str = "unknown") -> dict[tuple, tuple[int, int, int]]:
@@ -457,6 +417,136 @@ def write_fine_series(path, run_id: str, fine) -> None:
     fine.to_zarr(str(target), mode="w", zarr_format=3, consolidated=False)
 
 
+# --------------------------------------------------------------------------- integrity (docs/design.md "Store integrity")
+
+
+def cell_chunk_dir(path, variable: str, cell: tuple[int, int, int]) -> Path:
+    """The folder of one run's chunks of one series variable (Zarr v3 default chunk keys)."""
+    i, j, k = cell
+    return Path(path) / variable / "c" / str(i) / str(j) / str(k)
+
+
+def run_files(path, run_id: str, cell: tuple[int, int, int], variables) -> list[str]:
+    """Store-relative paths ("/"-separated, = Zarr keys) of every file a run wrote: its series
+    chunks, and its configurations/ and fine/ groups."""
+    path = Path(path)
+    out = []
+    folders = [cell_chunk_dir(path, v, cell) for v in variables]
+    folders += [run_dir(path, run_id) / "configurations", run_dir(path, run_id) / "fine"]
+    for folder in folders:
+        if folder.is_dir():
+            out += sorted(f.relative_to(path).as_posix() for f in folder.rglob("*") if f.is_file())
+    return out
+
+
+def file_digest(file: Path) -> tuple[int, int]:
+    """(size in bytes, zlib.crc32) of a file."""
+    crc, size = 0, 0
+    with open(file, "rb") as handle:
+        while block := handle.read(1 << 20):
+            crc = zlib.crc32(block, crc)
+            size += len(block)
+    return size, crc
+
+
+def digests(path, files) -> dict[str, list[int]]:
+    """{relative path: [size, crc32]} of `files` (relative to the store)."""
+    return {name: list(file_digest(Path(path) / name)) for name in files}
+
+
+def variable_of(name: str) -> str:
+    """The variable a store file belongs to: "n_L" for n_L/c/..., "configurations/pos" for runs/<id>/configurations/pos/..."""
+    parts = name.split("/")
+    if parts[0] == "runs" and len(parts) > 3:
+        return f"{parts[2]}/{parts[3]}" if parts[3] != "zarr.json" else parts[2]
+    return parts[0]
+
+
+def check_run_files(path, record: dict, verify: bool = False) -> list[str]:
+    """What is wrong with the files a done run recorded (empty: intact).
+
+    Sizes always; with verify, the crc32 of every file too. Each problem names the run id,
+    the variable and the file. A record without "files" (written before checksums) passes.
+    """
+    path = Path(path)
+    problems = []
+    rid = record.get("run_id", "?")
+    for name, (size, crc) in (record.get("files") or {}).items():
+        file = path / name
+        where = f"run {rid}: variable {variable_of(name)}: file {file}"
+        try:
+            have = file.stat().st_size
+        except FileNotFoundError:
+            problems.append(f"{where}: missing")
+            continue
+        if have != size:
+            problems.append(f"{where}: {have} bytes, {size} recorded")
+        elif verify and file_digest(file)[1] != crc:
+            problems.append(f"{where}: checksum mismatch (crc32 {file_digest(file)[1]:08x}, {crc:08x} recorded)")
+    return problems
+
+
+def mark_damaged(path, record: dict, problems: list[str]) -> dict:
+    """Rewrite a done run's status as "damaged" (the data it points to is incomplete)."""
+    damaged = {**record, "status": "damaged", "reason": f"{len(problems)} damaged file(s): {problems[0]}", "damage": problems,
+               "damaged_found": now_iso()}
+    write_json_atomic(status_path(path, record["run_id"]), damaged)
+    return damaged
+
+
+def clear_run_data(path, run_id: str, cell: tuple[int, int, int], variables) -> None:
+    """Remove what a run that is about to be (re)computed has left: its chunks, configurations, fine series.
+
+    Coordinator only, under the lock; a cell's chunks belong to its run alone.
+    """
+    import shutil
+
+    for folder in [cell_chunk_dir(path, v, cell) for v in variables] + [run_dir(path, run_id) / "configurations", run_dir(path, run_id) / "fine"]:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+class _CheckedStore(zarr.storage.WrapperStore):
+    """Read-only view of a store for open_results: chunks of blocked cells (damaged runs, and
+    runs not done when only done runs are shown) read as absent (NaN, their bytes are never
+    decoded); every chunk a run recorded is checked against its
+    recorded size and crc32 when read, and a mismatch raises StoreReadError naming the run
+    id, the variable and the file."""
+
+    def __init__(self, store, expected: dict | None = None, blocked: frozenset = frozenset(), root: str = "",
+                 series: frozenset = frozenset()):
+        """expected: {key: ((size, crc32), run_id)}; blocked: cells (i, j, k) whose chunks of the
+        `series` variables read as absent."""
+        super().__init__(store)
+        self._expected = expected or {}
+        self._blocked = blocked
+        self._root = root
+        self._series = series
+
+    def _with_store(self, store):
+        return type(self)(store, self._expected, self._blocked, self._root, self._series)
+
+    def __eq__(self, other):
+        return isinstance(other, _CheckedStore) and self._store == other._store and self._blocked == other._blocked
+
+    async def get(self, key, prototype, byte_range=None):
+        parts = key.split("/")
+        if (len(parts) >= 5 and parts[0] in self._series and parts[1] == "c"
+                and (int(parts[2]), int(parts[3]), int(parts[4])) in self._blocked):
+            return None
+        buf = await self._store.get(key, prototype, byte_range)
+        want = self._expected.get(key)
+        if want is not None and byte_range is None:
+            (size, crc), rid = want
+            where = f"run {rid}: variable {variable_of(key)}: file {Path(self._root) / key}"
+            if buf is None:
+                raise StoreReadError(f"{where}: missing")
+            data = buf.to_bytes()
+            if len(data) != size or zlib.crc32(data) != crc:
+                raise StoreReadError(f"{where}: {len(data)} bytes, crc32 {zlib.crc32(data):08x}; recorded {size} bytes, "
+                                     f"crc32 {crc:08x} (rerun the sweep to recompute the run)")
+        return buf
+
+
 # --------------------------------------------------------------------------- reading
 
 
@@ -471,34 +561,34 @@ def run_records(path) -> dict[str, dict]:
     return out
 
 
-def open_results(path, only_done: bool = True) -> xr.Dataset:
+def open_results(path, only_done: bool = True, verify: bool = False) -> xr.Dataset:
     """The study's scalar series as one labelled, lazily loaded (dask) Dataset.
 
     Dimensions (delta, x_s, seed, branch, phi), sorted coordinates; per-run coordinates
-    over (delta, x_s, seed): run_id, status ("done", "failed", "missing") and the run
-    metadata steps, dt, wall_s, particle_steps. With only_done, values of runs that are
-    not done are NaN (a partially written run is never visible).
+    over (delta, x_s, seed): run_id, status ("done", "damaged", "failed", "missing") and
+    the run metadata steps, dt, wall_s, compile_s, particle_steps. A done run whose recorded
+    files are missing or of another size (with verify: or another crc32) is "damaged": its
+    chunks are never read. With only_done, values of runs that are not done are NaN (a
+    partially written run is never visible). Every chunk read is checked against its
+    recorded crc32; a mismatch raises StoreReadError naming the run id, variable and file.
 
     The recommended reader. Plain ``xarray.open_zarr(path)`` sees the same variables,
     attributes and per-run coordinates, but those coordinates are the copy the sweep
     coordinator keeps as runs finish (stale if it died; the next sweep on the store
     refreshes them), and it masks nothing; this function reads every run's status.json,
-    the source of truth, and masks the runs that are not done.
+    the source of truth, checks the runs' files, and masks the runs that are not done.
     """
     path = Path(path)
     info = read_store_info(path)
     if info is None:
         raise StoreError(f"no sweep store at {path}")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", category=RuntimeWarning)
-        ds = xr.open_zarr(str(path), consolidated=True, zarr_format=3)
-    ds.attrs.pop(ATTRS_KEY, None)
-    ds.attrs.update({"phi_step": info["phi_step"], "run_params": json.dumps(info["run_params"], sort_keys=True), "store": str(path)})
-    shape = tuple(ds.sizes[d] for d in CELL_DIMS)
+    coords_only = xr.open_zarr(str(path), consolidated=True, zarr_format=3, chunks=None, drop_variables=info["series_variables"])
+    coords = {d: coords_only[d].values for d in CELL_DIMS}
+    shape = tuple(coords[d].size for d in CELL_DIMS)
     run_ids = np.full(shape, "", dtype=object)
     status = np.full(shape, "missing", dtype=object)
     meta = {name: np.full(shape, np.nan) for name in RUN_FIELDS}
-    coords = {d: ds[d].values for d in CELL_DIMS}
+    expected, blocked = {}, set()
     for rid, (delta, x_s, seed) in info["runs"].items():
         cell = tuple(_index_of(coords[d], v) for d, v in zip(CELL_DIMS, (delta, x_s, seed)))
         if min(cell) < 0:
@@ -506,12 +596,29 @@ def open_results(path, only_done: bool = True) -> xr.Dataset:
         run_ids[cell] = rid
         record = read_status(path, rid)
         if record is None:
+            if only_done:
+                blocked.add(cell)
             continue
-        status[cell] = record.get("status", "missing")
+        state = record.get("status", "missing")
+        files = record.get("files") or {}
+        if state == "done" and check_run_files(path, record, verify):
+            state = "damaged"
+        status[cell] = state
+        if state == "done":
+            expected.update({name: (tuple(files[name]), rid) for name in files if not name.startswith("runs/")})
+        elif state == "damaged" or only_done:
+            blocked.add(cell)
         for name in RUN_FIELDS:
             value = record.get(name)
             if value is not None:
                 meta[name][cell] = value
+    checked = _CheckedStore(zarr.storage.LocalStore(str(path), read_only=True), expected, frozenset(blocked), str(path),
+                            frozenset(info["series_variables"]))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", category=RuntimeWarning)
+        ds = xr.open_zarr(checked, consolidated=True, zarr_format=3)
+    ds.attrs.pop(ATTRS_KEY, None)
+    ds.attrs.update({"phi_step": info["phi_step"], "run_params": json.dumps(info["run_params"], sort_keys=True), "store": str(path)})
     attrs = _attributes.RUN_COORDINATES
     ds = ds.assign_coords(
         run_id=(CELL_DIMS, run_ids.astype(str), attrs["run_id"]),
@@ -527,13 +634,27 @@ def open_results(path, only_done: bool = True) -> xr.Dataset:
     return ds
 
 
+def damaged_runs(path, verify: bool = False) -> dict[str, list[str]]:
+    """{run_id: problems} of the done runs whose recorded files are missing, resized or (verify) altered."""
+    info = read_store_info(path) or {}
+    out = {}
+    for rid in info.get("runs", {}):
+        record = read_status(path, rid)
+        if record is not None and record.get("status") in ("done", "damaged"):
+            problems = record.get("damage", []) if record["status"] == "damaged" else check_run_files(path, record, verify)
+            if problems:
+                out[rid] = problems
+    return out
+
+
 def find_run_id(path, delta: float, x_s: float, seed: int) -> str:
     """The run id of grid point (delta, x_s, seed) in the store; KeyError if the store has none."""
     info = read_store_info(path)
     if info is None:
         raise StoreError(f"no sweep store at {path}")
-    for rid, (d, x, s) in info["runs"].items():
-        if math.isclose(d, delta, rel_tol=0, abs_tol=1e-12) and math.isclose(x, x_s, rel_tol=0, abs_tol=1e-12) and int(s) == int(seed):
+    want = _cell_key(delta, x_s, seed)
+    for rid, cell in info["runs"].items():
+        if _cell_key(*cell) == want:
             return rid
     raise KeyError(f"the store has no run at delta={delta}, x_s={x_s}, seed={seed}")
 
@@ -550,12 +671,23 @@ def load_configurations(path, delta: float, x_s: float, seed: int) -> list:
     record = read_status(path, rid)
     if record is None or record.get("status") != "done":
         raise KeyError(f"run {rid} (delta={delta}, x_s={x_s}, seed={seed}) is not done")
-    group = zarr.open_group(str(run_dir(path, rid) / "configurations"), mode="r", zarr_format=3)
-    labels = list(group.attrs["labels"])
-    branches = list(group.attrs["branches"])
+    _check_group(path, record, "configurations")
+    target = run_dir(path, rid) / "configurations"
+    try:
+        group = zarr.open_group(str(target), mode="r", zarr_format=3)
+        labels = list(group.attrs["labels"])
+        branches = list(group.attrs["branches"])
+    except Exception as err:  # noqa: BLE001 - any read failure: say which run, variable and file
+        raise StoreReadError(f"run {rid}: variable configurations: file {target / 'zarr.json'}: unreadable ({type(err).__name__}: {err})") from None
     if not labels:
         return []
-    data = {name: group[name][...] for name in ("pos", "radius", "species", "q6", "phi", "box")}
+    data = {}
+    for name in ("pos", "radius", "species", "q6", "phi", "box"):
+        try:
+            data[name] = group[name][...]
+        except Exception as err:  # noqa: BLE001
+            raise StoreReadError(f"run {rid}: variable configurations/{name}: file {target / name}: unreadable "
+                                 f"({type(err).__name__}: {err})") from None
     return [
         Configuration(
             label=labels[n], branch=branches[n], phi=float(data["phi"][n]), pos=data["pos"][n], radius=data["radius"][n],
@@ -583,6 +715,19 @@ def load_fine_series(path, delta: float, x_s: float, seed: int):
     if record is None or record.get("status") != "done":
         raise KeyError(f"run {rid} (delta={delta}, x_s={x_s}, seed={seed}) is not done")
     target = run_dir(path, rid) / "fine"
+    _check_group(path, record, "fine")
     if not target.exists():
         return None
-    return xr.open_zarr(str(target), consolidated=False, zarr_format=3).load()
+    try:
+        return xr.open_zarr(str(target), consolidated=False, zarr_format=3).load()
+    except Exception as err:  # noqa: BLE001 - any read failure: say which run, variable and file
+        raise StoreReadError(f"run {rid}: variable fine: files under {target}: unreadable ({type(err).__name__}: {err})") from None
+
+
+def _check_group(path, record: dict, group: str) -> None:
+    """StoreReadError if a recorded file of the run's group (configurations, fine) is missing, resized or altered."""
+    prefix = f"runs/{record.get('run_id')}/{group}/"
+    files = {k: v for k, v in (record.get("files") or {}).items() if k.startswith(prefix)}
+    problems = check_run_files(path, {**record, "files": files}, verify=True)
+    if problems:
+        raise StoreReadError(problems[0] + "; rerun the sweep to recompute the run")

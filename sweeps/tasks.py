@@ -9,11 +9,14 @@ finished run is durable even if the coordinator dies.
 from __future__ import annotations
 
 import importlib
+import json
 import os
 import socket
 import time
 import traceback
 from dataclasses import dataclass
+
+from numba.core.event import TimingListener, install_listener
 
 from sweeps import store as _store
 
@@ -23,6 +26,8 @@ PROGRESS_TOPIC = "granjam-sweep-progress"
 PROGRESS_INTERVAL_S = 1.0
 #: wall seconds between updates of runs/<run_id>/running.json (read by python -m sweeps.status)
 RUNNING_INTERVAL_S = 10.0
+#: how often a running task looks for its coordinator's stop request (STORE/stop-<invocation>)
+STOP_POLL_S = 0.5
 
 
 @dataclass(frozen=True)
@@ -36,6 +41,8 @@ class RunTask:
     phi_step: float
     checkpoint_interval_s: float = 120.0
     runner: str = DEFAULT_RUNNER
+    invocation: str = ""  # token of the coordinator's invocation (worker-loss count, stop requests)
+    max_worker_losses: int = 3  # attempts of this invocation lost with their worker before the run is failed
 
 
 def _resolve(runner: str):
@@ -66,12 +73,22 @@ def execute_run(task: RunTask) -> dict:
     death) makes the scheduler retry the task, which then resumes from its checkpoint.
     """
     from granjam.params import RunParams
+    from granjam.protocol import RunInterrupted
 
     t_start = time.time()
     host, pid = socket.gethostname(), os.getpid()
     base = {"run_id": task.run_id, "delta": task.params["delta"], "x_s": task.params["x_s"], "seed": task.params["seed"], "params": task.params, "host": host, "pid": pid}
+    if _store.stop_path(task.store, task.invocation).exists():  # the coordinator was interrupted before this run started
+        return {**base, "status": "not started", "reason": "the sweep was interrupted"}
+    losses = worker_losses(task)
+    if losses > task.max_worker_losses:
+        record = {**base, "status": "failed", "worker_losses": losses, "started": _dt_iso(t_start), "finished": _store.now_iso(),
+                  "reason": f"worker lost {losses} time(s) while running it (max_worker_losses = {task.max_worker_losses})"}
+        _store.write_json_atomic(_store.status_path(task.store, task.run_id), record)
+        _store.running_path(task.store, task.run_id).unlink(missing_ok=True)
+        return record
     running = {"pid": pid, "host": host, "started": _store.now_iso(), "phase": None, "phi": None, "fraction": 0.0,
-               "updated": _store.now_iso(), "last_checkpoint": None}
+               "updated": _store.now_iso(), "last_checkpoint": None, "invocation": task.invocation, "attempt": losses + 1}
     _store.write_json_atomic(_store.running_path(task.store, task.run_id), running)
     _log_event({"run_id": task.run_id, "event": "start", "fraction": 0.0})
 
@@ -103,10 +120,26 @@ def execute_run(task: RunTask) -> dict:
             running["updated"] = _store.now_iso()
             _write_running()
 
+    stop_file = _store.stop_path(task.store, task.invocation)
+    asked = {"t": 0.0, "stop": False}
+
+    def stop():  # a look at the store's stop file at most every STOP_POLL_S
+        now = time.monotonic()
+        if not asked["stop"] and now - asked["t"] >= STOP_POLL_S:
+            asked["t"], asked["stop"] = now, stop_file.exists()
+        return asked["stop"]
+
+    compiling = TimingListener()
     try:
         run_protocol = _resolve(task.runner)
         params = RunParams.from_dict(task.params)
-        result = run_protocol(params, progress=progress, checkpoint=checkpoint, checkpoint_interval_s=task.checkpoint_interval_s, resume=resume)
+        with install_listener("numba:compiler_lock", compiling):
+            result = run_protocol(params, progress=progress, checkpoint=checkpoint, checkpoint_interval_s=task.checkpoint_interval_s,
+                                  resume=resume, stop=stop)
+    except RunInterrupted as err:  # the coordinator was interrupted: the checkpoint is written, no status
+        _store.running_path(task.store, task.run_id).unlink(missing_ok=True)
+        _log_event({"run_id": task.run_id, "event": "end", "status": "interrupted"})
+        return {**base, "status": "interrupted", "reason": str(err), "checkpoints_written": checkpoints["n"]}
     except Exception as err:  # noqa: BLE001 - every failure of a run is recorded, the sweep goes on
         record = {
             **base,
@@ -127,9 +160,13 @@ def execute_run(task: RunTask) -> dict:
     _store.write_configurations(task.store, task.run_id, result.configs)
     _store.write_fine_series(task.store, task.run_id, getattr(result, "fine", None))
     stats = dict(result.stats)
+    compile_s = compiling.duration if compiling.done else 0.0
+    if stats.get("wall_s") is not None:
+        stats["wall_s"] = max(0.0, stats["wall_s"] - compile_s)  # compute time only: compile_s is apart
     record = {
         **base,
         **{k: stats.get(k) for k in ("steps", "dt", "wall_s", "particle_steps", "rebuilds", "code_version")},
+        "compile_s": compile_s,
         "status": "done",
         "reason": "",
         "resumed": resume is not None,
@@ -140,12 +177,30 @@ def execute_run(task: RunTask) -> dict:
         "started": _dt_iso(t_start),
         "finished": _store.now_iso(),
     }
+    stored = [name for name in result.series.data_vars if name not in missing]
+    record["files"] = _store.digests(task.store, _store.run_files(task.store, task.run_id, task.cell, stored))  # {file: [size, crc32]}
     record["write_s"] = time.perf_counter() - t_io
     _store.write_json_atomic(_store.status_path(task.store, task.run_id), record)  # last: the run is done
     _store.remove_checkpoint(task.store, task.run_id)
     _store.running_path(task.store, task.run_id).unlink(missing_ok=True)
     _log_event({"run_id": task.run_id, "event": "end", "status": "done"})
     return record
+
+
+def worker_losses(task: RunTask) -> int:
+    """Attempts of this run in this invocation that started and lost their worker.
+
+    Each attempt writes runs/<run_id>/running.json with its number and removes it when it
+    ends; one still there from the same invocation is an attempt whose process died. A
+    run queued on a worker that died never wrote one, so it has lost nothing.
+    """
+    try:
+        previous = json.loads(_store.running_path(task.store, task.run_id).read_text())
+    except (OSError, ValueError):
+        return 0
+    if not isinstance(previous, dict) or previous.get("invocation") != task.invocation:
+        return 0
+    return int(previous.get("attempt", 0))
 
 
 def _dt_iso(t: float) -> str:

@@ -263,3 +263,70 @@ def test_finished_runs_are_durable_when_the_coordinator_dies(tmp_path, dask_clus
     assert all(store.read_status(path, p.run_id)["status"] == "done" for p in spec.points())
     again = run_sweep(spec, store=path, client=dask_client, progress=False)  # takes over the stale lock
     assert again.ok and again.computed == []
+
+
+@pytest.mark.slow
+def test_max_worker_losses_0_fails_only_the_run_whose_worker_died_and_a_rerun_redoes_it(tmp_path, dask_client):
+    """Kill the worker of a running run while others wait: only that run fails; a re-run redoes it."""
+    path = tmp_path / "study.zarr"
+    spec = parse_spec(TINY.format(delta="[0.5]", x_s="[0.3]", seeds=4, n=200, rate_load="5e-4").replace(
+        "checkpoint_interval_s = 0.2", "checkpoint_interval_s = 0.2\nmax_worker_losses = 0"), "tiny.toml")
+    result = {}
+    thread = threading.Thread(target=lambda: result.update(report=run_sweep(spec, store=path, client=dask_client, progress=False)))
+    thread.start()
+    try:
+        running = _wait_for(lambda: [p for p in spec.points() if store.checkpoint_path(path, p.run_id).exists()
+                                     and store.running_path(path, p.run_id).exists()])
+        victim = running[0]
+        os.kill(json.loads(store.running_path(path, victim.run_id).read_text())["pid"], signal.SIGKILL)
+    finally:
+        thread.join(timeout=300)
+    report = result["report"]
+    status = {p.run_id: report.records[p.run_id]["status"] for p in spec.points()}
+    assert status[victim.run_id] == "failed"
+    assert report.records[victim.run_id]["reason"] == "worker lost 1 time(s) while running it (max_worker_losses = 0)"
+    assert [s for rid, s in status.items() if rid != victim.run_id] == ["done"] * 3  # the queued ones never started there
+    dask_client.wait_for_workers(2, timeout=60)
+    again = run_sweep(spec, store=path, client=dask_client, progress=False)
+    assert again.computed == [victim.run_id] and again.ok
+    assert store.read_status(path, victim.run_id)["resumed"] is True
+
+
+@pytest.mark.slow
+def test_deleted_truncated_and_altered_files_are_found_and_recomputed(tmp_path, dask_cluster, dask_client, capsys):
+    """Damage four done runs four ways; a rerun recomputes those whose sizes changed, --verify the altered one."""
+    path = tmp_path / "study.zarr"
+    spec = tiny()
+    spec_file = tmp_path / "tiny.toml"
+    spec_file.write_text(TINY.format(delta="[0.5, 0.73]", x_s="[0.3]", seeds=2, n=100, rate_load="1e-2"))
+    assert run_sweep(spec, store=path, client=dask_client, progress=False).ok
+    a, b, c, d = spec.points()
+    files = {p.run_id: store.read_status(path, p.run_id)["files"] for p in spec.points()}
+    assert all(any(f.startswith("n_S/c/") for f in fs) and any("/configurations/" in f for f in fs) for fs in files.values())
+    (path / next(f for f in files[a.run_id] if f.startswith("n_L/"))).unlink()  # a deleted chunk
+    chunk = path / next(f for f in files[b.run_id] if f.startswith("z/"))
+    chunk.write_bytes(chunk.read_bytes()[:-7])  # a truncated chunk
+    import shutil
+
+    shutil.rmtree(store.run_dir(path, c.run_id) / "configurations")  # a deleted configurations folder
+    config = path / next(f for f in files[d.run_id] if "/configurations/pos/c/" in f)
+    data = bytearray(config.read_bytes())
+    data[len(data) // 2] ^= 0x55
+    config.write_bytes(bytes(data))  # same size, other bytes
+    ds = sweeps.open_results(path)
+    assert sorted(ds.status.values.ravel()) == ["damaged"] * 3 + ["done"]
+    with pytest.raises(store.StoreReadError, match=rf"^run {d.run_id}: variable configurations/pos: file {config}: checksum mismatch"):
+        sweeps.load_configurations(path, d.delta, d.x_s, d.seed)
+
+    address = dask_cluster.scheduler_address
+    assert main([str(spec_file), "--store", str(path), "--scheduler", address, "--no-progress", "--no-report"]) == 0
+    out = capsys.readouterr()
+    assert "3 run(s) computed (3 of them damaged), 1 already done" in out.out
+    damaged_lines = [line for line in out.err.splitlines() if line.startswith("damaged: ")]
+    assert len(damaged_lines) == 3 and any(f"run {a.run_id}: variable n_L: file " in line and ": missing" in line for line in damaged_lines)
+    assert main([str(spec_file), "--store", str(path), "--scheduler", address, "--no-progress", "--no-report", "--verify"]) == 0
+    assert "1 run(s) computed (1 of them damaged), 3 already done" in capsys.readouterr().out
+    ds = sweeps.open_results(path, verify=True)
+    assert (ds.status == "done").all()
+    for point in (a, d):
+        assert_run_matches(ds, path, point, run_protocol(point.params))

@@ -115,3 +115,17 @@ def test_invalid_spec_fails_before_any_worker_and_leaves_the_store_untouched(tmp
     bad.write_text(GOOD.replace("rate_load = 1e-2", "rate_load = 1e-2\nrate_unlod = 1e-3"))
     assert sweep_run.main([str(bad), "--store", str(store), "--no-progress"]) == 2
     assert _tree_digest(store) == before
+
+
+def test_grid_values_are_canonical_and_near_duplicates_are_refused():
+    err = error_of(GOOD.replace("delta = [0.5, 0.73]", "delta = [0.73, 0.7300000000000001]"))
+    assert err.field == "grid.delta" and err.line == 6
+    assert "0.73 and 0.7300000000000001 are the same grid value (grid values are rounded to 10 decimals)" in str(err)
+    spec = parse_spec(GOOD.replace("x_s = [0.1]", "x_s = [0.1000000000001]"))
+    assert spec.x_s == (0.1,) and spec.points()[0].params.x_s == 0.1
+    assert spec.notes == ("grid.x_s: 0.1000000000001 is taken as 0.1 (grid values are rounded to 10 decimals)",)
+    assert [p.run_id for p in spec.points()] == [p.run_id for p in parse_spec(GOOD).points()]  # the same runs
+    assert parse_spec(GOOD).notes == ()
+    # rounding never makes an invalid value valid
+    err = error_of(GOOD.replace("x_s = [0.1]", "x_s = [1.0000000000000002]"))
+    assert err.field == "grid.x_s" and "must be in [0, 1]" in str(err)

@@ -1,10 +1,4 @@
-"""The store without Dask: template, extension, one-run writes, masking, lock (synthetic series)."""
-
-import json
-import os
-import socket
-import subprocess
-import sys
+"""The store without Dask: template, extension, one-run writes, masking (synthetic series); the lock: test_lock.py."""
 
 import numpy as np
 import pytest
@@ -100,21 +94,6 @@ def test_contradicting_parameters_are_refused(tmp_path):
         store.check_compatible(store.read_store_info(path), parse_spec(SPEC.replace("phi_step = 0.01", "phi_step = 0.005")))
 
 
-def test_lock_refuses_a_second_sweep_and_takes_over_a_stale_lock(tmp_path):
-    path = tmp_path / "s.zarr"
-    with store.StoreLock(path):
-        with pytest.raises(store.StoreLockedError, match=f"pid {os.getpid()}"):
-            store.StoreLock(path).acquire()
-    assert not store.lock_path(path).exists()
-    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True).stdout
-    store.lock_path(path).write_text(json.dumps({"pid": int(dead), "host": socket.gethostname(), "started": "x"}))
-    with store.StoreLock(path) as lock:
-        assert lock.held
-    store.lock_path(path).write_text(json.dumps({"pid": 1, "host": "some-other-host", "started": "x"}))
-    with pytest.raises(store.StoreLockedError, match="some-other-host"):
-        store.StoreLock(path).acquire()
-
-
 def test_checkpoint_roundtrip_is_exact(tmp_path):
     state = {"pos": np.random.default_rng(0).random((5, 3)), "step": np.array(17), "label": np.array("phi_max")}
     store.save_checkpoint(tmp_path, "r1", state)
@@ -137,3 +116,76 @@ def test_a_series_the_code_adds_later_gets_an_array_nan_for_old_runs(tmp_path):
     ds = store.open_results(path)
     assert "n_S" in ds.data_vars and np.isnan(ds.n_S.values).all()
     assert np.isfinite(ds.n_L.sel(delta=first.delta, x_s=first.x_s, seed=first.seed, branch="load").values).any()
+
+
+def test_extending_with_a_value_near_a_stored_one_adds_no_cell_and_relabels_none(tmp_path):
+    path = tmp_path / "s.zarr"
+    spec = parse_spec(SPEC)
+    store.prepare_store(path, spec, VARIABLES)
+    near = parse_spec(SPEC.replace("x_s = [0.1]", "x_s = [0.1000000000001, 0.2]"))
+    cells = store.prepare_store(path, near, VARIABLES)
+    info = store.read_store_info(path)
+    ds = store.open_results(path)
+    assert list(ds.x_s.values) == [0.1, 0.2]
+    n_cells = ds.delta.size * ds.x_s.size * ds.seed.size
+    assert len(info["runs"]) == n_cells == 8  # one run id per cell
+    assert len(set(cells.values())) == len(cells) == 8
+    assert {p.run_id for p in spec.points()} <= set(info["runs"])
+
+
+def write_done_with_files(path, cells, point, series):
+    """As a worker does: chunks, then a status that records every file's size and crc32."""
+    store.write_run_series(path, cells[point.key], series, point.params.phi_step)
+    files = store.digests(path, store.run_files(path, point.run_id, cells[point.key], VARIABLES))
+    store.write_json_atomic(store.status_path(path, point.run_id), {"run_id": point.run_id, "status": "done", "steps": 7, "files": files})
+    return files
+
+
+def damaged_store(tmp_path):
+    path = tmp_path / "s.zarr"
+    spec = parse_spec(SPEC.replace("seeds = 2", "seeds = 3"))
+    cells = store.prepare_store(path, spec, VARIABLES)
+    files = {p.run_id: write_done_with_files(path, cells, p, synthetic_series(p.params)) for p in spec.points()}
+    return path, spec, files
+
+
+@pytest.mark.parametrize("damage", ["delete", "truncate"])
+def test_a_deleted_or_truncated_chunk_makes_its_run_damaged_never_silently_averaged(tmp_path, damage):
+    path, spec, files = damaged_store(tmp_path)
+    victim = spec.points()[1]  # delta 0.5, seed 1
+    chunk = next(name for name in files[victim.run_id] if name.startswith("n_L/"))
+    if damage == "delete":
+        (path / chunk).unlink()
+    else:
+        (path / chunk).write_bytes((path / chunk).read_bytes()[:10])
+    ds = store.open_results(path)
+    cell = dict(delta=victim.delta, x_s=victim.x_s, seed=victim.seed)
+    assert str(ds.status.sel(**cell).values) == "damaged"
+    assert (ds.status == "done").sum() == 5
+    assert np.isnan(ds.n_L.sel(**cell).values).all() and np.isnan(ds.pressure.sel(**cell).values).all()
+    # the seed mean is over the two intact seeds, and the count says so
+    mean = ds.n_L.sel(delta=0.5, x_s=0.1).mean("seed").compute()
+    intact = [synthetic_series(p.params).n_L for p in spec.points()[:3] if p.run_id != victim.run_id]
+    np.testing.assert_allclose(mean.sel(phi=intact[0].phi).values, (intact[0].values + intact[1].values) / 2)
+    problems = store.damaged_runs(path)
+    assert list(problems) == [victim.run_id]
+    what = "missing" if damage == "delete" else "10 bytes"
+    assert problems[victim.run_id][0].startswith(f"run {victim.run_id}: variable n_L: file {path / chunk}: {what}")
+
+
+def test_a_same_size_corruption_is_named_on_read_and_found_by_verify(tmp_path):
+    path, spec, files = damaged_store(tmp_path)
+    victim = spec.points()[4]  # delta 0.73, seed 1
+    chunk = next(name for name in files[victim.run_id] if name.startswith("pressure/"))
+    data = bytearray((path / chunk).read_bytes())
+    data[-3] ^= 0xFF
+    (path / chunk).write_bytes(bytes(data))
+    ds = store.open_results(path)  # sizes only: it looks done ...
+    assert str(ds.status.sel(delta=victim.delta, x_s=victim.x_s, seed=victim.seed).values) == "done"
+    ds.n_L.compute()  # ... the other variables read fine, but reading the altered chunk names run, variable and file
+    with pytest.raises(store.StoreReadError, match=rf"^run {victim.run_id}: variable pressure: file {path / chunk}: .*crc32"):
+        ds.pressure.compute()
+    checked = store.open_results(path, verify=True)
+    assert str(checked.status.sel(delta=victim.delta, x_s=victim.x_s, seed=victim.seed).values) == "damaged"
+    assert np.isfinite(checked.pressure.sel(delta=0.5).values).any() and checked.pressure.compute() is not None
+    assert "checksum mismatch" in store.damaged_runs(path, verify=True)[victim.run_id][0]
