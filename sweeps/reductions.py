@@ -130,9 +130,10 @@ def done_mask(ds: xr.Dataset) -> xr.DataArray:
     return np.isfinite(ds["n_L"]).any(("branch", "phi"))
 
 
-def failed_mask(ds: xr.Dataset) -> xr.DataArray:
+def failed_mask(ds: xr.Dataset, status: str = "failed") -> xr.DataArray:
+    """(delta, x_s, seed) bool: the run's status is `status` ("failed", or "damaged": done but a file it wrote is lost)."""
     if "status" in ds.coords:
-        return ds["status"] == "failed"
+        return ds["status"] == status
     return xr.zeros_like(done_mask(ds))
 
 
@@ -175,7 +176,7 @@ def jamming_lines(ds: xr.Dataset, n: int | None = None, fine: dict | None = None
     Returns a Dataset with per-run variables over (delta, x_s, seed): done, failed,
     phi_j_L, phi_j_S, found_L, found_S, two_transitions, phi_j, phi_j_2, gap (and
     phi_j_L_fine, phi_j_S_fine with fine data); per-cell variables over (delta, x_s):
-    n_runs, n_done, n_failed, two_fraction, two_transitions_cell and <q>_mean, <q>_std,
+    n_runs, n_done, n_failed, n_damaged, two_fraction, two_transitions_cell and <q>_mean, <q>_std,
     <q>_count for q in phi_j_L, phi_j_S, phi_j, phi_j_2, gap; per delta: x_star,
     x_star_grid, x_s_end.
     """
@@ -185,6 +186,7 @@ def jamming_lines(ds: xr.Dataset, n: int | None = None, fine: dict | None = None
     shape = tuple(ds.sizes[d] for d in CELL_DIMS)
     done = done_mask(ds).transpose(*CELL_DIMS).values.astype(bool)
     failed = failed_mask(ds).transpose(*CELL_DIMS).values.astype(bool)
+    damaged = failed_mask(ds, "damaged").transpose(*CELL_DIMS).values.astype(bool)
     out = {name: np.full(shape, np.nan) for name in ("phi_j_L", "phi_j_S", "phi_j", "phi_j_2", "gap", "resolution")}
     flags = {name: np.zeros(shape, bool) for name in ("found_L", "found_S", "two_transitions")}
     fine_out = {name: np.full(shape, np.nan) for name in FINE_STATS + ("fine_resolution",)}
@@ -227,6 +229,7 @@ def jamming_lines(ds: xr.Dataset, n: int | None = None, fine: dict | None = None
     run = {name: (CELL_DIMS, values) for name, values in {**out, **flags}.items()}
     run["done"] = (CELL_DIMS, done)
     run["failed"] = (CELL_DIMS, failed)
+    run["damaged"] = (CELL_DIMS, damaged)  # never in a mean: only done runs are
     has_fine = fine is not None and any(np.isfinite(v).any() for v in fine_out.values())
     if has_fine:
         run.update({name: (CELL_DIMS, values) for name, values in fine_out.items()})
@@ -237,6 +240,7 @@ def jamming_lines(ds: xr.Dataset, n: int | None = None, fine: dict | None = None
         result["n_runs"] = xr.full_like(result["done"], True).sum("seed").astype(np.int64)
     result["n_done"] = result["done"].sum("seed").astype(np.int64)
     result["n_failed"] = result["failed"].sum("seed").astype(np.int64)
+    result["n_damaged"] = result["damaged"].sum("seed").astype(np.int64)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", category=RuntimeWarning)
         result["two_fraction"] = (result["two_transitions"].where(result["done"]).sum("seed") / result["n_done"]).where(result["n_done"] > 0)
@@ -408,9 +412,21 @@ def bulk_modulus(ds: xr.Dataset) -> xr.DataArray:
 # --------------------------------------------------------------------------- store edge
 
 
+def pointer_path(store_path, name: str) -> Path:
+    """<store>/reductions/<name>.json: names the current version of reduction `name`."""
+    return Path(store_path) / REDUCTIONS_DIR / f"{name}.json"
+
+
 def reductions_path(store_path, name: str) -> Path:
-    """<store>/reductions/<name>.zarr: outside the store's Zarr hierarchy (like runs/)."""
-    return Path(store_path) / REDUCTIONS_DIR / f"{name}.zarr"
+    """The current version of reduction `name`: <store>/reductions/<name>.<token>.zarr as its
+    pointer names it (outside the store's Zarr hierarchy, like runs/); <name>.zarr for a
+    store written before versions."""
+    folder = Path(store_path) / REDUCTIONS_DIR
+    try:
+        current = json.loads(pointer_path(store_path, name).read_text())["current"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return folder / f"{name}.zarr"
+    return folder / Path(current).name
 
 
 def _zarr_ready(ds: xr.Dataset) -> xr.Dataset:
@@ -424,46 +440,64 @@ def _zarr_ready(ds: xr.Dataset) -> xr.Dataset:
 
 
 def write_reductions(store_path, datasets: dict[str, xr.Dataset]) -> dict[str, Path]:
-    """Write each Dataset as the Zarr v3 group <store>/reductions/<name>.zarr (replaced whole).
+    """Write each Dataset as a new version <store>/reductions/<name>.<token>.zarr and swap it in.
 
     The folder is outside the store's Zarr hierarchy (<store>/reductions has no zarr.json),
     so the store's root metadata, consolidated metadata and run data are never touched and
-    `sweeps.open_results` is unaffected. Each group is written beside its target and
-    swapped in by rename, so a reader sees the old or the new group, not a half-written one.
+    `sweeps.open_results` is unaffected. The swap is one atomic replace of the pointer
+    <name>.json, so a reader sees the old or the new version whole, never no target; the
+    version it replaced is kept until the next write (a reader may be opening it), older
+    ones are removed. Returns {name: path of the new version}.
     """
+    from sweeps.store import write_json_atomic
+
     folder = Path(store_path) / REDUCTIONS_DIR
     folder.mkdir(exist_ok=True)
     written = {}
     for name, ds in datasets.items():
-        target = reductions_path(store_path, name)
-        tmp = folder / f".{name}.{uuid.uuid4().hex[:8]}.tmp"
+        previous = reductions_path(store_path, name)
+        target = folder / f"{name}.{uuid.uuid4().hex[:12]}.zarr"
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            describe_reduction(_zarr_ready(ds)).to_zarr(str(tmp), mode="w", zarr_format=3, consolidated=False)
-        old = None
-        if target.exists():
-            old = folder / f".{name}.{uuid.uuid4().hex[:8]}.old"
-            os.replace(target, old)
-        os.replace(tmp, target)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
+            describe_reduction(_zarr_ready(ds)).to_zarr(str(target), mode="w", zarr_format=3, consolidated=False)
+        write_json_atomic(pointer_path(store_path, name), {"current": target.name})
+        # keep the version just replaced (a reader may have resolved it a moment ago), drop older ones
+        for old in [folder / f"{name}.zarr", *folder.glob(f"{name}.*.zarr")]:
+            if old.is_dir() and old not in (target, previous):
+                trash = folder / f".{old.name}.{uuid.uuid4().hex[:8]}.trash"
+                os.replace(old, trash)  # gone from its name at once: a reader of it notices and retries
+                shutil.rmtree(trash, ignore_errors=True)
         written[name] = target
     return written
 
 
 def open_reductions(store_path, name: str = "jamming") -> xr.Dataset:
-    """A reductions group written by the report ("jamming" or "q_tilde"), loaded."""
-    target = reductions_path(store_path, name)
-    if not target.exists():
-        raise FileNotFoundError(f"{target}: no reductions yet; run `python -m sweeps.report {store_path}`")
-    ds = xr.open_zarr(str(target), consolidated=False, zarr_format=3).load()
-    if "at" in ds.attrs:
-        ds = ds.assign_coords(at=json.loads(ds.attrs.pop("at")))
-    return ds
+    """A reductions group written by the report ("jamming" or "q_tilde"), loaded.
+
+    Reads the version the pointer names; if that version was retired while it was being
+    read (two rewrites during one read), it reads the new current one.
+    """
+    for _ in range(10):
+        target = reductions_path(store_path, name)
+        if not target.exists():
+            if reductions_path(store_path, name) != target:
+                continue
+            raise FileNotFoundError(f"{target}: no reductions yet; run `python -m sweeps.report {store_path}`")
+        try:
+            ds = xr.open_zarr(str(target), consolidated=False, zarr_format=3).load()
+        except (OSError, KeyError, ValueError):
+            if target.exists():
+                raise
+            continue
+        if target.exists():  # not retired during the read, so every file was there
+            if "at" in ds.attrs:
+                ds = ds.assign_coords(at=json.loads(ds.attrs.pop("at")))
+            return ds
+    raise RuntimeError(f"{Path(store_path) / REDUCTIONS_DIR}: {name} was rewritten during every one of 10 reads")
 
 
 __all__ = [
     "CUBIC_DELTA", "TRIANGULAR_DELTA", "MIXED_ELL_THRESHOLD", "AT", "mixed_ells", "paper_q_variables", "species_shares",
     "q_variables", "done_mask", "seed_statistics", "jamming_lines", "meeting_points", "q_tilde_at_jamming",
-    "unloading_derivative", "bulk_modulus", "reductions_path", "write_reductions", "open_reductions",
+    "unloading_derivative", "bulk_modulus", "reductions_path", "pointer_path", "write_reductions", "open_reductions",
 ]

@@ -200,3 +200,44 @@ def test_derivative_and_bulk_modulus_curves():
     assert np.isnan(R.bulk_modulus(ds).sel(delta=0.15, x_s=0.1, seed=1).values).all()  # seed 1 never ran
     d = R.unloading_derivative(ds, "n_L").sel(delta=0.15, x_s=0.1, seed=0)
     assert PHI[int(np.nanargmax(d.values))] == pytest.approx(0.7, abs=0.004)
+
+
+def test_writing_reductions_swaps_a_pointer_and_a_reader_always_finds_a_whole_version(tmp_path):
+    """A reader polling during 15 rewrites always opens a complete version, never none."""
+    import threading
+
+    import xarray as xr
+
+    from sweeps import reductions
+
+    (tmp_path / "s.zarr").mkdir()
+    store_path = tmp_path / "s.zarr"
+
+    def version(k):
+        return xr.Dataset({"v": ("x", np.full(50, float(k)))}, coords={"x": np.arange(50)})
+
+    reductions.write_reductions(store_path, {"jamming": version(0)})
+    seen, errors, stop = [], [], threading.Event()
+
+    def reader():
+        while not stop.is_set():
+            try:
+                values = reductions.open_reductions(store_path, "jamming").v.values
+                assert (values == values[0]).all() and values.size == 50
+                seen.append(values[0])
+            except Exception as err:  # noqa: BLE001 - any failure to read a whole version is the defect
+                errors.append(repr(err))
+
+    thread = threading.Thread(target=reader)
+    thread.start()
+    try:
+        for k in range(1, 16):
+            reductions.write_reductions(store_path, {"jamming": version(k)})
+    finally:
+        stop.set()
+        thread.join()
+    assert errors == [] and len(seen) > 0 and sorted(seen) == seen
+    assert reductions.open_reductions(store_path, "jamming").v.values[0] == 15
+    current = reductions.reductions_path(store_path, "jamming")
+    assert current.name.startswith("jamming.") and current.name.endswith(".zarr")
+    assert len(list((store_path / "reductions").glob("jamming.*.zarr"))) == 2  # the current and the one it replaced
