@@ -2,8 +2,9 @@
 
 `write_report(store_path, out_dir=None)` reads the store (sweeps.open_results, the kept
 configurations and the run records), computes the reductions of sweeps.reductions,
-writes them back into the store (<store>/reductions/jamming.zarr and q_tilde.zarr,
-outside the store's Zarr hierarchy) and writes into OUT (default: a folder
+writes them back into the store (<store>/reductions/jamming.<token>.zarr and
+q_tilde.<token>.zarr, the current ones named by jamming.json and q_tilde.json, outside the
+store's Zarr hierarchy) and writes into OUT (default: a folder
 "<store name without .zarr>-report" beside the store):
 
     report.md            the index: spec, code version, compute cost, run status, tables,

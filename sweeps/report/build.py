@@ -94,8 +94,8 @@ def write_report(store_path, out_dir=None, sq_deltas=None, max_x_s: int = MAX_X_
 def _status_section(ds, records) -> tuple[str, dict]:
     status = ds.status.values.ravel()
     run_ids = ds.run_id.values.ravel()
-    counts = {"done": 0, "failed": 0, "missing": 0}
-    missing_rows, failed_rows = [], []
+    counts = {"done": 0, "failed": 0, "damaged": 0, "missing": 0}
+    missing_rows, failed_rows, damaged_rows = [], [], []
     cells = [(float(d), float(x), int(s)) for d in ds.delta.values for x in ds.x_s.values for s in ds.seed.values]
     for (delta, x_s, seed), st, rid in zip(cells, status, run_ids):
         if not rid:
@@ -104,12 +104,20 @@ def _status_section(ds, records) -> tuple[str, dict]:
         if st == "failed":
             reason = (records.get(rid) or {}).get("reason", "")
             failed_rows.append([rid, f"{delta:g}", f"{x_s:g}", str(seed), reason.replace("|", "/").replace("\n", " ")])
+        elif st == "damaged":
+            reason = (records.get(rid) or {}).get("reason") or "; ".join(_store.damaged_runs(ds.attrs.get("store", "")).get(rid, []))
+            damaged_rows.append([rid, f"{delta:g}", f"{x_s:g}", str(seed), reason.replace("|", "/").replace("\n", " ")])
         elif st != "done":
             running = _store.running_path(ds.attrs.get("store", ""), rid).exists() if ds.attrs.get("store") else False
             missing_rows.append([rid, f"{delta:g}", f"{x_s:g}", str(seed), "running or interrupted" if running else "not run"])
-    text = [f"{counts['done']} done, {counts['failed']} failed, {counts['missing']} missing of {sum(counts.values())} runs."]
+    damaged = f"{counts['damaged']} damaged, " if counts["damaged"] else ""
+    text = [f"{counts['done']} done, {counts['failed']} failed, {damaged}{counts['missing']} missing of {sum(counts.values())} runs."]
     if failed_rows:
         text += ["", "Failed runs:", "", md_table(["run id", "δ", "X_S", "seed", "reason"], failed_rows)]
+    if damaged_rows:
+        text += ["", "Damaged runs (done, but a file they wrote is missing or altered: excluded from every table and mean; "
+                 "re-run `python -m sweeps.run` with the spec to recompute them):", "",
+                 md_table(["run id", "δ", "X_S", "seed", "damage"], damaged_rows)]
     if missing_rows:
         text += ["", "Missing runs (no result yet; re-run `python -m sweeps.run` with the spec to complete them):", "",
                  md_table(["run id", "δ", "X_S", "seed", "state"], missing_rows)]

@@ -35,7 +35,8 @@ def main(argv=None) -> int:
     jam = R.open_reductions(args.store, "jamming")
     done, runs = int(jam.n_done.sum()), int(jam.n_runs.sum())
     print(f"report: {index}")
-    print(f"runs: {done} done, {int(jam.n_failed.sum())} failed, {runs - done - int(jam.n_failed.sum())} missing of {runs}")
+    failed, damaged = int(jam.n_failed.sum()), int(jam.n_damaged.sum()) if "n_damaged" in jam else 0
+    print(f"runs: {done} done, {failed} failed, {damaged} damaged, {runs - done - failed - damaged} missing of {runs}")
     for delta in jam.delta.values:
         c = jam.sel(delta=delta)
         found = int((c.phi_j_count > 0).sum())

@@ -28,12 +28,14 @@ def md_table(header: list[str], rows: list[list[str]]) -> str:
     return "\n".join(lines)
 
 
-def _runs_cell(n_runs, n_done, n_failed) -> str:
+def _runs_cell(n_runs, n_done, n_failed, n_damaged=0) -> str:
     if n_runs == 0:
         return "not in spec"
     text = f"{n_done}/{n_runs}"
     if n_failed:
         text += f" ({n_failed} failed)"
+    if n_damaged:
+        text += f" ({n_damaged} damaged)"
     if n_done == 0:
         text += " missing"
     return text
@@ -58,7 +60,7 @@ def jamming_table(jam) -> str:
             stat = lambda name: fmt_stat(float(c[f"{name}_mean"]), float(c[f"{name}_std"]), int(c[f"{name}_count"]), n_done)  # noqa: E731
             two = "missing" if n_done == 0 else f"{int(c.two_transitions.sum())}/{n_done}"
             second = stat("phi_j_2") if n_done and int(c.phi_j_2_count) else ("missing" if not n_done else "—")
-            row = [f"{delta:g}", f"{x_s:g}", _runs_cell(n_runs, n_done, n_failed), stat("phi_j_L"), stat("phi_j_S"), two,
+            row = [f"{delta:g}", f"{x_s:g}", _runs_cell(n_runs, n_done, n_failed, int(c.get("n_damaged", 0))), stat("phi_j_L"), stat("phi_j_S"), two,
                    stat("phi_j"), second]
             if fine:
                 row += [stat("phi_j_L_fine"), stat("phi_j_S_fine")]
@@ -90,7 +92,7 @@ def q_table(jam, q, at: str) -> str:
             if n_runs == 0 or (at != "phi_j" and int(c.phi_sampled_count) == 0):
                 continue
             stat = lambda name: fmt_stat(float(c[f"{name}_mean"]), float(c[f"{name}_std"]), int(c[f"{name}_count"]), n_done)  # noqa: E731
-            rows.append([f"{delta:g}", f"{x_s:g}", _runs_cell(n_runs, n_done, int(j.n_failed)), ell, stat("phi_sampled")]
+            rows.append([f"{delta:g}", f"{x_s:g}", _runs_cell(n_runs, n_done, int(j.n_failed), int(j.get("n_damaged", 0))), ell, stat("phi_sampled")]
                         + [stat(f"q_paper_{cfg}") for cfg in ("LL", "SS", "LS", "SL")])
     return md_table(header, rows)
 

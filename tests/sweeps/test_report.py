@@ -185,3 +185,30 @@ def test_cli_refuses_what_is_not_a_store(tmp_path, capsys):
     cli = subprocess.run([sys.executable, "-m", "sweeps.report", str(tmp_path / "nothing.zarr")], env=env, cwd=tmp_path,
                          capture_output=True, text=True, timeout=120)
     assert cli.returncode == 2 and "not a granjam sweep store" in cli.stderr
+
+
+@pytest.mark.parametrize("damage", ["delete", "truncate"])
+def test_report_counts_damaged_runs_and_averages_only_intact_seeds(study, tmp_path, damage):
+    """A deleted or truncated chunk of a done run: the report says so and its means use the other seed only."""
+    import shutil
+
+    path = tmp_path / "study.zarr"
+    shutil.copytree(study[0], path)
+    victim = next(p for p in study[1].points() if p.delta == 0.73 and p.x_s == 0.3 and p.seed == 1)
+    chunk = path / next(f for f in store.read_status(path, victim.run_id)["files"] if f.startswith("n_L/"))
+    if damage == "delete":
+        chunk.unlink()
+    else:
+        chunk.write_bytes(chunk.read_bytes()[:-9])
+    assert main([str(path), "--out", str(tmp_path / "out")]) == 0
+    text = (tmp_path / "out" / "report.md").read_text()
+    assert "7 done, 0 failed, 1 damaged, 0 missing of 8 runs" in text
+    assert victim.run_id in text and f"variable n_L: file {chunk}" in text
+    row = next(line for line in text.splitlines() if line.startswith("| 0.73 | 0.3 |"))
+    assert "1/2 (1 damaged)" in row
+    with open(tmp_path / "out" / "jamming.csv") as handle:
+        cell = next(r for r in csv.DictReader(handle) if float(r["delta"]) == 0.73 and float(r["x_s"]) == 0.3)
+    with open(tmp_path / "out" / "jamming_runs.csv") as handle:
+        seed0 = next(r for r in csv.DictReader(handle) if float(r["delta"]) == 0.73 and float(r["x_s"]) == 0.3 and r["seed"] == "0")
+    assert cell["n_done"] == "1" and cell["n_damaged"] == "1"
+    assert float(cell["phi_j_L_mean"]) == pytest.approx(float(seed0["phi_j_L"]), abs=1e-12)  # the intact seed alone
