@@ -16,11 +16,15 @@ Layout of a store directory ``PATH``::
     PATH/runs/<run_id>/         one folder per run (outside the Zarr hierarchy):
         configurations/         Zarr group: kept configurations, arrays (K, N[, 3])
         status.json             parameters, code version, dt, steps, wall time,
-                                particle-steps, status ("done" | "failed") and reason;
-                                written LAST, atomically: a run is done iff it says so
+                                particle-steps, status ("done" | "failed" | "damaged")
+                                and reason, files {path: [size, crc32]} of every file the
+                                run wrote; written LAST, atomically: a run is done iff it
+                                says so and those files are intact
         running.json            present while an attempt runs (pid, host, start time)
     PATH/checkpoints/<run_id>.npz   the latest checkpoint of an unfinished run
-    PATH/sweep.lock             held by the coordinator of the sweep writing the store
+    PATH/sweep.lock             flock held by the coordinator writing the store (sweeps.lock)
+    PATH/sweep.lock.json        that coordinator's pid, host and start (for messages only)
+    PATH/stop-<token>           present while an interrupted coordinator stops its runs
 
 One writer per chunk: a run's worker writes only its own (delta, x_s, seed) chunks and its
 own runs/<run_id>/ folder; only the coordinator creates or extends arrays and writes

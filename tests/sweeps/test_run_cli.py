@@ -225,3 +225,28 @@ def test_sigint_to_the_whole_process_group_checkpoints_running_runs_and_exits_13
     again = run_sweep(parse_spec(spec.read_text()), store=path, client=dask_client, progress=False)
     assert again.ok
     assert sum(bool(store.read_status(path, p.run_id).get("resumed")) for p in points) >= checkpointed
+
+
+def test_the_local_clusters_own_retry_allowance_is_above_max_worker_losses(tmp_path, monkeypatch):
+    """With max_worker_losses = 0 Dask must not fail a queued run itself: the sweep's count decides (sweeps.tasks)."""
+    import dask
+
+    from sweeps import run as sweep_run
+
+    seen = {}
+
+    class Stop(Exception):
+        pass
+
+    def fake_cluster(workers=None):
+        seen["allowed"] = dask.config.get("distributed.scheduler.allowed-failures")
+        raise Stop
+
+    monkeypatch.setattr(sweep_run, "make_local_cluster", fake_cluster)
+    spec = parse_spec(SPEC.format(seeds=1, n=100, rate_load="1e-2").replace("checkpoint_interval_s = 0.2",
+                                                                            "checkpoint_interval_s = 0.2\nmax_worker_losses = 0"))
+    with pytest.raises(Stop):
+        run_sweep(spec, store=tmp_path / "s.zarr", progress=False)
+    assert seen["allowed"] == 0 + sweep_run.DASK_RETRY_SLACK > 0
+    with lock.StoreLock(tmp_path / "s.zarr") as held:  # the lock was released on the way out
+        assert held.held
