@@ -56,7 +56,7 @@ class StoreLock:
             lock.acquire()
         except filelock.Timeout:
             other = self.owner()
-            if other and not _alive(other):  # the record of a dead holder, not yet rewritten by the live one
+            if other and not owner_alive(other):  # the record of a dead holder, not yet rewritten by the live one
                 other = None
             who = f"pid {other.get('pid')} on {other.get('host')} since {other.get('started')}" if other else "a sweep that started just now"
             raise StoreLockedError(
@@ -93,7 +93,7 @@ class StoreLock:
         self.release()
 
 
-def _alive(owner: dict) -> bool:
+def owner_alive(owner: dict) -> bool:
     """False only for a record naming a process of this host that no longer exists."""
     if owner.get("host") != socket.gethostname():
         return True

@@ -4,7 +4,7 @@
 Reads only files: the store's run list, each run's status.json (its status string, read
 generically: done, failed, damaged or whatever a later tool writes), running.json (a
 worker is on the run: phase, phi, fraction, last checkpoint; updated every
-sweeps.tasks.RUNNING_INTERVAL_S) and sweep.lock (the coordinator and its start time).
+sweeps.tasks.RUNNING_INTERVAL_S) and sweep.lock.json (the lock holder and its start time).
 A running.json left by a dead process on this host counts as missing ("interrupted").
 Where open_results reports a run status other than done / failed / missing (e.g. a
 damaged run), that status is used. Exit 0; 2 when STORE is not a sweep store.
@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from sweeps import store as _store
+from sweeps.lock import owner_alive, owner_path
 
 #: statuses always shown as columns, in this order; any other status found gets a column too
 STATUS_COLUMNS = ("done", "running", "failed", "damaged", "missing")
@@ -125,7 +126,9 @@ def sweep_status(store_path, now: _dt.datetime | None = None) -> SweepStatus:
         cell = counts.setdefault((r.delta, r.x_s), dict.fromkeys(columns, 0))
         cell[r.status] += 1
     totals = {c: sum(cell[c] for cell in counts.values()) for c in columns}
-    coordinator = _read_json(_store.lock_path(path))
+    coordinator = _read_json(owner_path(path))  # the lock holder's record; None once it ended
+    if coordinator is not None and not owner_alive(coordinator):
+        coordinator = None  # left by a killed coordinator: its lock is gone with it
     elapsed = _elapsed(runs, coordinator, now)
     remaining, notes = _remaining(runs, now)
     return SweepStatus(path, runs, columns, counts, totals, elapsed, remaining, coordinator, notes)
