@@ -121,3 +121,32 @@ def structure_factor_naive(pos, box, species, q_vectors):
         s_ls = (parts[0][0] * parts[1][0] + parts[0][1] * parts[1][1]) / n
         out[k] = (s_ll, s_ss, s_ls, s_ll + s_ss + 2 * s_ls)
     return out
+
+
+def structure_factor_shells_naive(pos, box, species, q_max, shell_width=None):
+    """Shell means of S_LL, S_SS, S_LS, S over every integer vector n != 0 (both n and -n)
+    with |n| in [(k + 1/2) w, (k + 3/2) w), w = shell_width / (2 pi / box), k = 0 .. n_shells - 1.
+
+    Returns (q (K,), values (K, 4), counts (K,)) for the K non-empty shells; counts are over
+    the whole space (twice the half-space counts).
+    """
+    unit = 2.0 * np.pi / box
+    shell_width = unit if shell_width is None else shell_width
+    width = shell_width / unit
+    n_shells = int(np.floor(q_max / shell_width + 1e-9))
+    r = int(np.ceil((n_shells + 0.5) * width))
+    axis = np.arange(-r, r + 1)
+    grid = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), axis=-1).reshape(-1, 3)
+    norm = np.sqrt((grid**2).sum(axis=1))
+    shell = np.floor(norm / width - 0.5).astype(np.int64)
+    keep = (norm > 0) & (norm >= 0.5 * width) & (shell < n_shells)
+    grid, norm, shell = grid[keep], norm[keep], shell[keep]
+    values = structure_factor_naive(pos, box, species, unit * grid.astype(float))
+    q, out, counts = [], [], []
+    for k in range(n_shells):
+        sel = shell == k
+        if sel.any():
+            q.append(unit * norm[sel].mean())
+            out.append(values[sel].mean(axis=0))
+            counts.append(int(sel.sum()))
+    return np.array(q), np.array(out), np.array(counts)

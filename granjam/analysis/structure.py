@@ -3,16 +3,32 @@
     S_nu,beta(q) = (1/N) Re[rho_nu(q) rho_beta(-q)],  rho_nu(q) = sum_{i in nu} exp(i q . r_i),
 
 with q = (2 pi / box) n, n a non-zero integer vector (the periodic reciprocal lattice),
-and S = S_LL + S_SS + 2 S_LS = |rho(q)|^2 / N. Values are averaged over shells of |q|.
-For an ideal gas S -> 1, S_LL -> N_L/N, S_SS -> N_S/N and S_LS -> 0.
+and S = S_LL + S_SS + 2 S_LS = |rho(q)|^2 / N. Values are averaged over shells of |q|:
+shell k holds the vectors with |n| in [(k + 1/2) w, (k + 3/2) w), w = shell_width /
+(2 pi / box) (default one reciprocal spacing). For an ideal gas S -> 1, S_LL -> N_L/N,
+S_SS -> N_S/N and S_LS -> 0. Because S(q) = S(-q), one vector of each +-n pair is used
+(the half space nx > 0, or nx = 0 and ny > 0, or nx = ny = 0 and nz > 0).
 
-Sampling: shell k holds the lattice vectors with |n| in [(k - 1/2) w, (k + 1/2) w),
-w = shell_width / (2 pi / box) (default one reciprocal spacing). Because S(q) = S(-q) only
-one vector of each +-n pair is used. Shells with at most `max_vectors_per_shell` such
-vectors are used whole; larger shells are sampled uniformly without replacement (fixed
-seed), which bounds the cost at about N * n_shells * max_vectors_per_shell phase
-products. Each rho(q) is built from per-particle tables exp(2 pi i n x / box) for
-|n| <= n_max, so no trigonometric call is made per (particle, vector).
+Exact (default): every vector of every shell. With the per-particle tables
+exp(i 2 pi n x_a / box), n = 0 .. n_max, for each axis a, and for each nx >= 0,
+
+    rho_nu(nx, +-ny, +-nz) = sum_{i in nu} e_x(nx) (c_y(ny) +- i s_y(ny)) (c_z(nz) +- i s_z(nz)),
+
+the eight real sums of (cos/sin x) (cos/sin y) (cos/sin z) over the particles of a species
+for all ny, nz >= 0 are one real matrix product (4 (m + 1), N_nu) x (N_nu, 2 (m + 1)),
+m the largest |ny|, |nz| in the shell range at this nx; the four sign combinations then
+give every vector of the plane. That is 2 real multiply-adds per (vector, particle),
+done by BLAS (DGEMM): about 1 s at N = 6000, q r_L <= 15 on one core (docs/design.md,
+"Structure factor"). Memory: about 80 N (n_max + 1) bytes.
+
+Subsample (max_vectors_per_shell = M): shells with more than M half-space vectors are
+sampled uniformly without replacement (fixed seed), at a cost ~ N * n_shells * M. Where
+the |rho(q)|^2 of different vectors are independent (any disordered packing, each about
+exponentially distributed around S(q)), a shell mean over M of its V vectors has a
+relative standard error of about sqrt((1 - M / V) / M): 7 % per shell at M = 192. On a
+jammed N = 6000 packing (delta = 0.73, X_S = 0.4, phi = 0.66) M = 192 is off the exact
+total S(q) by a median 4.6 % and at most 22 % per shell over q r_L in [3, 15]
+(benchmarks/results/analysis.json); use it only where N is too large for the exact sum.
 """
 
 from __future__ import annotations
@@ -104,41 +120,54 @@ def structure_factor_vectors(pos, box, species, vectors) -> np.ndarray:
 
 
 def _half_space(v):
-    """One vector of each +-n pair: nz > 0, or nz = 0 and ny > 0, or nz = ny = 0 and nx > 0."""
+    """One vector of each +-n pair: nx > 0, or nx = 0 and ny > 0, or nx = ny = 0 and nz > 0."""
     x, y, z = v[:, 0], v[:, 1], v[:, 2]
-    return (z > 0) | ((z == 0) & (y > 0)) | ((z == 0) & (y == 0) & (x > 0))
+    return (x > 0) | ((x == 0) & (y > 0)) | ((x == 0) & (y == 0) & (z > 0))
 
 
-def reciprocal_shells(box, q_max=15.0, shell_width=None, max_vectors_per_shell=192, seed=0):
-    """Integer vectors n (K, 3) int64 and their shell index (K,) int64, shells up to q_max.
-
-    Shell k (from 0) is centred on |q| = (k + 1) shell_width; see the module docstring for
-    the half-space and the bounded sampling.
-    """
+def _shell_grid(box, q_max, shell_width):
+    """(unit, width, n_shells): 2 pi / box, the shell width in |n| units, the number of shells."""
     box = float(box)
+    if not (np.isfinite(box) and box > 0.0):
+        raise ValueError(f"box: must be finite and > 0, got {box}")
     unit = 2.0 * math.pi / box
     if shell_width is None:
         shell_width = unit
-    if not shell_width > 0.0:
-        raise ValueError(f"shell_width: must be > 0, got {shell_width}")
-    if not q_max > 0.0:
-        raise ValueError(f"q_max: must be > 0, got {q_max}")
-    if int(max_vectors_per_shell) < 1:
-        raise ValueError(f"max_vectors_per_shell: must be >= 1, got {max_vectors_per_shell}")
-    m_max = int(max_vectors_per_shell)
-    width = shell_width / unit  # shell width in |n| units
-    n_shells = int(math.floor(q_max / shell_width + 1e-9))
+    if not (np.isfinite(shell_width) and shell_width > 0.0):
+        raise ValueError(f"shell_width: must be finite and > 0, got {shell_width}")
+    if not (np.isfinite(q_max) and q_max > 0.0):
+        raise ValueError(f"q_max: must be finite and > 0, got {q_max}")
+    return unit, shell_width / unit, int(math.floor(q_max / shell_width + 1e-9))
+
+
+def _check_max_vectors(max_vectors_per_shell):
+    if max_vectors_per_shell is None:
+        return None
+    if int(max_vectors_per_shell) != max_vectors_per_shell or int(max_vectors_per_shell) < 1:
+        raise ValueError(f"max_vectors_per_shell: must be None (every vector) or an integer >= 1, got {max_vectors_per_shell}")
+    return int(max_vectors_per_shell)
+
+
+def reciprocal_shells(box, q_max=15.0, shell_width=None, max_vectors_per_shell=None, seed=0):
+    """Integer vectors n (K, 3) int64 and their shell index (K,) int64, shells up to q_max (1/r_L).
+
+    Shell k (from 0) is centred on |q| = (k + 1) shell_width; one vector of each +-n pair
+    (`_half_space`). max_vectors_per_shell None: every vector; else at most that many per
+    shell, drawn uniformly without replacement (seed); see the module docstring.
+    """
+    unit, width, n_shells = _shell_grid(box, q_max, shell_width)
+    m_max = _check_max_vectors(max_vectors_per_shell)
     rng = np.random.default_rng(seed)
     all_vectors, all_shells = [], []
     for k in range(n_shells):
         lo, hi = (k + 0.5) * width, (k + 1.5) * width
         r = int(math.ceil(hi))
-        if 2.0 * math.pi * hi * hi * width <= 4 * m_max:  # expected half-shell size is small
+        if m_max is None or 2.0 * math.pi * hi * hi * width <= 4 * m_max:  # whole shell (small, or all asked)
             axis = np.arange(-r, r + 1)
             grid = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), axis=-1).reshape(-1, 3)
             norm = np.sqrt((grid**2).sum(axis=1))
             cand = grid[(norm >= lo) & (norm < hi) & _half_space(grid)]
-            if len(cand) > m_max:
+            if m_max is not None and len(cand) > m_max:
                 cand = cand[rng.choice(len(cand), m_max, replace=False)]
         else:  # rejection sampling in the cube of half-edge r, de-duplicated
             chosen = np.empty((0, 3), np.int64)
@@ -158,26 +187,152 @@ def reciprocal_shells(box, q_max=15.0, shell_width=None, max_vectors_per_shell=1
     return np.concatenate(all_vectors), np.concatenate(all_shells)
 
 
-def structure_factors(pos, box, species, q_max=15.0, shell_width=None, max_vectors_per_shell=192, seed=0) -> StructureFactors:
+@numba.njit(cache=True, nogil=True)
+def _fill_xy(table_x, table_y, nx, m, out):
+    """out[i, 4 ny + 2 t + c] = (cos, sin)_t(2 pi ny y_i / box) * (cos, sin)_c(2 pi nx x_i / box), ny = 0..m.
+
+    table_x, table_y : (N, n_max + 1, 2) cos/sin tables; out : (N, 4 (m + 1)) float64.
+    """
+    for i in range(table_x.shape[0]):
+        cx = table_x[i, nx, 0]
+        sx = table_x[i, nx, 1]
+        for ny in range(m + 1):
+            cy = table_y[i, ny, 0]
+            sy = table_y[i, ny, 1]
+            out[i, 4 * ny] = cy * cx
+            out[i, 4 * ny + 1] = cy * sx
+            out[i, 4 * ny + 2] = sy * cx
+            out[i, 4 * ny + 3] = sy * sx
+
+
+@numba.njit(cache=True, nogil=True)
+def _shell_sums_plane(g_large, g_small, nx, m, width, n_shells, n_total, sums, counts):
+    """Add S_LL, S_SS, S_LS, S and |n| of every half-space vector (nx, ny, nz), |ny|, |nz| <= m,
+    into its shell: sums (n_shells, 5) float64, counts (n_shells,) int64.
+
+    g_large, g_small : (4 (m + 1), 2 (m + 1)) float64, row 4 ny + 2 t + c, column 2 nz + u,
+    the sum over a species' particles of trig_t(y) trig_c(x) trig_u(z) (trig_0 = cos,
+    trig_1 = sin) at (nx, ny, nz >= 0).
+    """
+    hi_max = (n_shells + 0.5) * width
+    for ny in range(m + 1):
+        for nz in range(m + 1):
+            norm_sq = nx * nx + ny * ny + nz * nz
+            if norm_sq == 0:
+                continue
+            norm = math.sqrt(norm_sq)
+            if norm < 0.5 * width or norm >= hi_max:
+                continue
+            k = int(norm / width - 0.5)
+            if k > 0 and norm < (k + 0.5) * width:
+                k -= 1
+            elif norm >= (k + 1.5) * width:
+                k += 1
+            if k < 0 or k >= n_shells:
+                continue
+            r0 = 4 * ny
+            c0 = 2 * nz
+            for sy in (1, -1):
+                if sy == -1 and ny == 0:
+                    continue
+                for sz in (1, -1):
+                    if sz == -1 and nz == 0:
+                        continue
+                    if nx == 0 and (sy * ny < 0 or (ny == 0 and sz * nz < 0)):
+                        continue  # the other half space
+                    re_l = (g_large[r0, c0] - sz * g_large[r0 + 1, c0 + 1] - sy * g_large[r0 + 3, c0]
+                            - sy * sz * g_large[r0 + 2, c0 + 1])
+                    im_l = (g_large[r0 + 1, c0] + sz * g_large[r0, c0 + 1] + sy * g_large[r0 + 2, c0]
+                            - sy * sz * g_large[r0 + 3, c0 + 1])
+                    re_s = (g_small[r0, c0] - sz * g_small[r0 + 1, c0 + 1] - sy * g_small[r0 + 3, c0]
+                            - sy * sz * g_small[r0 + 2, c0 + 1])
+                    im_s = (g_small[r0 + 1, c0] + sz * g_small[r0, c0 + 1] + sy * g_small[r0 + 2, c0]
+                            - sy * sz * g_small[r0 + 3, c0 + 1])
+                    s_ll = (re_l * re_l + im_l * im_l) / n_total
+                    s_ss = (re_s * re_s + im_s * im_s) / n_total
+                    s_ls = (re_l * re_s + im_l * im_s) / n_total
+                    sums[k, 0] += s_ll
+                    sums[k, 1] += s_ss
+                    sums[k, 2] += s_ls
+                    sums[k, 3] += s_ll + s_ss + 2.0 * s_ls
+                    sums[k, 4] += norm
+                    counts[k] += 1
+
+
+def _trig_tables(theta, n_max):
+    """(N, n_max + 1, 2) cos, sin of n theta_i, n = 0..n_max."""
+    angle = np.multiply.outer(theta, np.arange(n_max + 1, dtype=np.float64))
+    return np.stack([np.cos(angle), np.sin(angle)], axis=-1)
+
+
+def _exact_shell_sums(pos, box, species, width, n_shells):
+    """Shell sums (n_shells, 5) and counts (n_shells,) over every half-space vector (module docstring)."""
+    n = pos.shape[0]
+    sums = np.zeros((n_shells, 5))
+    counts = np.zeros(n_shells, np.int64)
+    if n == 0 or n_shells == 0:
+        return sums, counts
+    hi_max = (n_shells + 0.5) * width
+    n_max = int(math.ceil(hi_max))
+    order = np.argsort(species, kind="stable")  # large first, then small
+    n_large = int(np.count_nonzero(species == 0))
+    theta = (2.0 * math.pi / box) * wrap_positions(pos[order], box)
+    table_x = _trig_tables(theta[:, 0], n_max)
+    table_y = _trig_tables(theta[:, 1], n_max)
+    table_z = _trig_tables(theta[:, 2], n_max).reshape(n, 2 * (n_max + 1))  # column 2 nz + u
+    xy = np.empty(n * 4 * (n_max + 1))
+    g_large = np.empty(4 * (n_max + 1) * 2 * (n_max + 1))
+    g_small = np.empty_like(g_large)
+    for nx in range(n_max + 1):
+        rest = hi_max * hi_max - nx * nx
+        if rest <= 0.0:
+            break
+        m = min(n_max, int(math.floor(math.sqrt(rest))))
+        rows, cols = 4 * (m + 1), 2 * (m + 1)
+        lhs = xy[: n * rows].reshape(n, rows)
+        _fill_xy(table_x, table_y, nx, m, lhs)
+        rhs = table_z[:, :cols]
+        gl = g_large[: rows * cols].reshape(rows, cols)
+        gs = g_small[: rows * cols].reshape(rows, cols)
+        np.matmul(lhs[:n_large].T, rhs[:n_large], out=gl)
+        np.matmul(lhs[n_large:].T, rhs[n_large:], out=gs)
+        _shell_sums_plane(gl, gs, nx, m, width, n_shells, n, sums, counts)
+    return sums, counts
+
+
+def structure_factors(pos, box, species, q_max=15.0, shell_width=None, max_vectors_per_shell=None, seed=0) -> StructureFactors:
     """Shell-averaged partial and total structure factors (paper eq. 2) up to q_max (1/r_L).
 
     pos : (N, 3) float64, length in r_L; box : cubic box edge in r_L; species : (N,) int8.
-    Default q_max = 15 (q r_L = 15), shells one reciprocal spacing 2 pi / box wide, at most
-    max_vectors_per_shell vectors per shell (module docstring).
+    Shells one reciprocal spacing 2 pi / box wide by default (shell_width in 1/r_L). Default
+    (max_vectors_per_shell None): the exact mean over every wave vector of each shell.
+    max_vectors_per_shell = M: a random subsample of at most M vectors per shell (seed),
+    relative error about sqrt((1 - M / V) / M) per shell of V vectors in a disordered
+    packing (7 % at M = 192); see the module docstring. Shells without vectors are left out.
     """
-    vectors, shells = reciprocal_shells(box, q_max, shell_width, max_vectors_per_shell, seed)
-    values = structure_factor_vectors(pos, box, species, vectors)
-    q_abs = 2.0 * math.pi / float(box) * np.sqrt((vectors.astype(np.float64) ** 2).sum(axis=1))
-    used = np.unique(shells)
-    count = np.bincount(shells, minlength=used.max() + 1 if used.size else 0)[used]
-
-    def shell_mean(x):
-        return np.bincount(shells, weights=x, minlength=used.max() + 1 if used.size else 0)[used] / count
-
-    return StructureFactors(
-        q=shell_mean(q_abs), s_ll=shell_mean(values[:, 0]), s_ss=shell_mean(values[:, 1]),
-        s_ls=shell_mean(values[:, 2]), s=shell_mean(values[:, 3]), n_vectors=count.astype(np.int64),
-    )
+    pos = np.ascontiguousarray(pos, dtype=np.float64)
+    if pos.ndim != 2 or pos.shape[1] != 3:
+        raise ValueError(f"pos: expected shape (N, 3), got {pos.shape}")
+    species = _validate_species(species, pos.shape[0])
+    if not np.all(np.isfinite(pos)):
+        raise ValueError("pos: must be finite")
+    unit, width, n_shells = _shell_grid(box, q_max, shell_width)
+    m_max = _check_max_vectors(max_vectors_per_shell)
+    box = float(box)
+    if m_max is None:
+        sums, counts = _exact_shell_sums(pos, box, species, width, n_shells)
+        sums[:, 4] *= unit
+    else:
+        vectors, shells = reciprocal_shells(box, q_max, shell_width, m_max, seed)
+        values = structure_factor_vectors(pos, box, species, vectors)
+        q_abs = unit * np.sqrt((vectors.astype(np.float64) ** 2).sum(axis=1))
+        columns = np.column_stack([values[:, 0], values[:, 1], values[:, 2], values[:, 3], q_abs])
+        counts = np.bincount(shells, minlength=n_shells).astype(np.int64)
+        sums = np.stack([np.bincount(shells, weights=c, minlength=n_shells) for c in columns.T], axis=1)
+    used = counts > 0
+    mean = sums[used] / counts[used, None]
+    return StructureFactors(q=mean[:, 4], s_ll=mean[:, 0], s_ss=mean[:, 1], s_ls=mean[:, 2], s=mean[:, 3],
+                            n_vectors=counts[used])
 
 
 __all__ = ["StructureFactors", "structure_factor_vectors", "reciprocal_shells", "structure_factors"]
