@@ -12,9 +12,14 @@ is the one the protocol sees on the loading branch. A .npz from
 
 Timed (median of --repeats, compilation excluded): find_contacts, contact_summary,
 q_tilde (all partial Q~_l at l = 3, 4, 6, 8 and per-particle q6), and
-structure_factors (q r_L <= 15). Where freud is importable, freud.order.Steinhardt is
-timed on the same contact list (both bond directions) for "all" and for the four
-partial lists, with its per-particle values compared to granjam's.
+structure_factors (q r_L <= 15): the exact default (every wave vector) and the
+subsample option (--sq-subsample vectors per shell, default 192), with the subsample's
+error against the exact shell means over q r_L in [3, 15] (relative for S, S_LL, S_SS;
+absolute for S_LS, which crosses zero), and the matrix product of one full nx plane done
+by BLAS (what structure_factors uses) against a Numba loop over the same arrays. Where
+freud is importable, freud.order.Steinhardt is timed on the same contact list (both bond
+directions) for "all" and for the four partial lists, with its per-particle values
+compared to granjam's. BLAS and Numba run on one thread (set before numpy is imported).
 """
 
 from __future__ import annotations
@@ -28,15 +33,17 @@ import sys
 import time
 from pathlib import Path
 
-os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+for _var in ("NUMBA_NUM_THREADS", "OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+import numba  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy.optimize import minimize  # noqa: E402
 
 from granjam.analysis.contacts import contact_summary, find_contacts  # noqa: E402
 from granjam.analysis.order import CONFIGS, ELLS, particle_q, q_tilde  # noqa: E402
-from granjam.analysis.structure import structure_factors  # noqa: E402
+from granjam.analysis.structure import _fill_xy, _trig_tables, structure_factors  # noqa: E402
 from granjam.params import box_length, particle_counts, radii_and_species  # noqa: E402
 
 
@@ -98,6 +105,45 @@ def timed(fn, repeats):
     return statistics.median(out), min(out)
 
 
+def subsample_error(exact, sub, q_lo=3.0, q_hi=15.0):
+    """Error of the subsample's shell means against the exact ones over q_lo <= q r_L <= q_hi."""
+    sel = (exact.q >= q_lo) & (exact.q <= q_hi)
+    out = {"q_range": [q_lo, q_hi], "shells": int(sel.sum())}
+    for name in ("s", "s_ll", "s_ss"):
+        rel = np.abs(getattr(sub, name)[sel] / getattr(exact, name)[sel] - 1.0)
+        out[f"{name}_rel_median"], out[f"{name}_rel_max"] = float(np.median(rel)), float(rel.max())
+    dev = np.abs(sub.s_ls[sel] - exact.s_ls[sel])
+    out["s_ls_abs_median"], out["s_ls_abs_max"] = float(np.median(dev)), float(dev.max())
+    return out
+
+
+@numba.njit(cache=True)
+def _plane_numba(lhs, rhs, out):
+    out[:, :] = 0.0
+    for i in range(lhs.shape[0]):
+        for r in range(lhs.shape[1]):
+            v = lhs[i, r]
+            for c in range(rhs.shape[1]):
+                out[r, c] += v * rhs[i, c]
+
+
+def plane_products(pos, box, q_max, repeats):
+    """One full nx = 0 plane of the exact S(q): (4 (m + 1), N) x (N, 2 (m + 1)) by BLAS and by Numba."""
+    n = pos.shape[0]
+    m = int(np.ceil(q_max / (2 * np.pi / box) + 0.5))
+    theta = 2 * np.pi / box * np.mod(pos, box)
+    tx, ty = _trig_tables(theta[:, 0], m), _trig_tables(theta[:, 1], m)
+    rhs = np.ascontiguousarray(_trig_tables(theta[:, 2], m).reshape(n, 2 * (m + 1)))
+    lhs = np.empty((n, 4 * (m + 1)))
+    _fill_xy(tx, ty, 0, m, lhs)
+    out_blas = np.empty((lhs.shape[1], rhs.shape[1]))
+    out_numba = np.empty_like(out_blas)
+    t_blas = timed(lambda: np.matmul(lhs.T, rhs, out=out_blas), repeats)[0]
+    t_numba = timed(lambda: _plane_numba(lhs, rhs, out_numba), max(3, repeats // 4))[0]
+    return {"shape": [int(lhs.shape[1]), n, int(rhs.shape[1])], "blas_s": t_blas, "numba_s": t_numba,
+            "max_rel_diff": float(np.abs(out_blas - out_numba).max() / np.abs(out_blas).max())}
+
+
 def freud_comparison(pos, box, species, pair_i, pair_j, repeats):
     try:
         import freud
@@ -147,6 +193,7 @@ def main(argv=None):
     parser.add_argument("--x-s", type=float, default=0.4)
     parser.add_argument("--phi", type=float, default=0.66)
     parser.add_argument("--repeats", type=int, default=20)
+    parser.add_argument("--sq-subsample", type=int, default=192, help="vectors per shell of the subsample option timed")
     parser.add_argument("--save-config", help="save the generated packing (pos, radius, species, box) here")
     parser.add_argument("--out", default=str(Path(__file__).resolve().parent / "results" / "analysis.json"))
     args = parser.parse_args(argv)
@@ -168,7 +215,12 @@ def main(argv=None):
     summary = contact_summary(pair_i, pair_j, overlap, species)
     table, _ = q_tilde(pos, box, species, pair_i, pair_j)
     r = args.repeats
+    sq_exact = structure_factors(pos, box, species)
+    sq_sub = structure_factors(pos, box, species, max_vectors_per_shell=args.sq_subsample)
     res = {
+        "command": " ".join(["python", "benchmarks/bench_analysis.py", *(argv if argv is not None else sys.argv[1:])]),
+        "threads": {v: os.environ.get(v) for v in ("NUMBA_NUM_THREADS", "OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")},
+        "load_average_1min": os.getloadavg()[0],
         "machine": platform.processor() or platform.machine(),
         "python": platform.python_version(),
         "packing": source,
@@ -182,6 +234,16 @@ def main(argv=None):
         "contact_summary_s": timed(lambda: contact_summary(pair_i, pair_j, overlap, species), r)[0],
         "q_tilde_s": timed(lambda: q_tilde(pos, box, species, pair_i, pair_j), r)[0],
         "structure_factors_s": timed(lambda: structure_factors(pos, box, species), max(3, r // 5))[0],
+        "structure_factors_vectors": int(sq_exact.n_vectors.sum()),
+        "structure_factors_shells": int(sq_exact.q.size),
+        "structure_factors_subsample": {
+            "max_vectors_per_shell": args.sq_subsample,
+            "vectors": int(sq_sub.n_vectors.sum()),
+            "time_s": timed(lambda: structure_factors(pos, box, species, max_vectors_per_shell=args.sq_subsample),
+                            max(3, r // 5))[0],
+            "error_vs_exact": subsample_error(sq_exact, sq_sub),
+        },
+        "structure_factors_plane": plane_products(pos, box, 15.0, r),
         "q_tilde_table": {c: dict(zip(map(str, ELLS), map(float, table[k]))) for k, c in enumerate(CONFIGS)},
         "freud": freud_comparison(pos, box, species, pair_i, pair_j, r),
     }

@@ -42,6 +42,10 @@ import numpy as np
 from granjam.analysis.contacts import _validate_species, wrap_positions
 
 
+#: ny band edges (fractions of the ny range) of the exact sum's matrix products (_exact_shell_sums)
+_BAND_EDGES = (0.55, 0.83)
+
+
 @dataclass(frozen=True)
 class StructureFactors:
     """Shell-averaged structure factors: q (n_shells,) in 1/r_L (mean |q| of the vectors
@@ -259,10 +263,30 @@ def _shell_sums_plane(g_large, g_small, nx, m, width, n_shells, n_total, sums, c
                     counts[k] += 1
 
 
+@numba.njit(cache=True, nogil=True)
+def _trig_table_kernel(theta, out):
+    """out[i, n] = (cos, sin)(n theta_i), n = 0 .. out.shape[1] - 1: angle addition from
+    n - 1, restarted from a direct cos/sin every 16 orders (round-off below 1e-14)."""
+    for i in range(theta.shape[0]):
+        c1 = math.cos(theta[i])
+        s1 = math.sin(theta[i])
+        c = 1.0
+        sn = 0.0
+        for n in range(out.shape[1]):
+            if n % 16 == 0:
+                c = math.cos(n * theta[i])
+                sn = math.sin(n * theta[i])
+            else:
+                c, sn = c * c1 - sn * s1, sn * c1 + c * s1
+            out[i, n, 0] = c
+            out[i, n, 1] = sn
+
+
 def _trig_tables(theta, n_max):
     """(N, n_max + 1, 2) cos, sin of n theta_i, n = 0..n_max."""
-    angle = np.multiply.outer(theta, np.arange(n_max + 1, dtype=np.float64))
-    return np.stack([np.cos(angle), np.sin(angle)], axis=-1)
+    out = np.empty((theta.shape[0], n_max + 1, 2))
+    _trig_table_kernel(np.ascontiguousarray(theta, dtype=np.float64), out)
+    return out
 
 
 def _exact_shell_sums(pos, box, species, width, n_shells):
@@ -291,11 +315,17 @@ def _exact_shell_sums(pos, box, species, width, n_shells):
         rows, cols = 4 * (m + 1), 2 * (m + 1)
         lhs = xy[: n * rows].reshape(n, rows)
         _fill_xy(table_x, table_y, nx, m, lhs)
-        rhs = table_z[:, :cols]
         gl = g_large[: rows * cols].reshape(rows, cols)
         gs = g_small[: rows * cols].reshape(rows, cols)
-        np.matmul(lhs[:n_large].T, rhs[:n_large], out=gl)
-        np.matmul(lhs[n_large:].T, rhs[n_large:], out=gs)
+        # bands of ny, each with the nz range its lowest ny needs: the products then cover
+        # the quarter disc ny^2 + nz^2 < rest with 12 % fewer flops than the square
+        # (the entries left out have |n| >= hi_max, which _shell_sums_plane skips unread)
+        edges = sorted({0, *(int(round(f * (m + 1))) for f in _BAND_EDGES), m + 1})
+        for lo, hi in zip(edges[:-1], edges[1:]):
+            nz_cols = 2 * (min(m, int(math.floor(math.sqrt(max(rest - lo * lo, 0.0))))) + 1)
+            block = slice(4 * lo, 4 * hi)
+            np.matmul(lhs[:n_large, block].T, table_z[:n_large, :nz_cols], out=gl[block, :nz_cols])
+            np.matmul(lhs[n_large:, block].T, table_z[n_large:, :nz_cols], out=gs[block, :nz_cols])
         _shell_sums_plane(gl, gs, nx, m, width, n_shells, n, sums, counts)
     return sums, counts
 
