@@ -43,7 +43,7 @@ from scipy.optimize import minimize  # noqa: E402
 
 from granjam.analysis.contacts import contact_summary, find_contacts  # noqa: E402
 from granjam.analysis.order import CONFIGS, ELLS, particle_q, q_tilde  # noqa: E402
-from granjam.analysis.structure import _fill_xy, _trig_tables, structure_factors  # noqa: E402
+from granjam.analysis.structure import structure_factors  # noqa: E402
 from granjam.params import box_length, particle_counts, radii_and_species  # noqa: E402
 
 
@@ -96,13 +96,15 @@ def jammed_packing(n=6000, delta=0.73, x_s=0.4, phi=0.66, seed=0, max_iter=2000)
 
 
 def timed(fn, repeats):
+    """(median wall s, min wall s, median CPU s of this process) over repeats calls, after one warm call."""
     fn()  # compile / warm
-    out = []
+    out, cpu = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         fn()
         out.append(time.perf_counter() - t0)
-    return statistics.median(out), min(out)
+        cpu.append(time.process_time() - c0)
+    return statistics.median(out), min(out), statistics.median(cpu)
 
 
 def subsample_error(exact, sub, q_lo=3.0, q_hi=15.0):
@@ -131,16 +133,17 @@ def plane_products(pos, box, q_max, repeats):
     """One full nx = 0 plane of the exact S(q): (4 (m + 1), N) x (N, 2 (m + 1)) by BLAS and by Numba."""
     n = pos.shape[0]
     m = int(np.ceil(q_max / (2 * np.pi / box) + 0.5))
-    theta = 2 * np.pi / box * np.mod(pos, box)
-    tx, ty = _trig_tables(theta[:, 0], m), _trig_tables(theta[:, 1], m)
-    rhs = np.ascontiguousarray(_trig_tables(theta[:, 2], m).reshape(n, 2 * (m + 1)))
-    lhs = np.empty((n, 4 * (m + 1)))
-    _fill_xy(tx, ty, 0, m, lhs)
+    angle = np.multiply.outer(2 * np.pi / box * np.mod(pos, box), np.arange(m + 1))  # (N, 3, m + 1)
+    trig = np.stack([np.cos(angle), np.sin(angle)], axis=-1)  # (N, 3, m + 1, 2)
+    # columns 4 ny + 2 t + c: trig_t(ny y) trig_c(0 x), as structure_factors' left factor at nx = 0
+    lhs = np.ascontiguousarray((trig[:, 1, :, :, None] * trig[:, 0, 0, None, None, :]).reshape(n, 4 * (m + 1)))
+    rhs = np.ascontiguousarray(trig[:, 2].reshape(n, 2 * (m + 1)))
     out_blas = np.empty((lhs.shape[1], rhs.shape[1]))
     out_numba = np.empty_like(out_blas)
-    t_blas = timed(lambda: np.matmul(lhs.T, rhs, out=out_blas), repeats)[0]
-    t_numba = timed(lambda: _plane_numba(lhs, rhs, out_numba), max(3, repeats // 4))[0]
-    return {"shape": [int(lhs.shape[1]), n, int(rhs.shape[1])], "blas_s": t_blas, "numba_s": t_numba,
+    t_blas = timed(lambda: np.matmul(lhs.T, rhs, out=out_blas), repeats)
+    t_numba = timed(lambda: _plane_numba(lhs, rhs, out_numba), max(3, repeats // 4))
+    return {"shape": [int(lhs.shape[1]), n, int(rhs.shape[1])], "blas_s": t_blas[0], "blas_cpu_s": t_blas[2],
+            "numba_s": t_numba[0], "numba_cpu_s": t_numba[2],
             "max_rel_diff": float(np.abs(out_blas - out_numba).max() / np.abs(out_blas).max())}
 
 
@@ -217,6 +220,8 @@ def main(argv=None):
     r = args.repeats
     sq_exact = structure_factors(pos, box, species)
     sq_sub = structure_factors(pos, box, species, max_vectors_per_shell=args.sq_subsample)
+    sq_time = timed(lambda: structure_factors(pos, box, species), max(3, r // 2))
+    sub_time = timed(lambda: structure_factors(pos, box, species, max_vectors_per_shell=args.sq_subsample), max(3, r // 5))
     res = {
         "command": " ".join(["python", "benchmarks/bench_analysis.py", *(argv if argv is not None else sys.argv[1:])]),
         "threads": {v: os.environ.get(v) for v in ("NUMBA_NUM_THREADS", "OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")},
@@ -233,20 +238,23 @@ def main(argv=None):
         "find_contacts_s": timed(lambda: find_contacts(pos, radius, box), r)[0],
         "contact_summary_s": timed(lambda: contact_summary(pair_i, pair_j, overlap, species), r)[0],
         "q_tilde_s": timed(lambda: q_tilde(pos, box, species, pair_i, pair_j), r)[0],
-        "structure_factors_s": timed(lambda: structure_factors(pos, box, species), max(3, r // 5))[0],
+        "structure_factors_s": sq_time[0],
+        "structure_factors_min_s": sq_time[1],
+        "structure_factors_cpu_s": sq_time[2],
         "structure_factors_vectors": int(sq_exact.n_vectors.sum()),
         "structure_factors_shells": int(sq_exact.q.size),
         "structure_factors_subsample": {
             "max_vectors_per_shell": args.sq_subsample,
             "vectors": int(sq_sub.n_vectors.sum()),
-            "time_s": timed(lambda: structure_factors(pos, box, species, max_vectors_per_shell=args.sq_subsample),
-                            max(3, r // 5))[0],
+            "time_s": sub_time[0],
+            "cpu_s": sub_time[2],
             "error_vs_exact": subsample_error(sq_exact, sq_sub),
         },
         "structure_factors_plane": plane_products(pos, box, 15.0, r),
         "q_tilde_table": {c: dict(zip(map(str, ELLS), map(float, table[k]))) for k, c in enumerate(CONFIGS)},
         "freud": freud_comparison(pos, box, species, pair_i, pair_j, r),
     }
+    res["load_average_1min_end"] = os.getloadavg()[0]
     print(json.dumps(res, indent=2))
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(res, indent=2) + "\n")

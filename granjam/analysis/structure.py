@@ -17,17 +17,18 @@ exp(i 2 pi n x_a / box), n = 0 .. n_max, for each axis a, and for each nx >= 0,
 the eight real sums of (cos/sin x) (cos/sin y) (cos/sin z) over the particles of a species
 for all ny, nz >= 0 are one real matrix product (4 (m + 1), N_nu) x (N_nu, 2 (m + 1)),
 m the largest |ny|, |nz| in the shell range at this nx; the four sign combinations then
-give every vector of the plane. That is 2 real multiply-adds per (vector, particle),
-done by BLAS (DGEMM): about 1 s at N = 6000, q r_L <= 15 on one core (docs/design.md,
-"Structure factor"). Memory: about 80 N (n_max + 1) bytes.
+give every vector of the plane.
+That is 2 real multiply-adds per (vector, particle), done by BLAS (DGEMM): 0.6 s of one
+core at N = 6000, q r_L <= 15 (docs/design.md, "Structure factor"). Memory: about
+80 N (n_max + 1) bytes.
 
 Subsample (max_vectors_per_shell = M): shells with more than M half-space vectors are
-sampled uniformly without replacement (fixed seed), at a cost ~ N * n_shells * M. Where
-the |rho(q)|^2 of different vectors are independent (any disordered packing, each about
-exponentially distributed around S(q)), a shell mean over M of its V vectors has a
+sampled uniformly without replacement (fixed seed), at a cost ~ N * n_shells * M. In a
+disordered packing the |rho(q)|^2 of different vectors are nearly independent and about
+exponentially distributed around S(q), so a shell mean over M of its V vectors has a
 relative standard error of about sqrt((1 - M / V) / M): 7 % per shell at M = 192. On a
 jammed N = 6000 packing (delta = 0.73, X_S = 0.4, phi = 0.66) M = 192 is off the exact
-total S(q) by a median 4.6 % and at most 22 % per shell over q r_L in [3, 15]
+total S(q) by a median 5.8 % and at most 19 % per shell over q r_L in [3, 15]
 (benchmarks/results/analysis.json); use it only where N is too large for the exact sum.
 """
 
@@ -40,16 +41,14 @@ import numba
 import numpy as np
 
 from granjam.analysis.contacts import _validate_species, wrap_positions
-
-
-#: ny band edges (fractions of the ny range) of the exact sum's matrix products (_exact_shell_sums)
-_BAND_EDGES = (0.55, 0.83)
+from granjam.params import LARGE
 
 
 @dataclass(frozen=True)
 class StructureFactors:
     """Shell-averaged structure factors: q (n_shells,) in 1/r_L (mean |q| of the vectors
-    used), s_ll, s_ss, s_ls, s (total), each (n_shells,); n_vectors (n_shells,) int64."""
+    used), s_ll, s_ss, s_ls, s (total), each (n_shells,); n_vectors (n_shells,) int64, the
+    half-space vectors averaged per shell (all of them by default)."""
 
     q: np.ndarray
     s_ll: np.ndarray
@@ -299,7 +298,7 @@ def _exact_shell_sums(pos, box, species, width, n_shells):
     hi_max = (n_shells + 0.5) * width
     n_max = int(math.ceil(hi_max))
     order = np.argsort(species, kind="stable")  # large first, then small
-    n_large = int(np.count_nonzero(species == 0))
+    n_large = int(np.count_nonzero(species == LARGE))
     theta = (2.0 * math.pi / box) * wrap_positions(pos[order], box)
     table_x = _trig_tables(theta[:, 0], n_max)
     table_y = _trig_tables(theta[:, 1], n_max)
@@ -315,17 +314,11 @@ def _exact_shell_sums(pos, box, species, width, n_shells):
         rows, cols = 4 * (m + 1), 2 * (m + 1)
         lhs = xy[: n * rows].reshape(n, rows)
         _fill_xy(table_x, table_y, nx, m, lhs)
+        rhs = table_z[:, :cols]
         gl = g_large[: rows * cols].reshape(rows, cols)
         gs = g_small[: rows * cols].reshape(rows, cols)
-        # bands of ny, each with the nz range its lowest ny needs: the products then cover
-        # the quarter disc ny^2 + nz^2 < rest with 12 % fewer flops than the square
-        # (the entries left out have |n| >= hi_max, which _shell_sums_plane skips unread)
-        edges = sorted({0, *(int(round(f * (m + 1))) for f in _BAND_EDGES), m + 1})
-        for lo, hi in zip(edges[:-1], edges[1:]):
-            nz_cols = 2 * (min(m, int(math.floor(math.sqrt(max(rest - lo * lo, 0.0))))) + 1)
-            block = slice(4 * lo, 4 * hi)
-            np.matmul(lhs[:n_large, block].T, table_z[:n_large, :nz_cols], out=gl[block, :nz_cols])
-            np.matmul(lhs[n_large:, block].T, table_z[n_large:, :nz_cols], out=gs[block, :nz_cols])
+        np.matmul(lhs[:n_large].T, rhs[:n_large], out=gl)
+        np.matmul(lhs[n_large:].T, rhs[n_large:], out=gs)
         _shell_sums_plane(gl, gs, nx, m, width, n_shells, n, sums, counts)
     return sums, counts
 

@@ -204,7 +204,7 @@ def _index_text(path, info, ds, jam, records, tables, figures, csvs, reduction_p
         lines += ["", "### At the second transition (φ_J,2 = φ_J^S)", "", tables["q_phi_j_2"]]
     lines += ["", "<details><summary>Every stored ℓ</summary>", "", tables["q_all"], "", "</details>", "", "## Figures", ""]
     lines += [f"S(q) and P(Q̃6) figures for δ = {', '.join(f'{d:g}' for d in deltas) or '—'} (the store's δ nearest to 0.15 and "
-              f"0.73), at most {max_x_s} X_S each; S(q) from one seed (the lowest done seed), P(Q̃6) pooled over done seeds.", ""]
+              f"0.73), at most {max_x_s} X_S each; S(q) from one seed (the lowest done seed), exact (every wave vector of each shell), P(Q̃6) pooled over done seeds.", ""]
     for f in figures:
         lines += [f"### {f.title}", "", f"![{f.title}]({f.file})", "", f.caption, ""]
     lines += ["## Files", ""]
