@@ -118,9 +118,11 @@ _AT_PHI_J = "at the unloading sample at the lowest grid phi >= phi_J (dim at: ph
 #: the report's reductions (<store>/reductions/<name>.zarr, sweeps.reductions), per run or per (delta, x_s)
 REDUCTIONS = {
     "phi_j_L": _a("jamming density of the large particles phi_J^L", "1",
-                  "maximum of the five-point dn_L/dphi on unloading, parabolic sub-grid refinement (paper section 3)"),
+                  "the steepest step of the five-point dn_L/dphi on unloading, parabolic sub-grid refinement "
+                  "(paper section 3; rule: granjam.analysis.jamming)"),
     "phi_j_S": _a("jamming density of the small particles phi_J^S", "1",
-                  "maximum of the five-point dn_S/dphi on unloading, parabolic sub-grid refinement (paper section 3)"),
+                  "the highest-phi step of the five-point dn_S/dphi on unloading, parabolic sub-grid refinement "
+                  "(paper section 3; rule: granjam.analysis.jamming)"),
     "phi_j": _a("first jamming density phi_J", "1", "the lower of phi_J^L and phi_J^S with two transitions, else their mean"),
     "phi_j_2": _a("second jamming density", "1", "the higher of phi_J^L and phi_J^S; runs with two transitions only"),
     "gap": _a("jamming gap phi_J^S - phi_J^L", "1", "where both are found"),
@@ -227,9 +229,26 @@ def shared_parameters(run_params: dict, cells) -> dict:
 
 
 def protocol_text(params: dict) -> str:
-    """One readable sentence of the protocol with the store's shared parameters (paper section 2)."""
+    """One readable sentence of the protocol with the store's shared parameters (paper section 2;
+    RunParams.protocol "quasistatic": docs/design.md "Quasi-static protocol")."""
     g = lambda name: _fmt(params.get(name, "?"))  # noqa: E731
+    if params.get("protocol", "dynamic") == "quasistatic":
+        return (
+            f"protocol = quasistatic: {g('n')} spheres placed at random at phi_ini = {g('phi_ini')} (velocity "
+            f"components uniform in [-v_ini, v_ini], v_ini = {g('v_ini')}), compressed isotropically at rate_compress = "
+            f"{g('rate_compress')} to phi_0 = {g('phi_0')}, then brought to every grid point phi = k phi_step "
+            f"(phi_step = {g('phi_step')}) up to phi_max = {g('phi_max')} and back to phi_0 by affine steps, each "
+            f"followed by a FIRE 2.0 energy minimisation (converged at max |F_i| <= fire_force_tol = "
+            f"{g('fire_force_tol')} x the mean contact force, or no overlap above 1e-9 r_L; at most fire_max_steps = "
+            f"{g('fire_max_steps')} steps; contacts: overlaps above 1e-9 r_L); unloading intervals where n_L or n_S "
+            f"changes by more than near_change = {g('near_change')} are bisected down to phi_resolution = "
+            f"{g('phi_resolution')} (the runs' fine series). Linear spring contacts, kappa = {g('kappa')} (the "
+            f"dashpot gamma_n = {g('gamma_n')} and gamma_b = {g('gamma_b')} act in the compression only); dt = "
+            f"{g('dt_fraction')} t_c,min is FIRE's initial step (at most 10 dt); rates in phi per unit time {_TIME} "
+            "(docs/design.md)."
+        )
     return (
+        "protocol = dynamic: "
         f"{g('n')} spheres placed at random at phi_ini = {g('phi_ini')} (velocity components uniform in "
         f"[-v_ini, v_ini], v_ini = {g('v_ini')}), compressed isotropically at rate_compress = {g('rate_compress')} "
         f"to phi_0 = {g('phi_0')}, relaxed at fixed "
@@ -273,6 +292,7 @@ def root_attrs(name: str, description: str, params: dict, code_version: str) -> 
     if description:
         out["summary"] = description
     out.update(params)
+    out["protocol"] = protocol_text(params)  # the sentence, which names RunParams.protocol, not the bare value
     return out
 
 

@@ -43,6 +43,7 @@ def test_quasistatic_store_reductions_use_the_bisection(qs_study):
     path, _ = qs_study
     ds = sweeps.open_results(path)
     assert float(ds.kinetic_energy.max()) == 0.0  # every stored state is a minimum
+    assert ds.attrs["protocol"].startswith("protocol = quasistatic: ") and "FIRE 2.0" in ds.attrs["protocol"]
     records = sweeps.run_records(path)
     assert all(r["status"] == "done" for r in records.values())
     fine = {(1.0, 0.0, s): store.load_fine_series(path, 1.0, 0.0, s) for s in (0, 1)}
