@@ -1,6 +1,6 @@
 """Run a sweep on a SLURM cluster with dask-jobqueue (example; adapt queue, account, memory).
 
-    pip install dask-jobqueue
+    pip install -e '.[slurm]'          # dask-jobqueue
     python -m cluster.slurm my_study.toml --store /scratch/$USER/my_study.zarr --jobs 64
 
 Each SLURM job is one single-threaded Dask worker (one core); the coordinator (this
@@ -83,7 +83,7 @@ def slurm_cluster_options(queue: str | None, account: str | None, walltime: str,
 
 
 def make_slurm_client(jobs: int, queue: str | None, account: str | None, walltime: str, memory: str):
-    from dask_jobqueue import SLURMCluster  # not a granjam dependency: pip install dask-jobqueue
+    from dask_jobqueue import SLURMCluster  # the slurm extra: pip install -e '.[slurm]'
     from distributed import Client
 
     cluster = SLURMCluster(**slurm_cluster_options(queue, account, walltime, memory))
