@@ -69,6 +69,7 @@ def assert_root_attrs(attrs: dict, spec) -> None:
     for name, value in spec.run.items():
         assert attrs[name] == value, name  # readable attributes, not only the JSON blob
         assert f"{name} = {value:g}" in attrs["protocol"] or (name == "n" and f"{value} spheres" in attrs["protocol"]), name
+    assert attrs["protocol"].startswith("protocol = dynamic: 100 spheres")  # the sentence keeps the field's value
     assert attrs["phi_0"] == 0.6  # the resolved default, the same for every run here
     assert attrs["kappa"] == 1.0 and attrs["rate_unload"] == pytest.approx(1e-3)
 
@@ -263,3 +264,6 @@ def test_shared_parameters_resolve_defaults_and_mark_what_depends_on_the_grid():
     one = attributes.shared_parameters(spec.run_defaults, [(0.73, 0.4, 0), (0.73, 0.4, 1)])
     assert one["phi_0"] == spec.points()[2].params.phi_0  # one (delta, x_s): the resolved default
     assert "phi_step = 0.01" in attributes.protocol_text(shared) and "rate_load = 0.01" in attributes.protocol_text(shared)
+    quasistatic = attributes.protocol_text({**shared, "protocol": "quasistatic"})
+    assert quasistatic.startswith("protocol = quasistatic:") and "FIRE" in quasistatic and "phi_resolution = 0.0001" in quasistatic
+    assert "rate_load" not in quasistatic  # no loading rate in a quasi-static run
