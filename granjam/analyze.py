@@ -22,7 +22,7 @@ import numpy as np
 
 from granjam.analysis.contacts import contact_summary, find_contacts
 from granjam.analysis.order import CONFIGS, ELLS, q_tilde, q_tilde_dict
-from granjam.params import LARGE, SMALL
+from granjam.params import LARGE, SMALL, species_from_radius
 
 
 @dataclass(frozen=True)
@@ -33,12 +33,6 @@ class Packing:
     radius: np.ndarray
     species: np.ndarray
     box: float
-
-
-def species_from_radius(radius: np.ndarray) -> np.ndarray:
-    """0 (large) for particles of the largest radius, 1 (small) for every other one."""
-    r_max = radius.max() if radius.size else 0.0
-    return np.where(np.isclose(radius, r_max, rtol=1e-9, atol=0.0), LARGE, SMALL).astype(np.int8)
 
 
 def load_npz(path) -> Packing:
@@ -228,7 +222,8 @@ def format_table(result: dict, path: str = "") -> str:
            "  Q~_l (paper eq. 3, 1/N normalised)",
            "  config " + "".join(f"{'l = ' + str(ell):>10}" for ell in ELLS)]
     for config in CONFIGS:
-        out.append(f"  {config:<6} " + "".join(f"{result['q_tilde'][config][str(ell)]:>10.5f}" for ell in ELLS))
+        values = [result["q_tilde"][config][str(ell)] for ell in ELLS]
+        out.append(f"  {config:<6} " + "".join(f"{'n/a':>10}" if v is None else f"{v:>10.5f}" for v in values))
     out.append("")
     out.append(f"  mean q6 of contacting particles: large {fmt(result['mean_q6']['L'])}, small {fmt(result['mean_q6']['S'])}")
     return "\n".join(out)

@@ -53,6 +53,36 @@ def particle_counts(n: int, delta: float, x_s: float) -> tuple[int, int]:
     return n - n_small, n_small
 
 
+def realised_x_s(n_large: int, n_small: int, delta: float) -> float:
+    """Small-particle volume fraction X_S = N_S delta^3 / (N_L + N_S delta^3) of actual counts
+    (paper section 2): the X_S a run has after `particle_counts` rounded N_S."""
+    small = n_small * delta**3
+    total = n_large + small
+    return float(small / total) if total > 0 else 0.0
+
+
+#: relative tolerance of `species_from_radius`: radii within it of the largest are large
+SPECIES_RTOL = 1e-9
+
+
+def species_from_radius(radius) -> np.ndarray:
+    """Species (N,) int8 inferred from radii: LARGE (0) where the radius equals the largest
+    radius to a relative SPECIES_RTOL, SMALL (1) elsewhere; all LARGE for one size.
+
+    The one rule of the package (engine, contact search, granjam.analyze); radius : (N,)
+    in r_L. Raises ValueError for non-finite or non-positive radii.
+    """
+    radius = np.asarray(radius, dtype=np.float64)
+    if radius.ndim != 1:
+        raise ValueError(f"radius: expected shape (N,), got {radius.shape}")
+    if radius.size == 0:
+        return np.empty(0, np.int8)
+    if not (np.all(np.isfinite(radius)) and radius.min() > 0.0):
+        raise ValueError("radius: must be finite and > 0")
+    r_max = radius.max()
+    return np.where(radius >= r_max * (1.0 - SPECIES_RTOL), LARGE, SMALL).astype(np.int8)
+
+
 def sphere_mass(radius):
     """Mass 4/3 pi r^3 of a sphere of density 1 (radius: scalar or array, in r_L)."""
     return 4.0 / 3.0 * math.pi * np.asarray(radius, dtype=np.float64) ** 3
@@ -364,7 +394,8 @@ def particle_volume(radius: np.ndarray) -> float:
 
 __all__ = [
     "LARGE", "SMALL", "PAIR_TYPES", "PROTOCOLS", "PHI_MONO", "DT_FRACTION_LIMIT", "ParameterError", "RunParams",
-    "particle_counts", "sphere_mass", "effective_mass", "contact_time", "restitution", "pair_masses",
+    "particle_counts", "realised_x_s", "SPECIES_RTOL", "species_from_radius", "sphere_mass", "effective_mass",
+    "contact_time", "restitution", "pair_masses",
     "pair_types_present", "min_contact_time", "furnas_x_star", "furnas_lower", "furnas_upper",
     "furnas_phi_j", "furnas_second_line", "default_phi_bounds", "radii_and_species", "box_length",
     "particle_volume",

@@ -34,7 +34,7 @@ from .analysis.order import CONFIGS, ELLS, q_tilde
 from .engine import EngineError, Model, initial_forces, make_state, rebuild_now, run
 from .engine.fire import OVERLAP_TOL, Fire, MinimizationError, minimize
 from .engine.state import contacts, energies_and_pressure
-from .params import RunParams, box_length, radii_and_species
+from .params import RunParams, box_length, radii_and_species, realised_x_s
 from .provenance import code_version
 
 PHASES = ("compress", "relax", "load", "unload")
@@ -88,8 +88,10 @@ class Configuration:
 @dataclass(frozen=True)
 class RunResult:
     """series: xarray.Dataset over (branch, phi); configs: kept `Configuration`s; stats:
-    cost and bookkeeping; fine: the unloading contact observables at every grid point and
-    sub-sample, over dim "sample" in the order sampled (phi decreasing)."""
+    cost and bookkeeping (steps, dt, wall_s, particle_steps, rebuilds, code_version, ...,
+    n_large, n_small and x_s_realised, the X_S of the rounded counts); fine: the unloading
+    contact observables at every grid point and sub-sample, over dim "sample" in the order
+    sampled (phi decreasing)."""
 
     params: RunParams
     series: "object"
@@ -531,19 +533,22 @@ class _Run:
         import xarray as xr
 
         p = self.params
+        n_large, n_small = p.counts
         data = {v: (("branch", "phi"), self.series[v]) for v in SERIES_VARS}
         wall = self.wall_before + time.perf_counter() - self.t_start
         stats = {"steps": self.state.steps, "dt": p.dt, "wall_s": wall, "particle_steps": self.state.steps * p.n,
                  "rebuilds": self.state.rebuilds, "code_version": code_version(),
                  "relax_time": self.relax_time, "steps_per_sample_load": self.n_load,
                  "steps_per_sample_unload": self.n_unload, "steps_per_sample_fast": self.n_fast,
-                 "slow_intervals": self.slow_intervals, "unload_intervals": self.k1 - self.k0}
+                 "slow_intervals": self.slow_intervals, "unload_intervals": self.k1 - self.k0,
+                 "n_large": n_large, "n_small": n_small, "x_s_realised": realised_x_s(n_large, n_small, p.delta)}
         if self.quasistatic:  # FIRE steps are counted in steps and particle_steps as well
             stats.update({"protocol": "quasistatic", "minimizations": int(self.qs_counts[0]),
                           "fire_steps": int(self.qs_counts[1]), "bisection_points": int(self.qs_counts[2])})
         ds = xr.Dataset(data, coords={"branch": list(BRANCHES), "phi": self.grid})
         ds.attrs.update({k: v for k, v in p.to_dict().items()})
-        ds.attrs.update({"dt": p.dt, "code_version": code_version()})
+        ds.attrs.update({"dt": p.dt, "code_version": code_version(), "n_large": n_large, "n_small": n_small,
+                         "x_s_realised": stats["x_s_realised"]})
         fine = xr.Dataset({v: ("sample", np.array(self.fine[v])) for v in FINE_VARS[1:]},
                           coords={"phi": ("sample", np.array(self.fine["phi"]))})
         fine.attrs["resolution"] = self.fine_resolution

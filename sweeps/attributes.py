@@ -55,6 +55,9 @@ RUN_COORDINATES = {
     "compile_s": _a("compile time of the run", "s",
                     "wall-clock seconds the run spent compiling or loading Numba kernels (first run on a fresh worker)"),
     "particle_steps": _a("particle-steps of the run", "1", "steps times the particle number N (the cost measure)"),
+    "x_s_realised": _a("realised small-particle volume concentration X_S", "1",
+                       "N_S delta^3 / (N_L + N_S delta^3) of the run's particle counts after N_S was rounded "
+                       "to an integer (paper section 2); the grid's x_s is the nominal value"),
 }
 
 _CONFIG_NAMES = {"all": "all particles, all contacts", "LL": "large particles, their large contacts",
@@ -306,7 +309,7 @@ def describe_store(root, path, info: dict, spec, code_version: str) -> None:
 
     root : the store's open root group (r+); info : its study attributes (runs index
     included). Creates or resizes the per-run arrays run_id, status, steps, dt, wall_s,
-    particle_steps over (delta, x_s, seed), fills them from the runs' status.json, puts
+    particle_steps, x_s_realised over (delta, x_s, seed), fills them from the runs' status.json, puts
     long_name / units / description on every root array (series also get a CF
     ``coordinates`` attribute naming the per-run arrays, so that xarray.open_zarr makes
     them coordinates) and sets the root attributes; ``history`` gains one line per call.

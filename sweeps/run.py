@@ -20,6 +20,7 @@ import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from granjam.protocol import SERIES_VARS
 from granjam.provenance import code_version
 from sweeps import attributes as _attributes
 from sweeps import store as _store
@@ -29,11 +30,8 @@ from sweeps.tasks import DEFAULT_RUNNER, PROGRESS_TOPIC, RunTask, execute_run, p
 #: environment of LocalCluster workers: one single-threaded process per core
 WORKER_ENV = {"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
-#: series the protocol is documented to return, used only if probing a new store fails
-CONTRACT_VARIABLES = [
-    "pressure", "kinetic_energy", "z", "overlap_mean", "overlap_max", "contacts_LL", "contacts_SS", "contacts_LS",
-    "n_L", "n_S", "n_L_nr", "n_S_nr", "rattlers",
-] + [f"q_{c}{ell}" for c in ("all", "LL", "SS", "LS", "SL") for ell in (3, 4, 6, 8)]
+#: series the protocol returns (granjam.protocol.SERIES_VARS), used only if probing a new store fails
+CONTRACT_VARIABLES = list(SERIES_VARS)
 
 
 @dataclass

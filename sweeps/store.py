@@ -16,7 +16,8 @@ Layout of a store directory ``PATH``::
     PATH/runs/<run_id>/         one folder per run (outside the Zarr hierarchy):
         configurations/         Zarr group: kept configurations, arrays (K, N[, 3])
         status.json             parameters, code version, dt, steps, wall time,
-                                particle-steps, status ("done" | "failed" | "damaged")
+                                particle-steps, n_large, n_small, x_s_realised (the X_S of
+                                the rounded counts), status ("done" | "failed" | "damaged")
                                 and reason, files {path: [size, crc32]} of every file the
                                 run wrote; written LAST, atomically: a run is done iff it
                                 says so and those files are intact
@@ -34,6 +35,7 @@ attributes, then consolidates the metadata.
 from __future__ import annotations
 
 import datetime as _dt
+import functools
 import json
 import math
 import os
@@ -52,16 +54,30 @@ from sweeps.spec import GRID_DECIMALS
 
 # the store keeps runs/, checkpoints/, reductions/ and the lock file beside the Zarr
 # hierarchy on purpose (plain files, one writer each); zarr says so on every open, and
-# that consolidated metadata is not in the v3 spec yet: both are expected here
-warnings.filterwarnings("ignore", message=r".*is not recognized as a component of a Zarr hierarchy")
-warnings.filterwarnings("ignore", message=r"Consolidated metadata is currently not part")
+# that consolidated metadata is not in the v3 spec yet: both are expected here, and are
+# silenced only inside this module's own calls (the user's warning filters stay as they are)
+_EXPECTED_ZARR_WARNINGS = (r".*is not recognized as a component of a Zarr hierarchy",
+                           r"Consolidated metadata is currently not part")
+
+
+def _quiet_zarr(func):
+    """Run func with zarr's expected warnings about this store layout ignored, locally."""
+
+    @functools.wraps(func)
+    def wrapper(*args, **kwargs):
+        with warnings.catch_warnings():
+            for message in _EXPECTED_ZARR_WARNINGS:
+                warnings.filterwarnings("ignore", message=message)
+            return func(*args, **kwargs)
+
+    return wrapper
 
 BRANCHES = ("load", "unload")
 CELL_DIMS = ("delta", "x_s", "seed")
 SERIES_DIMS = CELL_DIMS + ("branch", "phi")
 ATTRS_KEY = "granjam_sweep"
 #: per-run metadata that open_results attaches as (delta, x_s, seed) coordinates
-RUN_FIELDS = ("steps", "dt", "wall_s", "compile_s", "particle_steps")
+RUN_FIELDS = ("steps", "dt", "wall_s", "compile_s", "particle_steps", "x_s_realised")
 
 
 class StoreReadError(StoreError):
@@ -202,6 +218,7 @@ def check_store_path(path) -> None:
         raise StorePathError(f"store {path}: {what}; name another --store")
 
 
+@_quiet_zarr
 def read_store_info(path) -> dict | None:
     """The study attributes of an existing store, or None when PATH holds no store yet.
 
@@ -254,6 +271,7 @@ def _cell_key(delta, x_s, seed) -> tuple:
     return (round(float(delta), GRID_DECIMALS), round(float(x_s), GRID_DECIMALS), int(seed))
 
 
+@_quiet_zarr
 def prepare_store(path, spec, variables, code_version: str = "unknown") -> dict[tuple, tuple[int, int, int]]:
     """Create the template or extend it for `spec` (coordinator only; hold the StoreLock).
 
@@ -356,6 +374,7 @@ def consolidate(path) -> None:
 # --------------------------------------------------------------------------- per-run writes (worker)
 
 
+@_quiet_zarr
 def write_run_series(path, cell: tuple[int, int, int], series: xr.Dataset, phi_step: float) -> list[str]:
     """Write one run's scalar series into its own chunks; returns the variables the store lacks."""
     root = _open_root(path)
@@ -384,6 +403,7 @@ def write_run_series(path, cell: tuple[int, int, int], series: xr.Dataset, phi_s
     return missing
 
 
+@_quiet_zarr
 def write_configurations(path, run_id: str, configs) -> None:
     """Write a run's kept configurations as the Zarr group runs/<run_id>/configurations.
 
@@ -410,6 +430,7 @@ def write_configurations(path, run_id: str, configs) -> None:
         arr[...] = values
 
 
+@_quiet_zarr
 def write_fine_series(path, run_id: str, fine) -> None:
     """Write a run's `fine` unloading series (dim "sample") as the Zarr group runs/<run_id>/fine."""
     if fine is None:
@@ -565,12 +586,14 @@ def run_records(path) -> dict[str, dict]:
     return out
 
 
+@_quiet_zarr
 def open_results(path, only_done: bool = True, verify: bool = False) -> xr.Dataset:
     """The study's scalar series as one labelled, lazily loaded (dask) Dataset.
 
     Dimensions (delta, x_s, seed, branch, phi), sorted coordinates; per-run coordinates
     over (delta, x_s, seed): run_id, status ("done", "damaged", "failed", "missing") and
-    the run metadata steps, dt, wall_s, compile_s, particle_steps. A done run whose recorded
+    the run metadata steps, dt, wall_s, compile_s, particle_steps and x_s_realised (the X_S
+    of the run's rounded particle counts; NaN for runs stored before it was recorded). A done run whose recorded
     files are missing or of another size (with verify: or another crc32) is "damaged": its
     chunks are never read. With only_done, values of runs that are not done are NaN (a
     partially written run is never visible). Every chunk read is checked against its
@@ -663,6 +686,7 @@ def find_run_id(path, delta: float, x_s: float, seed: int) -> str:
     raise KeyError(f"the store has no run at delta={delta}, x_s={x_s}, seed={seed}")
 
 
+@_quiet_zarr
 def load_configurations(path, delta: float, x_s: float, seed: int) -> list:
     """Kept configurations of run (delta, x_s, seed), as granjam.protocol.Configuration objects.
 
@@ -701,13 +725,7 @@ def load_configurations(path, delta: float, x_s: float, seed: int) -> list:
     ]
 
 
-__all__ = [
-    "BRANCHES", "SERIES_DIMS", "StoreError", "StoreLockedError", "StoreLock", "open_results", "load_configurations",
-    "find_run_id", "run_records", "read_status", "prepare_store", "read_store_info", "check_compatible",
-    "write_run_series", "write_configurations", "save_checkpoint", "load_checkpoint", "remove_checkpoint",
-]
-
-
+@_quiet_zarr
 def load_fine_series(path, delta: float, x_s: float, seed: int):
     """The unloading `fine` series of run (delta, x_s, seed): observables at every grid point
     and at the sub-samples taken near transitions (dim "sample", phi decreasing), loaded
@@ -735,3 +753,11 @@ def _check_group(path, record: dict, group: str) -> None:
     problems = check_run_files(path, {**record, "files": files}, verify=True)
     if problems:
         raise StoreReadError(problems[0] + "; rerun the sweep to recompute the run")
+
+
+__all__ = [
+    "BRANCHES", "SERIES_DIMS", "StoreError", "StoreLockedError", "StoreLock", "open_results", "load_configurations",
+    "find_run_id", "run_records", "read_status", "prepare_store", "read_store_info", "check_compatible",
+    "write_run_series", "write_configurations", "write_fine_series", "load_fine_series", "save_checkpoint",
+    "load_checkpoint", "remove_checkpoint",
+]

@@ -165,7 +165,8 @@ def execute_run(task: RunTask) -> dict:
         stats["wall_s"] = max(0.0, stats["wall_s"] - compile_s)  # compute time only: compile_s is apart
     record = {
         **base,
-        **{k: stats.get(k) for k in ("steps", "dt", "wall_s", "particle_steps", "rebuilds", "code_version")},
+        **{k: stats.get(k) for k in ("steps", "dt", "wall_s", "particle_steps", "rebuilds", "code_version",
+                                     "n_large", "n_small", "x_s_realised")},
         "compile_s": compile_s,
         "status": "done",
         "reason": "",

@@ -18,7 +18,7 @@ import numba
 import numpy as np
 from scipy.spatial import cKDTree
 
-from granjam.params import LARGE, SMALL
+from granjam.params import LARGE, SMALL, species_from_radius
 
 #: a particle needs at least this many backbone contacts not to be a rattler (d + 1, d = 3)
 RATTLER_MIN_CONTACTS = 4
@@ -28,11 +28,6 @@ SUMMARY_KEYS = (
     "z", "overlap_mean", "overlap_max", "contacts_LL", "contacts_SS", "contacts_LS",
     "n_L", "n_S", "n_L_nr", "n_S_nr", "rattlers",
 )
-
-# radius groups up to this count are searched pairwise with the exact cut-off r_a + r_b;
-# beyond it (polydisperse input) one search with 2 r_max is used
-_MAX_RADIUS_GROUPS = 4
-
 
 def wrap_positions(pos: np.ndarray, box: float) -> np.ndarray:
     """Positions mapped into [0, box) (np.mod, with the round-off case == box sent to 0)."""
@@ -94,8 +89,9 @@ def find_contacts(pos, radius, box):
     radius : (N,) float64, in r_L; box : cubic box edge in r_L (> 4 r_max).
     Returns (pair_i, pair_j, overlap): (M,) int64 with i < j sorted by (i, j), and (M,)
     float64 overlap xi = r_i + r_j - |r_ij| > 0 (minimum image). Candidates come from
-    scipy cKDTree searches per pair of radius groups (LL with 2, SS with 2 delta, LS as a
-    cross query); the overlap rule itself is applied exactly to every candidate.
+    scipy cKDTree searches per pair of species (`params.species_from_radius`; LL within
+    2 r_L, SS within twice the largest small radius, LS as a cross query); the overlap rule
+    itself is applied exactly to every candidate, so any radii (polydisperse too) work.
     """
     pos, radius, box = _validate_packing(pos, radius, box)
     n = pos.shape[0]
@@ -103,11 +99,8 @@ def find_contacts(pos, radius, box):
     if n < 2:
         return empty
     wrapped = wrap_positions(pos, box)
-    values = np.unique(radius)
-    if values.size <= _MAX_RADIUS_GROUPS:
-        groups = [np.flatnonzero(radius == v) for v in values]
-    else:
-        groups = [np.arange(n)]
+    species = species_from_radius(radius)
+    groups = [g for g in (np.flatnonzero(species == LARGE), np.flatnonzero(species == SMALL)) if g.size]
     trees = [cKDTree(wrapped[g], boxsize=box) for g in groups]
     cand_i, cand_j = [], []
     for a, ga in enumerate(groups):
@@ -256,7 +249,9 @@ def _summary_kernel(pair_i, pair_j, overlap, species, min_contacts, out):
     return removed
 
 
-def _validate_pairs(pair_i, pair_j, n):
+def validate_pairs(pair_i, pair_j, n):
+    """Contact pairs as contiguous (M,) int64 arrays; ValueError naming pair_i, pair_j when
+    the shapes differ, an index is outside [0, n) or a particle is paired with itself."""
     pair_i = np.ascontiguousarray(pair_i, dtype=np.int64)
     pair_j = np.ascontiguousarray(pair_j, dtype=np.int64)
     if pair_i.ndim != 1 or pair_i.shape != pair_j.shape:
@@ -271,7 +266,9 @@ def _validate_pairs(pair_i, pair_j, n):
     return pair_i, pair_j
 
 
-def _validate_species(species, n=None):
+def validate_species(species, n=None):
+    """Species as a contiguous (N,) int8 array of LARGE (0) / SMALL (1); ValueError naming
+    species for another shape (N = n when given) or other values."""
     species = np.ascontiguousarray(species, dtype=np.int8)
     if species.ndim != 1 or (n is not None and species.shape[0] != n):
         raise ValueError(f"species: expected shape ({n if n is not None else 'N'},), got {species.shape}")
@@ -290,8 +287,8 @@ def contact_summary(pair_i, pair_j, overlap, species) -> dict:
     after iterative rattler removal (module docstring); rattlers: particles removed,
     contactless ones included.
     """
-    species = _validate_species(species)
-    pair_i, pair_j = _validate_pairs(pair_i, pair_j, species.shape[0])
+    species = validate_species(species)
+    pair_i, pair_j = validate_pairs(pair_i, pair_j, species.shape[0])
     overlap = np.ascontiguousarray(overlap, dtype=np.float64)
     if overlap.shape != pair_i.shape:
         raise ValueError(f"overlap: expected shape {pair_i.shape}, got {overlap.shape}")
@@ -302,7 +299,7 @@ def contact_summary(pair_i, pair_j, overlap, species) -> dict:
 
 def contacts_per_particle(pair_i, pair_j, n: int) -> np.ndarray:
     """Number of contacts of each particle, (n,) int64."""
-    pair_i, pair_j = _validate_pairs(pair_i, pair_j, n)
+    pair_i, pair_j = validate_pairs(pair_i, pair_j, n)
     return np.bincount(pair_i, minlength=n) + np.bincount(pair_j, minlength=n)
 
 
@@ -312,7 +309,7 @@ def backbone(pair_i, pair_j, n: int, min_contacts: int = RATTLER_MIN_CONTACTS):
     Returns (alive, backbone_contacts): (n,) bool, True for non-rattlers, and (n,) int64,
     each non-rattler's contacts with other non-rattlers (0 for rattlers).
     """
-    pair_i, pair_j = _validate_pairs(pair_i, pair_j, n)
+    pair_i, pair_j = validate_pairs(pair_i, pair_j, n)
     degree = np.empty(n, np.int64)
     offsets = np.empty(n + 1, np.int64)
     neighbours = np.empty(2 * pair_i.size, np.int64)
@@ -325,5 +322,6 @@ def backbone(pair_i, pair_j, n: int, min_contacts: int = RATTLER_MIN_CONTACTS):
 
 __all__ = [
     "RATTLER_MIN_CONTACTS", "SUMMARY_KEYS", "wrap_positions", "pair_overlaps", "find_contacts",
+    "validate_pairs", "validate_species",
     "contact_summary", "contacts_per_particle", "backbone",
 ]

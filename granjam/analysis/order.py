@@ -9,7 +9,9 @@ and q_l(i) = 0 when i has no (qualifying) contact. The packing value is
 Q~_l = (1/N) sum_i q_l(i), N the total particle count. A partial configuration "AB" lets
 i run over species A and counts only its contacts with species B (N_c^i counts only
 those); the 1/N stays. So "SL" is a small centre with its large contacts and "LS" a large
-centre with its small ones; "all" uses every contact of every particle.
+centre with its small ones; "all" uses every contact of every particle. A configuration
+whose species is absent from the packing (LL, LS, SL without large particles; SS, LS, SL
+without small ones) is NaN.
 
 Kernel: every contact is evaluated once (Y_lm(-r^) = (-1)^l Y_lm(r^)); only m >= 0 is
 accumulated (|Q_l,-m| = |Q_lm| for real directions); Y_lm is built from the associated
@@ -26,7 +28,8 @@ import numpy as np
 
 from granjam.engine.space import pair_displacement
 
-from granjam.analysis.contacts import _validate_pairs, _validate_species
+from granjam.analysis.contacts import validate_pairs, validate_species
+from granjam.params import LARGE, SMALL
 
 #: partial configurations of the Q~_l table, in row order
 CONFIGS = ("all", "LL", "SS", "LS", "SL")
@@ -182,6 +185,22 @@ def _table_kernel(q, species, table):
                 table[c, a] /= n
 
 
+#: rows of the table that need each species: without large particles LL, LS and SL are
+#: undefined, without small ones SS, LS and SL
+_ROWS_NEEDING = {LARGE: (1, 3, 4), SMALL: (2, 3, 4)}
+
+
+def _absent_species_to_nan(table: np.ndarray, species: np.ndarray) -> np.ndarray:
+    """Set the rows of configurations whose species is absent from the packing to NaN.
+
+    0 would read as "no order"; a configuration that cannot occur has no value.
+    """
+    for code, rows in _ROWS_NEEDING.items():
+        if not np.any(species == code):
+            table[list(rows), :] = np.nan
+    return table
+
+
 def _validate_ells(ells):
     ells = tuple(int(e) for e in ells)
     if not ells or min(ells) < 0 or max(ells) > 30:
@@ -202,8 +221,8 @@ def particle_q(pos, box, species, pair_i, pair_j, ells=ELLS) -> np.ndarray:
     if pos.ndim != 2 or pos.shape[1] != 3:
         raise ValueError(f"pos: expected shape (N, 3), got {pos.shape}")
     n = pos.shape[0]
-    species = _validate_species(species, n)
-    pair_i, pair_j = _validate_pairs(pair_i, pair_j, n)
+    species = validate_species(species, n)
+    pair_i, pair_j = validate_pairs(pair_i, pair_j, n)
     box = float(box)
     if not (np.isfinite(box) and box > 0.0):
         raise ValueError(f"box: must be finite and > 0, got {box}")
@@ -234,19 +253,23 @@ def q_tilde(pos, box, species, pair_i, pair_j, ells=ELLS):
     Returns (table, q6): table (5, len(ells)) float64, rows CONFIGS = ("all", "LL", "SS",
     "LS", "SL"), columns ells (default ELLS = (3, 4, 6, 8)), each (1/N) sum_i q_l(i) with
     N the total particle count; q6 (N,) float64 = q_6(i) over all contacts (0 without).
-    """
+    Rows of a configuration whose species is absent (LL, LS, SL without large particles;
+    SS, LS, SL without small ones) are NaN: undefined, not "no order"."""
     ells = _validate_ells(ells)
     work_ells = ells if 6 in ells else ells + (6,)
     q = particle_q(pos, box, species, pair_i, pair_j, work_ells)
     table_full = np.empty((len(CONFIGS), len(work_ells)), np.float64)
-    _table_kernel(q, np.ascontiguousarray(species, dtype=np.int8), table_full)
+    species = np.ascontiguousarray(species, dtype=np.int8)
+    _table_kernel(q, species, table_full)
+    _absent_species_to_nan(table_full, species)
     q6 = np.ascontiguousarray(q[:, NEIGHBOURS_ALL, work_ells.index(6)])
     return np.ascontiguousarray(table_full[:, : len(ells)]), q6
 
 
 def q_tilde_dict(table, ells=ELLS) -> dict:
-    """{config: {str(l): Q~_l}} from a q_tilde table (JSON friendly)."""
-    return {c: {str(ell): float(table[r, a]) for a, ell in enumerate(ells)} for r, c in enumerate(CONFIGS)}
+    """{config: {str(l): Q~_l}} from a q_tilde table (JSON friendly: NaN becomes None)."""
+    value = lambda x: float(x) if math.isfinite(x) else None  # noqa: E731
+    return {c: {str(ell): value(table[r, a]) for a, ell in enumerate(ells)} for r, c in enumerate(CONFIGS)}
 
 
 @dataclass(frozen=True)
@@ -270,7 +293,7 @@ def q6_histograms(q6, species, bins=50, value_range=(0.0, 1.0), contacts=None) -
     contacts == 0 when contacts (N,) is given, else those with q6 == 0.
     """
     q6 = np.asarray(q6, dtype=np.float64)
-    species = _validate_species(species, q6.shape[0])
+    species = validate_species(species, q6.shape[0])
     keep = (np.asarray(contacts) > 0) if contacts is not None else (q6 > 0.0)
     edges = np.histogram_bin_edges(q6, bins=bins, range=value_range)
 
@@ -289,7 +312,8 @@ class Steinhardt:
 
     Results (read after compute): particle_order (N, len(ells)) q_l over all contacts,
     partial (N, 3, len(ells)) as `particle_q`, q_tilde (5, len(ells)) table.
-    Particles without contacts get q_l = 0 (the paper's policy).
+    Particles without contacts get q_l = 0 (the paper's policy); table rows of a species
+    absent from the packing are NaN.
     """
 
     def __init__(self, ells=ELLS):
@@ -300,7 +324,9 @@ class Steinhardt:
     def compute(self, pos, box, species, pair_i, pair_j) -> "Steinhardt":
         self._partial = particle_q(pos, box, species, pair_i, pair_j, self.ells)
         table = np.empty((len(CONFIGS), len(self.ells)), np.float64)
-        _table_kernel(self._partial, np.ascontiguousarray(species, dtype=np.int8), table)
+        species = np.ascontiguousarray(species, dtype=np.int8)
+        _table_kernel(self._partial, species, table)
+        _absent_species_to_nan(table, species)
         self._table = table
         return self
 

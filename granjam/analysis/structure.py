@@ -40,7 +40,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from granjam.analysis.contacts import _validate_species, wrap_positions
+from granjam.analysis.contacts import validate_species, wrap_positions
 from granjam.params import LARGE
 
 
@@ -103,7 +103,7 @@ def structure_factor_vectors(pos, box, species, vectors) -> np.ndarray:
     pos = np.ascontiguousarray(pos, dtype=np.float64)
     if pos.ndim != 2 or pos.shape[1] != 3:
         raise ValueError(f"pos: expected shape (N, 3), got {pos.shape}")
-    species = _validate_species(species, pos.shape[0])
+    species = validate_species(species, pos.shape[0])
     vectors = np.ascontiguousarray(vectors, dtype=np.int64).reshape(-1, 3)
     box = float(box)
     if not (np.isfinite(box) and box > 0.0):
@@ -336,7 +336,7 @@ def structure_factors(pos, box, species, q_max=15.0, shell_width=None, max_vecto
     pos = np.ascontiguousarray(pos, dtype=np.float64)
     if pos.ndim != 2 or pos.shape[1] != 3:
         raise ValueError(f"pos: expected shape (N, 3), got {pos.shape}")
-    species = _validate_species(species, pos.shape[0])
+    species = validate_species(species, pos.shape[0])
     if not np.all(np.isfinite(pos)):
         raise ValueError("pos: must be finite")
     unit, width, n_shells = _shell_grid(box, q_max, shell_width)

@@ -15,7 +15,7 @@ import numpy as np
 
 from . import integrate as it
 from .forces import contact_pairs, virial_and_energy
-from ..params import particle_volume
+from ..params import particle_volume, species_from_radius
 from .neighbors import LIST_OK, grid_capacity
 
 
@@ -116,7 +116,7 @@ def make_state(pos, vel, radius, box: float, model: Model, species=None, force=N
     """Copy the arrays into a fresh engine state (the list is built on the first step).
 
     pos, vel : (N, 3) in r_L and r_L per time unit; radius : (N,); box : cubic edge L.
-    species : (N,) int8, 0 large / 1 small; default: 1 where radius < max(radius).
+    species : (N,) int8, 0 large / 1 small; default: `params.species_from_radius(radius)`.
     box_max : largest box edge the state will see (sizes the cell grids; default 1.5 L).
     """
     pos = np.ascontiguousarray(pos, dtype=np.float64).copy()
@@ -132,7 +132,7 @@ def make_state(pos, vel, radius, box: float, model: Model, species=None, force=N
     if np.any(radius <= 0.0):
         raise ValueError("radius: all radii must be > 0")
     if species is None:
-        species = np.where(radius < radius.max(), 1, 0)
+        species = species_from_radius(radius)
     species = np.ascontiguousarray(species, dtype=np.int8).copy()
     if species.shape != (n,) or np.any((species != 0) & (species != 1)):
         raise ValueError("species: expected (N,) values 0 (large) or 1 (small)")

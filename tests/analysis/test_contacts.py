@@ -49,6 +49,24 @@ def test_find_contacts_equals_brute_force(packing):
     assert np.all(got[0] < got[1]) and np.all(got[2] > 0)
 
 
+@pytest.mark.parametrize("kind", ["round-off", "polydisperse"])
+def test_find_contacts_with_radii_that_are_not_two_exact_values(kind):
+    """Radii that differ by round-off (one species, params.species_from_radius) or that
+    are all different (polydisperse input): the same contacts as brute force."""
+    rng = np.random.default_rng(7)
+    n, box = 120, 9.0
+    pos = rng.uniform(0.0, box, (n, 3))
+    if kind == "round-off":
+        radius = np.where(rng.random(n) < 0.3, 1.0, 0.41) * (1.0 + rng.uniform(-1e-12, 1e-12, n))
+    else:
+        radius = rng.uniform(0.3, 1.0, n)
+    got = find_contacts(pos, radius, box)
+    want = contacts_brute_force(pos, radius, box)
+    assert len(want[0]) > 20
+    for a, b in zip(got, want):
+        np.testing.assert_array_equal(a, b)
+
+
 def test_contact_across_the_boundary():
     box = 10.0
     pos = np.array([[0.05, 5.0, 5.0], [9.0, 5.0, 5.0], [5.0, 0.1, 9.95], [5.0, 9.95, 0.05]])

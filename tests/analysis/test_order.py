@@ -186,3 +186,25 @@ def test_q6_histograms_per_species():
     counts = contacts_per_particle(pair_i, pair_j, lat.n)
     h2 = order.q6_histograms(q6[:-1], lat.species, bins=100, contacts=counts)
     np.testing.assert_allclose(h2.small, h.small)
+
+
+def test_absent_species_give_nan_not_zero():
+    """A configuration that cannot occur has no value (0 would read as "no order"): a
+    one-species packing has NaN for every row that needs the other species, in q_tilde and
+    in Steinhardt; a species that is present but has no contacts still gives 0."""
+    lat = lattices.fcc()
+    pair_i, pair_j = contacts(lat)
+    q = particle_q(lat.pos, lat.box, lat.species, pair_i, pair_j)
+    for code, defined, undefined in ((LARGE, ("all", "LL"), ("SS", "LS", "SL")), (SMALL, ("all", "SS"), ("LL", "LS", "SL"))):
+        species = np.full(lat.n, code, np.int8)
+        table, _ = q_tilde(lat.pos, lat.box, species, pair_i, pair_j)
+        for config in defined:
+            np.testing.assert_allclose(table[ROW[config]], q[:, 0, :].mean(axis=0), rtol=1e-12)
+        for config in undefined:
+            assert np.isnan(table[ROW[config]]).all(), config
+        stein = Steinhardt().compute(lat.pos, lat.box, species, pair_i, pair_j)
+        np.testing.assert_array_equal(np.isnan(stein.q_tilde), np.isnan(table))
+    # JSON form: NaN becomes None
+    table, _ = q_tilde(lat.pos, lat.box, lat.species, pair_i, pair_j)
+    as_dict = order.q_tilde_dict(table)
+    assert as_dict["SS"]["6"] is None and as_dict["LL"]["6"] == pytest.approx(order.PERFECT_FCC_Q6, abs=1e-9)

@@ -70,3 +70,12 @@ def test_list_stays_valid_under_compression(packing_factory):
                 listed.add((min(i, j), max(i, j)))
         assert truth <= listed
     assert abs(state.phi - (phi0 + 2000 * 1e-5)) < 1e-12
+
+
+def test_default_species_use_the_package_rule():
+    """make_state without species infers them with params.species_from_radius: radii that
+    differ from the largest by round-off are large, not a third kind of small."""
+    radius = np.array([1.0, 1.0 - 1e-13, 0.15, 0.15 * (1 + 1e-13)])
+    pos = np.array([[1.0, 1, 1], [4, 4, 4], [7, 7, 7], [9, 9, 9]])
+    state = make_state(pos, np.zeros((4, 3)), radius, 12.0, Model(dt=0.01))
+    np.testing.assert_array_equal(state.in_caller_order(state.species), [0, 0, 1, 1])

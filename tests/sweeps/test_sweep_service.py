@@ -90,6 +90,20 @@ def test_end_to_end_store_matches_direct_runs_and_readme_queries(tmp_path, dask_
     with pytest.raises(KeyError):
         sweeps.load_configurations(path, delta=0.4, x_s=0.3, seed=0)
 
+    # every run stores its realised X_S (N_S rounded to an integer): the small particles'
+    # share of the volume of the run's actual particles, which differs from the nominal X_S
+    records = sweeps.run_records(path)
+    off_nominal = []
+    for point in spec.points():
+        config = sweeps.load_configurations(path, point.delta, point.x_s, point.seed)[0]
+        volume = config.radius**3
+        share = volume[config.species == 1].sum() / volume.sum()
+        stored = float(ds.x_s_realised.sel(delta=point.delta, x_s=point.x_s, seed=point.seed))
+        assert stored == pytest.approx(share, rel=1e-12)
+        assert records[point.run_id]["n_small"] == int((config.species == 1).sum())
+        off_nominal.append(abs(stored - point.x_s))
+    assert max(off_nominal) > 1e-3
+
 
 def test_resume_redo_and_extend(tmp_path, dask_client):
     path = tmp_path / "study.zarr"

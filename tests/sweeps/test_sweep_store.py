@@ -1,5 +1,11 @@
 """The store without Dask: template, extension, one-run writes, masking (synthetic series); the lock: test_lock.py."""
 
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -189,3 +195,36 @@ def test_a_same_size_corruption_is_named_on_read_and_found_by_verify(tmp_path):
     assert str(checked.status.sel(delta=victim.delta, x_s=victim.x_s, seed=victim.seed).values) == "damaged"
     assert np.isfinite(checked.pressure.sel(delta=0.5).values).any() and checked.pressure.compute() is not None
     assert "checksum mismatch" in store.damaged_runs(path, verify=True)[victim.run_id][0]
+
+
+def test_importing_the_store_leaves_the_warning_filters_alone(tmp_path):
+    """The store silences zarr's expected warnings about its side folders only inside its
+    own calls: importing it does not change the user's filters, and opening a store with
+    runs/ beside the hierarchy still warns nobody."""
+    code = """
+import json, warnings
+import numpy, xarray, zarr  # third-party imports may add their own filters
+before = list(warnings.filters)
+from sweeps import store
+from sweeps.spec import parse_spec
+added = [str(f) for f in warnings.filters if f not in before]
+spec = parse_spec(open(SPEC_FILE).read())
+store.prepare_store(STORE, spec, ["n_L"])
+store.write_json_atomic(store.status_path(STORE, spec.points()[0].run_id), {"status": "failed"})
+with warnings.catch_warnings(record=True) as caught:  # zarr warns about runs/ when it lists members
+    warnings.simplefilter("always")
+    store.prepare_store(STORE, spec, ["n_L"])  # consolidates again, with runs/ populated
+    store.open_results(STORE).n_L.values
+    store.read_store_info(STORE)
+print(json.dumps({"added": added, "after": list(map(str, warnings.filters)) == list(map(str, before)),
+                  "caught": [str(w.message) for w in caught if "Zarr" in str(w.message)]}))
+"""
+    spec_file = tmp_path / "s.toml"
+    spec_file.write_text(SPEC)
+    code = code.replace("SPEC_FILE", repr(str(spec_file))).replace("STORE", repr(str(tmp_path / "s.zarr")))
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env={**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(__file__).resolve().parents[2]),
+                                                                          os.environ.get("PYTHONPATH", "")])})
+    result = json.loads(out.stdout.strip().splitlines()[-1])
+    assert result["added"] == [] and result["after"]
+    assert result["caught"] == []
