@@ -2,9 +2,12 @@
 
 import math
 
+import numpy as np
 import pytest
 
 from granjam.params import (
+    LARGE,
+    SMALL,
     ParameterError,
     RunParams,
     contact_time,
@@ -12,6 +15,11 @@ from granjam.params import (
     min_contact_time,
     pair_masses,
     particle_counts,
+    radii_and_species,
+    realised_x_s,
+    restitution,
+    species_from_radius,
+    sphere_mass,
 )
 
 
@@ -44,10 +52,77 @@ def test_time_step_follows_species_present():
     assert min_contact_time(0.15, 10, 10) == contact_time(pair_masses(0.15)["SS"])
 
 
-def test_contact_time_formula():
-    m = 2 * math.pi / 3
-    eta = 0.038 / (2 * m)
-    assert contact_time(m) == pytest.approx(math.pi / math.sqrt(1 / m - eta**2))
+def two_body_contact(m_i: float, m_j: float, kappa: float = 1.0, gamma_n: float = 0.038):
+    """Integrate two spheres colliding head-on under F = kappa xi - gamma_n v_n (scipy, RK45,
+    rtol 1e-11) from first touch to separation; return (contact duration, |v_out / v_in|)."""
+    from scipy.integrate import solve_ivp
+
+    def rhs(t, y):  # y = (x_i, x_j, v_i, v_j); overlap xi = x_i - x_j > 0 during contact
+        xi, xi_dot = y[0] - y[1], y[2] - y[3]
+        force = kappa * xi + gamma_n * xi_dot  # pushes i back (-x) and j forward (+x)
+        return [y[2], y[3], -force / m_i, force / m_j]
+
+    def separated(t, y):
+        return y[0] - y[1]
+
+    separated.terminal, separated.direction = True, -1
+    v_in = 1e-2
+    sol = solve_ivp(rhs, (0.0, 100.0), [0.0, 0.0, v_in / 2, -v_in / 2], events=separated, rtol=1e-11, atol=1e-14,
+                    max_step=0.01)
+    t_out = float(sol.t_events[0][0])
+    v_out = sol.y_events[0][0][3] - sol.y_events[0][0][2]
+    return t_out, v_out / v_in
+
+
+@pytest.mark.parametrize("delta", [0.15, 0.41, 0.73, 1.0])
+def test_contact_time_and_restitution_match_a_numerically_integrated_collision(delta):
+    m_large = 4.0 / 3.0 * math.pi
+    m_small = m_large * delta**3
+    for name, (m_i, m_j) in {"LL": (m_large, m_large), "SS": (m_small, m_small), "LS": (m_large, m_small)}.items():
+        t_c, e = two_body_contact(m_i, m_j)
+        m_ij = pair_masses(delta)[name]
+        assert m_ij == pytest.approx(m_i * m_j / (m_i + m_j), rel=1e-12)
+        assert contact_time(m_ij) == pytest.approx(t_c, rel=1e-6), name
+        assert restitution(m_ij) == pytest.approx(e, rel=1e-6), name
+
+
+def test_paper_restitution_values_at_delta_015():
+    # paper section 2 quotes e_LL = 0.95, e_SS = 0.48, e_LS = 0.60 at delta = 0.15 (two
+    # digits; the model gives e_LL = 0.9596, so the paper's 0.95 is truncated, not rounded)
+    masses = pair_masses(0.15)
+    assert restitution(masses["SS"]) == pytest.approx(0.48, abs=0.005)
+    assert restitution(masses["LS"]) == pytest.approx(0.60, abs=0.005)
+    assert 0.95 <= restitution(masses["LL"]) < 0.96
+
+
+def test_realised_x_s_is_the_volume_share_of_the_small_particles():
+    """The realised X_S of the rounded counts equals the small particles' share of the
+    particle volume, summed over the actual spheres."""
+    for n, delta, x_s in [(500, 0.3, 0.1), (200, 0.15, 0.1), (6000, 0.73, 0.4), (100, 0.5, 0.0)]:
+        n_large, n_small = particle_counts(n, delta, x_s)
+        radius, species = radii_and_species(n_large, n_small, delta)
+        volume = sphere_mass(radius)  # density 1: mass = volume
+        share = volume[species == SMALL].sum() / volume.sum()
+        assert realised_x_s(n_large, n_small, delta) == pytest.approx(share, rel=1e-12)
+        # rounding N_S (with N fixed) moves X_S by less than one large particle's volume share
+        assert abs(realised_x_s(n_large, n_small, delta) - x_s) <= volume.max() / volume.sum()
+    # N = 200, delta = 0.15, X_S = 0.1: 194.2 small particles round to 194
+    assert particle_counts(200, 0.15, 0.1) == (6, 194)
+    assert realised_x_s(6, 194, 0.15) == pytest.approx(194 * 0.15**3 / (6 + 194 * 0.15**3), rel=1e-12)  # 0.0984
+
+
+def test_species_from_radius_one_rule():
+    r = np.array([1.0, 0.15, 1.0 - 1e-13, 0.15 + 1e-13, 1.0])
+    np.testing.assert_array_equal(species_from_radius(r), [LARGE, SMALL, LARGE, SMALL, LARGE])
+    # one size: all large; sizes a relative 1e-6 apart are two species
+    np.testing.assert_array_equal(species_from_radius(np.full(4, 0.5)), [LARGE] * 4)
+    np.testing.assert_array_equal(species_from_radius(np.array([1.0, 1.0 - 1e-6])), [LARGE, SMALL])
+    # the inverse of radii_and_species
+    radius, species = radii_and_species(7, 30, 0.41)
+    np.testing.assert_array_equal(species_from_radius(radius), species)
+    assert species_from_radius(np.array([])).shape == (0,)
+    with pytest.raises(ValueError, match="radius"):
+        species_from_radius(np.array([1.0, -0.5]))
 
 
 @pytest.mark.parametrize(

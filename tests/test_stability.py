@@ -1,6 +1,5 @@
 """Numerical stability on the hard cases: delta = 0.15, deep overlaps, high phi, bad steps."""
 
-import dataclasses
 import math
 
 import numpy as np
@@ -37,8 +36,18 @@ def test_deep_overlaps_and_large_velocities_at_placement():
     params = RunParams(**{**HARD, "n": 600, "delta": 0.41, "x_s": 0.3, "v_ini": 5.0, "phi_0": 0.5,
                           "phi_max": 0.6, "phi_step": 0.02})
     result = run_protocol(params)
-    assert np.all(np.isfinite(result.series.kinetic_energy.values))
-    assert result.stats["steps"] > 0
+    ds = result.series
+    # every sample of both branches exists and is finite
+    assert all(np.all(np.isfinite(ds[v].values)) for v in ds.data_vars)
+    # the energy put in at placement, 1/2 sum m <v^2> = 1/2 M v_ini^2 for velocities uniform
+    # in [-v_ini, v_ini]^3 (~6e3 here), is dissipated: 100x less is left at the first sample
+    n_large, n_small = params.counts
+    total_mass = 4.0 / 3.0 * math.pi * (n_large + n_small * params.delta**3)
+    energy_in = 0.5 * total_mass * params.v_ini**2
+    assert float(ds.kinetic_energy.sel(branch="load").isel(phi=0)) < 1e-2 * energy_in
+    # and the packing is compressed on loading: the pressure rises from phi_0 to phi_max
+    load = ds.pressure.sel(branch="load").values
+    assert load[-1] > load[0] > 0
 
 
 def test_too_large_time_step_is_refused_with_the_limit():
@@ -68,8 +77,15 @@ def test_unstable_protocol_run_stops_with_simulation_error():
     object.__setattr__(params, "dt_fraction", 0.6)
     with pytest.raises(SimulationError) as err:
         run_protocol(params)
-    assert err.value.phase in ("compress", "relax", "load", "unload")
-    assert math.isfinite(err.value.phi) and err.value.step > 0
+    e = err.value
+    # the reported phase, phi and step agree with one another: compression runs from
+    # phi_ini to phi_0, relaxation sits at phi_0, loading and unloading span [phi_0, phi_max]
+    span = {"compress": (params.phi_ini, params.phi_0), "relax": (params.phi_0, params.phi_0)}
+    low, high = span.get(e.phase, (params.phi_0, params.phi_max))
+    assert low - 1e-9 <= e.phi <= high + 1e-9, (e.phase, e.phi)
+    compress_steps = (params.phi_0 - params.phi_ini) / (params.rate_compress * params.dt)
+    assert (e.step <= compress_steps + 1) if e.phase == "compress" else (e.step >= compress_steps - 1), (e.phase, e.step)
+    assert f"at step {e.step}" in str(e) and f"phase {e.phase!r}" in str(e)
 
 
 def test_rerun_is_identical():
@@ -77,12 +93,22 @@ def test_rerun_is_identical():
     a, b = run_protocol(params), run_protocol(params)
     for v in a.series.data_vars:
         np.testing.assert_array_equal(a.series[v].values, b.series[v].values)
-    assert dataclasses.asdict(a.params) == dataclasses.asdict(b.params)
+    for key in ("steps", "rebuilds", "particle_steps"):
+        assert a.stats[key] == b.stats[key], key
+    assert [(c.label, c.phi) for c in a.configs] == [(c.label, c.phi) for c in b.configs]
+    for ca, cb in zip(a.configs, b.configs):
+        np.testing.assert_array_equal(ca.pos, cb.pos)
+        np.testing.assert_array_equal(ca.q6, cb.q6)
+    for v in a.fine.data_vars:
+        np.testing.assert_array_equal(a.fine[v].values, b.fine[v].values)
+    # a different seed is a different packing (the comparison above can fail)
+    c = run_protocol(params.replace(seed=params.seed + 1))
+    assert not np.array_equal(a.series.pressure.values, c.series.pressure.values)
 
 
 def test_decaying_velocities_never_become_subnormal():
     """Free particles under background damping: v -> 0 exponentially, but never through
-    subnormal floats (6x slower arithmetic, measured on unjammed unloading)."""
+    subnormal floats (3.7x slower steps on an unjammed packing: benchmarks/bench_subnormal.py)."""
     rng = np.random.default_rng(1)
     box = 30.0
     state = make_state(rng.uniform(0, box, (50, 3)), rng.normal(0, 1e-3, (50, 3)), np.full(50, 0.15), box,

@@ -7,8 +7,6 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from granjam.analysis.jamming import find_phi_j
-from granjam.params import particle_counts
 from sweeps import reductions as R
 
 N = 1000
@@ -60,7 +58,7 @@ def test_seed_statistics_mean_sample_std_and_count():
     assert stats["count"].dtype == np.int64
 
 
-def test_jamming_lines_equal_find_phi_j_per_run_and_seed_statistics():
+def test_jamming_lines_find_the_planted_transitions_and_seed_statistics():
     rng = np.random.default_rng(3)
     transitions = {}
     for k in range(4):
@@ -74,12 +72,15 @@ def test_jamming_lines_equal_find_phi_j_per_run_and_seed_statistics():
         if status[0][[0.1, 0.4].index(x)][k] != "done":
             assert not run.done and np.isnan(run.phi_j_L) and np.isnan(run.phi_j)
             continue
-        n_large, n_small = particle_counts(N, d, x)
-        unload = ds.sel(delta=d, x_s=x, seed=k, branch="unload")
-        ref = find_phi_j(PHI, unload.n_L.values, unload.n_S.values, share_large=max(n_large, 1) / N, share_small=max(n_small, 1) / N)
-        assert float(run.phi_j_L) == ref.phi_j_L and float(run.phi_j_S) == ref.phi_j_S
-        assert bool(run.two_transitions) == ref.two_transitions == (x == 0.1)
-        assert abs(ref.phi_j_L - at_l) < 0.004 and abs(ref.phi_j_S - at_s) < 0.004  # the synthetic steps are found
+        # the planted tanh steps are found to well below the grid spacing 0.004
+        assert abs(float(run.phi_j_L) - at_l) < 0.001 and abs(float(run.phi_j_S) - at_s) < 0.001
+        assert bool(run.two_transitions) == (x == 0.1)
+        # the first (or only) transition and the second one
+        assert abs(float(run.phi_j) - min(at_l, at_s)) < 0.001
+        if x == 0.1:
+            assert abs(float(run.phi_j_2) - at_s) < 0.001
+        else:
+            assert np.isnan(float(run.phi_j_2))
     cell = jam.sel(delta=0.15, x_s=0.1)
     done_values = cell.phi_j_S.values[:3]  # seed 3 failed
     assert float(cell.phi_j_S_mean) == pytest.approx(done_values.mean())
@@ -115,7 +116,8 @@ def test_x_star_where_the_gap_closes():
     x = [0.05, 0.1, 0.2, 0.3, 0.4]
     gap = [np.nan, 0.10, 0.05, -0.004, 0.001]
     x_star, x_grid, x_end = R.meeting_points(_jam_cells(x, [False, True, True, False, False], gap))
-    assert x_star[0] == pytest.approx(0.2 + 0.1 * 0.05 / 0.054) and x_grid[0] == 0.3
+    # the line through (0.2, 0.05) and (0.3, -0.004) crosses zero at X_S = 0.29259
+    assert x_star[0] == pytest.approx(0.29259, abs=1e-5) and x_grid[0] == 0.3
     assert x_end[0] == 0.1  # the second line ends at 0.1: no two transitions at 0.05
     # only one species found at the first single-transition cell: the gap there counts as closed
     x_star, _, _ = R.meeting_points(_jam_cells(x, [False, True, True, False, False], [np.nan, 0.1, 0.05, np.nan, 0.0]))
@@ -123,7 +125,8 @@ def test_x_star_where_the_gap_closes():
     # a missing cell is skipped: the next done cell closes the line
     gap_later = [np.nan, 0.10, 0.05, np.nan, -0.001]
     x_star, x_grid, _ = R.meeting_points(_jam_cells(x, [False, True, True, False, False], gap_later, n_done=[1, 1, 1, 0, 1]))
-    assert x_grid[0] == 0.4 and x_star[0] == pytest.approx(0.2 + 0.2 * 0.05 / 0.051)
+    # the line through (0.2, 0.05) and (0.4, -0.001) crosses zero at X_S = 0.39608
+    assert x_grid[0] == 0.4 and x_star[0] == pytest.approx(0.39608, abs=1e-5)
     # a gap that has not closed by the next cell (noise) is clipped to that cell
     assert R.meeting_points(_jam_cells(x, [False, True, True, False, False], [np.nan, 0.1, 0.05, 0.049, 0.0]))[0][0] == pytest.approx(0.3)
     # never two transitions (delta = 0.73), or two up to the largest X_S, or from the lowest X_S: not determinable
@@ -133,12 +136,13 @@ def test_x_star_where_the_gap_closes():
 
 
 def test_x_star_from_jamming_lines_on_synthetic_study():
-    transitions = {(0.15, 0.1, 0): (0.70, 0.86), (0.15, 0.2, 0): (0.75, 0.82), (0.15, 0.3, 0): (0.79, 0.79)}
+    """Planted gaps phi_J^S - phi_J^L on the line g(X_S) = 0.04 - 0.46 (X_S - 0.2) between
+    X_S = 0.2 (two transitions) and 0.3 (one: |g| = 0.006 < 3 dphi): the lines meet where
+    g = 0, at X_S = 0.2 + 0.04 / 0.46 = 0.28696."""
+    transitions = {(0.15, 0.1, 0): (0.70, 0.786), (0.15, 0.2, 0): (0.75, 0.79), (0.15, 0.3, 0): (0.79, 0.784)}
     jam = R.jamming_lines(synthetic_study(transitions, x_values=(0.1, 0.2, 0.3), seeds=1))
     assert list(jam.two_transitions_cell.values[0]) == [True, True, False]
-    g_a, g_b = float(jam.gap_mean.sel(delta=0.15, x_s=0.2)), float(jam.gap_mean.sel(delta=0.15, x_s=0.3))
-    expected = 0.2 + 0.1 * g_a / (g_a - g_b) if g_a > g_b else 0.3
-    assert float(jam.x_star.sel(delta=0.15)) == pytest.approx(min(max(expected, 0.2), 0.3))
+    assert float(jam.x_star.sel(delta=0.15)) == pytest.approx(0.2 + 0.04 / 0.46, abs=1e-4)
     assert float(jam.x_star_grid.sel(delta=0.15)) == 0.3 and np.isnan(float(jam.x_s_end.sel(delta=0.15)))
 
 

@@ -83,7 +83,12 @@ def test_reductions_on_a_store_equal_the_analysis_on_the_same_series(study):
                      share_small=n_small / 200, n=200)
     run = jam.sel(delta=point.delta, x_s=point.x_s, seed=point.seed)
     assert float(run.phi_j_L) == ref.phi_j_L and float(run.phi_j_S) == ref.phi_j_S
-    assert ref.found_L and ref.found_S and 0.6 < ref.phi_j_L < 0.7  # a real transition on this tiny grid
+    assert ref.found_L and ref.found_S
+    # a real transition on this tiny grid: the pressure, which the detection does not use,
+    # vanishes across it (falls more than 10x from 2 samples above to 3 below phi_J^L)
+    above = direct.pressure.sel(phi=ref.phi_j_L + 2 * 0.004, method="nearest")
+    below = direct.pressure.sel(phi=ref.phi_j_L - 3 * 0.004, method="nearest")
+    assert float(below) < 0.1 * float(above), (float(below), float(above))
     cell = jam.sel(delta=point.delta, x_s=point.x_s)
     values = jam.phi_j_L.sel(delta=point.delta, x_s=point.x_s).values
     assert float(cell.phi_j_L_mean) == pytest.approx(values.mean()) and float(cell.phi_j_L_std) == pytest.approx(values.std(ddof=1))
@@ -126,7 +131,18 @@ def test_report_writes_tables_figures_and_reductions_without_touching_the_store(
         assert "φ_J^L (fine)" in text
         found = jam.found_L.values
         np.testing.assert_array_equal(np.isfinite(jam.phi_j_L_fine.values), found)  # NaN exactly where not found
-        assert (np.abs(jam.phi_j_L_fine - jam.phi_j_L).values[found] <= 2 * 0.004).all()
+        # the sub-grid value sits between two of the protocol's sub-samples (phi_step / refine
+        # = 0.001 apart), not between grid points (0.004): the protocol's near-transition
+        # trigger (pressure, contact changes) refined exactly where the derivative found the
+        # transition, two independent detections agreeing
+        for point in the_spec.points():
+            run = jam.sel(delta=point.delta, x_s=point.x_s, seed=point.seed)
+            if not bool(run.found_L):
+                continue
+            fine_phi = np.sort(store.load_fine_series(path, *point.key).phi.values)
+            at = float(run.phi_j_L_fine)
+            gap = fine_phi[fine_phi > at].min() - fine_phi[fine_phi < at].max()
+            assert gap == pytest.approx(0.004 / 4, rel=1e-6), (point.key, at, gap)
     q = R.open_reductions(path, "q_tilde")
     assert list(q.at.values) == ["phi_j", "phi_j_2"] and {"q_LL6_mean", "q_paper_SL_std", "phi_sampled_count"} <= set(q.data_vars)
     assert "| 0.73 | 0.1 | 2/2 | 8/8 |" in text  # the paper's l for delta = 0.73

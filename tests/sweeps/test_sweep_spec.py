@@ -1,12 +1,18 @@
 """Sweep spec validation: errors name the field and line; run ids are stable hashes."""
 
 import hashlib
+import json
+import os
+import re
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
 from granjam.params import RunParams
 from sweeps import run as sweep_run
+from sweeps import spec as spec_module
 from sweeps.spec import SpecError, load_spec, parse_spec, run_id
 
 GOOD = """\
@@ -41,11 +47,16 @@ def test_good_spec_gives_the_grid_product():
     assert spec.phi_step == 0.01
 
 
-def test_default_spec_is_valid_and_spans_two_size_ratios():
+def test_default_spec_brackets_the_jamming_transitions_of_two_size_ratios():
     spec = load_spec()
-    assert len(spec.delta) >= 2
-    assert len(spec) >= 4
-    assert all(p.params.phi_0 < p.params.phi_max for p in spec.points())
+    assert len(set(spec.delta)) >= 2 and len(spec) >= 4
+    for p in spec.points():
+        # a bidisperse packing jams no lower than the monodisperse phi_J ~ 0.64 (paper
+        # section 3, Fig. 6): every run starts unjammed below it
+        assert p.params.phi_0 < 0.64, p.key
+        # and ends above the paper's jamming densities at delta = 0.73 (0.647 ... 0.655,
+        # captions of Figs. 13-14), the lowest of any bidisperse mixture with delta < 1
+        assert p.params.phi_max > 0.655, p.key
 
 
 @pytest.mark.parametrize(
@@ -78,7 +89,7 @@ def test_unknown_table_and_syntax_errors():
     assert err.field == "toml" and "line 11" in str(err)
 
 
-def test_run_id_is_a_stable_hash_of_the_resolved_parameters():
+def test_run_id_is_a_stable_hash_of_the_resolved_parameters(monkeypatch):
     a = parse_spec(GOOD).points()
     b = parse_spec(GOOD.replace('store = "x.zarr"', 'store = "elsewhere.zarr"\ncheckpoint_interval_s = 5.0')).points()
     assert [p.run_id for p in a] == [p.run_id for p in b]  # service settings are not part of a run's identity
@@ -88,7 +99,23 @@ def test_run_id_is_a_stable_hash_of_the_resolved_parameters():
     # explicit default values resolve to the same run
     d = parse_spec(GOOD.replace("n = 100", "n = 100\nkappa = 1.0")).points()
     assert [p.run_id for p in a] == [p.run_id for p in d]
-    assert run_id(a[0].params) == a[0].run_id and len(a[0].run_id) == 16
+    assert re.fullmatch(r"[0-9a-f]{16}", a[0].run_id)
+    # the store schema version is part of the identity: data of another schema is never reused
+    before = run_id(a[0].params)
+    monkeypatch.setattr(spec_module, "STORE_SCHEMA", spec_module.STORE_SCHEMA + 1)
+    assert run_id(a[0].params) != before
+
+
+def test_run_id_is_the_same_in_another_process():
+    """No dependence on hash randomisation or dict order: a fresh interpreter (other
+    PYTHONHASHSEED, parameters given in reverse order) computes the same id."""
+    params = parse_spec(GOOD).points()[0].params
+    code = ("import json, sys; from granjam.params import RunParams; from sweeps.spec import run_id; "
+            "d = json.loads(sys.argv[1]); print(run_id(RunParams(**dict(reversed(list(d.items()))))))")
+    env = dict(os.environ, PYTHONHASHSEED="12345")
+    out = subprocess.run([sys.executable, "-c", code, json.dumps(params.to_dict())], env=env, capture_output=True,
+                         text=True, check=True)
+    assert out.stdout.strip() == run_id(params)
 
 
 def _tree_digest(path: Path) -> str:
