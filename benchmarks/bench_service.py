@@ -23,6 +23,7 @@ import json
 import logging
 import os
 import shutil
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -86,6 +87,7 @@ def main(argv=None) -> dict:
     spec = parse_spec(SPEC.format(runs=args.runs, n=args.n, rate_load=args.rate_load, **fmt))
     tiny = parse_spec(SPEC.format(runs=args.tiny_runs, n=100, rate_load=1e-2, **fmt))
     root = Path(tempfile.mkdtemp(prefix="bench_service_"))
+    load_start = os.getloadavg()
     try:
         run_protocol(tiny.points()[0].params)  # compile in this process
         bare = {}
@@ -104,6 +106,8 @@ def main(argv=None) -> dict:
 
     k = len(spec)
     out = {
+        "command": "python benchmarks/bench_service.py " + " ".join(argv if argv is not None else sys.argv[1:]),
+        "load_average_at_start": load_start,
         "run": {"n": args.n, "delta": args.delta, "x_s": args.x_s, "rate_load": args.rate_load, "runs": k},
         "bare_run_s": sum(bare["equal"]) / k,
         "tiny_bare_run_s": sum(bare["tiny"]) / len(tiny),
@@ -123,7 +127,7 @@ def main(argv=None) -> dict:
         "mean_run_wall_1_worker_s": sum(r["wall_s"] for r in records) / k,
         "mean_run_wall_2_workers_s": sum(r["wall_s"] for r in two_records) / k,
     }
-    out["load_average_1min"] = os.getloadavg()[0]
+    out["load_average_1min"] = os.getloadavg()[0]  # at the end; other jobs on a shared machine compete
     out["cpus"] = os.cpu_count()
     out["overhead_fraction_of_1min_run"] = max(out["overhead_per_run_vs_worker_protocol_s"], out["tiny_overhead_per_run_vs_worker_protocol_s"]) / 60.0
     print(json.dumps(out, indent=1))
