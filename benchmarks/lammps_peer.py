@@ -26,6 +26,15 @@ OMP_NUM_THREADS=1.
         --granjam-json granjam_bench.json --out benchmarks/results/lammps_peer.json
     python benchmarks/lammps_peer.py --check-model
 
+Interleaved (`--interleave`, for a shared machine whose load changes within seconds):
+granjam (in process, with the engine model a protocol run of that packing uses, its
+skin included) and each LAMMPS setting are timed alternately, one run each per round;
+the ratio is the median over rounds of granjam / the round's best LAMMPS setting, and
+every measurement carries the 1-minute load average.
+
+    python benchmarks/lammps_peer.py /tmp/scenes/mono.npz --pairs gran/hooke --neighbor bin \
+        --skins 0.1 --repeats 7 --interleave --out benchmarks/results/peer_mono.json
+
 Matching granjam figures to configurations (`--granjam-json`): an entry matches a
 configuration when its "scene" equals the configuration file's stem, or when its "config"
 field (if any) has that stem. With `--run-granjam` each configuration's own subprocess
@@ -452,6 +461,95 @@ def benchmark_config(path: Path, steps: int, repeats: int, dt: float | None, pai
     }
 
 
+def granjam_once(config: Config, steps: int, warmup: int = WARMUP_STEPS) -> dict:
+    """One in-process granjam timing of `steps` steps after `warmup` untimed ones, with the
+    engine model a protocol run of this packing uses (granjam.bench.protocol_model)."""
+    from granjam.bench import config_scene, protocol_model
+    from granjam.engine import initial_forces, make_state, run
+
+    as_dict = {"radius": config.radius, "species": config.species}
+    delta, x_s, n_large, n_small = config_scene(as_dict)
+    model = protocol_model(delta, x_s, n_large, n_small)
+    state = make_state(config.pos, config.vel, config.radius, config.box, model, species=config.species)
+    initial_forces(state)
+    run(state, warmup)
+    before = state.rebuilds
+    start = time.perf_counter()
+    run(state, steps)
+    seconds = time.perf_counter() - start
+    return {"seconds": seconds, "skin": model.skin, "dt": model.dt, "rebuilds": state.rebuilds - before,
+            "neighbors_per_particle": 2.0 * state.pairs / config.n, "load_average_1min": os.getloadavg()[0]}
+
+
+def benchmark_interleaved(path: Path, steps: int, repeats: int, dt: float | None, pairs, modes, skins,
+                          integrator: str, workdir: str, log=print) -> dict:
+    """granjam and every LAMMPS setting timed alternately, one run each per round.
+
+    On a shared machine the load changes within seconds; alternating gives both codes
+    the same conditions. Reported: medians over the rounds, the load average with each
+    measurement, and per round the ratio granjam / best LAMMPS setting of that round
+    (its median is `ratio_granjam_over_lammps`).
+    """
+    config = load_config(path)
+    dt = default_dt(config) if dt is None else dt
+    settings = [Setting(pair, mode, float(skin), integrator) for pair in pairs
+                if not (pair == "gran/hooke" and not config.monodisperse)
+                for mode in modes for skin in (skins or default_skins(config))]
+    granjam_runs, lammps_runs = [], {s: [] for s in settings}
+    granjam_once(config, 20, warmup=5)  # compile / load the Numba cache outside the timings
+    if abs(dt - granjam_once(config, 1, warmup=0)["dt"]) > 1e-12 * dt:
+        raise ValueError(f"--dt {dt} differs from the protocol's dt; the interleaved mode times the protocol's")
+    rounds = []
+    for r in range(repeats):
+        g = granjam_once(config, steps)
+        granjam_runs.append(g)
+        best_round = None
+        for setting in settings:
+            t = time_setting(config, setting, dt, steps, 1, workdir)
+            lammps_runs[setting].append(t)
+            best_round = t if best_round is None or t["particle_steps_per_s"] > best_round["particle_steps_per_s"] else best_round
+        g_rate = config.n * steps / g["seconds"]
+        rounds.append({"granjam_particle_steps_per_s": g_rate, "granjam_load_1min": g["load_average_1min"],
+                       "lammps_best_particle_steps_per_s": best_round["particle_steps_per_s"],
+                       "lammps_best_setting": f"{best_round['pair']} {best_round['neighbor']} {best_round['skin']}",
+                       "lammps_load_1min": best_round["load_average_1min"][0],
+                       "ratio": g_rate / best_round["particle_steps_per_s"]})
+        log(f"  {config.name:>10s} round {r + 1}/{repeats}: granjam {g_rate / 1e6:.3f} M (load {g['load_average_1min']:.1f}),"
+            f" LAMMPS best {best_round['particle_steps_per_s'] / 1e6:.3f} M ({rounds[-1]['lammps_best_setting']}),"
+            f" ratio {rounds[-1]['ratio']:.3f}")
+    per_setting = []
+    for setting, runs in lammps_runs.items():
+        seconds = [t["seconds"][0] for t in runs]
+        per_setting.append({**dataclasses.asdict(setting), "seconds": seconds,
+                            "particle_steps_per_s": config.n * steps / statistics.median(seconds),
+                            "neighbor_builds": runs[-1]["neighbor_builds"],
+                            "neighbors_per_particle": runs[-1]["neighbors_per_particle"],
+                            "load_average_1min": [t["load_average_1min"][0] for t in runs]})
+    best = max(per_setting, key=lambda t: t["particle_steps_per_s"])
+    best_by_pair = {p: max((t for t in per_setting if t["pair"] == p), key=lambda t: t["particle_steps_per_s"])
+                    for p in {t["pair"] for t in per_setting}}
+    g_seconds = [g["seconds"] for g in granjam_runs]
+    g_rate = config.n * steps / statistics.median(g_seconds)
+    return {
+        "scene": config.name, "config": str(path), "config_sha256": file_sha256(path), "n": config.n,
+        "n_large": config.counts[0], "n_small": config.counts[1], "box": config.box, "phi": config.phi, "dt": dt,
+        "steps": steps, "warmup_steps": WARMUP_STEPS, "repeats": repeats, "interleaved": True,
+        "particle_steps_per_s": best["particle_steps_per_s"], "best": best, "best_by_pair": best_by_pair,
+        "trials": per_setting,
+        "granjam": {"seconds": g_seconds, "skin": granjam_runs[0]["skin"], "dt": granjam_runs[0]["dt"],
+                    "rebuilds": [g["rebuilds"] for g in granjam_runs],
+                    "neighbors_per_particle": granjam_runs[-1]["neighbors_per_particle"],
+                    "load_average_1min": [g["load_average_1min"] for g in granjam_runs],
+                    "particle_steps_per_s": g_rate},
+        "granjam_particle_steps_per_s": g_rate,
+        "ratio_of_medians": g_rate / best["particle_steps_per_s"],
+        "ratio_granjam_over_lammps": statistics.median([x["ratio"] for x in rounds]),
+        "ratio_per_round": [x["ratio"] for x in rounds],
+        "rounds": rounds,
+        "ratio_notes": [],
+    }
+
+
 # --------------------------------------------------------------------------- granjam side
 
 
@@ -712,6 +810,9 @@ def parse_args(argv=None):
                    help="output of `python -m granjam.bench --json`, to print the ratio granjam/LAMMPS")
     p.add_argument("--run-granjam", action="store_true",
                    help="run `python -m granjam.bench --config FILE --json --steps STEPS --repeats R` per configuration")
+    p.add_argument("--interleave", action="store_true",
+                   help="alternate granjam (in process, the protocol's engine model) and each LAMMPS setting, one "
+                        "run each per round, REPEATS rounds; ratio = median over rounds of granjam / best LAMMPS")
     p.add_argument("--make-scenes", type=Path, default=None, metavar="DIR",
                    help="write the four standard scenes, relaxed by LAMMPS, as DIR/<scene>.npz")
     p.add_argument("--n", type=int, default=6000, help="particles per scene for --make-scenes (default 6000)")
@@ -749,9 +850,12 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as workdir:
         for path in args.configs:
             log(f"timing {path}")
-            record = benchmark_config(path, args.steps, args.repeats, args.dt, args.pairs, args.neighbor, args.skins,
-                                      args.integrator, workdir, log)
-            if args.run_granjam:
+            bench = benchmark_interleaved if args.interleave else benchmark_config
+            record = bench(path, args.steps, args.repeats, args.dt, args.pairs, args.neighbor, args.skins,
+                           args.integrator, workdir, log)
+            if args.interleave:
+                pass
+            elif args.run_granjam:
                 attach_granjam(record, match_granjam(run_granjam(path, args.steps, args.repeats), path.stem, only_entry_ok=True))
             elif granjam_entries:
                 entry = match_granjam(granjam_entries, path.stem)

@@ -1,8 +1,11 @@
 """Engine throughput on the standard scenes: `python -m granjam.bench [--json]`.
 
-Each scene (docs/design.md "Performance scenes") is N particles placed at random at fixed phi,
-relaxed (overlaps removed with a strong background damping, then the model's damping),
-and then timed over `--steps` steps at fixed box on one core, dt = t_c,min / 50.
+Each scene (docs/design.md "Performance scenes") is N particles placed at random at fixed
+phi, relaxed (overlaps removed with a strong background damping, then the model's
+damping), and then timed over `--steps` steps at fixed box on one core with exactly the
+engine model a protocol run of that (delta, x_s) uses: `granjam.protocol.engine_model`
+of the default `RunParams` (dt = t_c,min / 50, the skin `default_skin(delta, x_s)` from
+the measured table benchmarks/results/skin.json), unless --skin is given.
 Particle-steps per second = N * steps / wall time (median of --repeats timings).
 """
 
@@ -20,7 +23,7 @@ import numpy as np
 
 from .engine import Model, initial_forces, make_state, run
 from .engine.state import contacts
-from .params import box_length, min_contact_time, particle_counts, radii_and_species
+from .params import RunParams, box_length, default_skin, min_contact_time, particle_counts, radii_and_species
 
 
 @dataclass(frozen=True)
@@ -42,6 +45,16 @@ SCENES = {
 }
 
 
+def protocol_model(delta: float, x_s: float, n_large: int, n_small: int, skin: float | None = None) -> Model:
+    """The engine model of a default protocol run of this packing (granjam.protocol.engine_model):
+    RunParams' default kappa, damping and dt_fraction, dt from the pair types present, and
+    the skin `default_skin(delta, x_s)` unless `skin` is given."""
+    defaults = {f: RunParams.__dataclass_fields__[f].default for f in ("kappa", "gamma_n", "gamma_b", "dt_fraction")}
+    dt = defaults["dt_fraction"] * min_contact_time(delta, n_large, n_small, defaults["kappa"], defaults["gamma_n"])
+    return Model(dt=dt, kappa=defaults["kappa"], gamma_n=defaults["gamma_n"], gamma_b=defaults["gamma_b"],
+                 skin=default_skin(delta, x_s) if skin is None else skin)
+
+
 def make_scene(scene: Scene, n: int, seed: int = 0, relax_steps: int = 20000, skin: float | None = None) -> dict:
     """A relaxed configuration of `scene`: dict of pos, vel, radius, species, box (npz layout)."""
     n_large, n_small = particle_counts(n, scene.delta, scene.x_s)
@@ -50,38 +63,41 @@ def make_scene(scene: Scene, n: int, seed: int = 0, relax_steps: int = 20000, sk
     rng = np.random.default_rng(seed)
     pos = rng.uniform(0.0, box, (n, 3))
     vel = np.zeros((n, 3))
-    dt = min_contact_time(scene.delta, n_large, n_small) / 50.0
-    skin = default_skin(scene.delta, scene.x_s) if skin is None else skin
+    model = protocol_model(scene.delta, scene.x_s, n_large, n_small, skin)
     # strong damping first: a random placement at phi = 0.75 has overlaps of order r_L;
     # the timed packing is then near mechanical equilibrium, as in a quasi-static protocol
-    state = make_state(pos, vel, radius, box, Model(dt=dt, gamma_b=0.5, skin=skin), species=species)
+    state = make_state(pos, vel, radius, box, Model(dt=model.dt, gamma_b=0.5, skin=model.skin), species=species)
     initial_forces(state)
     run(state, relax_steps * 3 // 4)
     state = make_state(state.in_caller_order(state.pos), state.in_caller_order(state.vel), radius, box,
-                       Model(dt=dt, skin=skin), species=species)
+                       model, species=species)
     initial_forces(state)
     run(state, relax_steps // 4)
     return {"pos": np.mod(state.in_caller_order(state.pos), box), "vel": state.in_caller_order(state.vel),
             "radius": radius, "species": species, "box": np.float64(box)}
 
 
-def default_skin(delta: float, x_s: float) -> float:
-    """Verlet skin used by the benchmark and the protocol (see benchmarks/results/skin.json)."""
-    return 0.1 if delta >= 0.5 or x_s <= 0.0 else 0.05
+def config_scene(config: dict) -> tuple[float, float, int, int]:
+    """(delta, x_s, n_large, n_small) of a configuration (species 0 large, 1 small)."""
+    radius = np.asarray(config["radius"], dtype=np.float64)
+    species = np.asarray(config["species"], dtype=np.int8)
+    n_small = int(np.sum(species == 1))
+    n_large = radius.shape[0] - n_small
+    r_large = float(radius[species == 0].max()) if n_large else float(radius.max())
+    delta = float(radius[species == 1].max()) / r_large if n_small and n_large else 1.0
+    x_s = float(np.sum(radius[species == 1] ** 3) / np.sum(radius**3))
+    return delta, x_s, n_large, n_small
 
 
-def time_config(config: dict, steps: int, repeats: int, skin: float, dt: float | None = None) -> dict:
-    """Time `steps` steps at fixed box; returns figures for one configuration."""
+def time_config(config: dict, steps: int, repeats: int, model: Model | None = None) -> dict:
+    """Time `steps` steps at fixed box with `model` (default: the protocol's, `protocol_model`)."""
     radius = np.asarray(config["radius"], dtype=np.float64)
     species = np.asarray(config["species"], dtype=np.int8)
     box = float(config["box"])
     n = radius.shape[0]
-    n_large = int(np.sum(species == 0))
-    n_small = n - n_large
-    delta = float(radius[species == 1].max()) if n_small else 1.0
-    if dt is None:
-        dt = min_contact_time(delta, n_large, n_small) / 50.0
-    model = Model(dt=dt, skin=skin)
+    delta, x_s, n_large, n_small = config_scene(config)
+    if model is None:
+        model = protocol_model(delta, x_s, n_large, n_small)
     timings = []
     rebuilds = []
     for _ in range(repeats):
@@ -97,14 +113,17 @@ def time_config(config: dict, steps: int, repeats: int, skin: float, dt: float |
     wall = statistics.median(timings)
     return {
         "n": n,
+        "delta": delta,
+        "x_s": x_s,
         "steps": steps,
-        "dt": dt,
-        "skin": skin,
+        "dt": model.dt,
+        "skin": model.skin,
         "particle_steps_per_s": n * steps / wall,
         "contacts_per_particle": 2.0 * len(pair_i) / n,
         "neighbors_per_particle": 2.0 * state.pairs / n,
         "rebuilds": int(statistics.median(rebuilds)),
         "wall_s": timings,
+        "load_average_1min": os.getloadavg()[0],
     }
 
 
@@ -115,7 +134,8 @@ def main(argv=None) -> int:
     parser.add_argument("--n", type=int, default=6000, help="particles per scene (default 6000)")
     parser.add_argument("--steps", type=int, default=2000, help="timed steps (default 2000)")
     parser.add_argument("--repeats", type=int, default=3, help="timings per scene, the median is reported (default 3)")
-    parser.add_argument("--skin", type=float, default=None, help="Verlet skin (default: per scene)")
+    parser.add_argument("--skin", type=float, default=None,
+                        help="Verlet skin (default: the protocol's, granjam.params.default_skin of the scene)")
     parser.add_argument("--relax-steps", type=int, default=20000, help="relaxation steps before timing")
     parser.add_argument("--save-config", metavar="FILE.npz",
                         help="save the relaxed configuration (pos, vel, radius, species, box); with several scenes, "
@@ -127,6 +147,8 @@ def main(argv=None) -> int:
         parser.error("--n: need at least 2 particles")
     if args.steps < 1:
         parser.error("--steps: must be >= 1")
+    if args.skin is not None and not args.skin > 0.0:
+        parser.error("--skin: must be > 0")
 
     jobs = []
     if args.config:
@@ -140,28 +162,25 @@ def main(argv=None) -> int:
             if "species" not in config:
                 config["species"] = np.where(config["radius"] < config["radius"].max(), 1, 0).astype(np.int8)
             name = os.path.splitext(os.path.basename(path))[0]
-            r = config["radius"]
-            delta = float(r.min() / r.max())
-            x_s = float(np.sum(r[config["species"] == 1] ** 3) / np.sum(r**3))
-            jobs.append((name, config, default_skin(delta, x_s) if args.skin is None else args.skin))
+            jobs.append((name, config))
     else:
         names = args.scene or list(SCENES)
         for name in names:
-            scene = SCENES[name]
-            skin = default_skin(scene.delta, scene.x_s) if args.skin is None else args.skin
-            config = make_scene(scene, args.n, relax_steps=args.relax_steps, skin=skin)
+            config = make_scene(SCENES[name], args.n, relax_steps=args.relax_steps, skin=args.skin)
             if args.save_config:
                 path = args.save_config
                 if len(names) > 1:
                     os.makedirs(path, exist_ok=True)
                     path = os.path.join(path, f"{name}.npz")
                 np.savez(path, **config)
-            jobs.append((name, config, skin))
+            jobs.append((name, config))
 
     results = []
-    for name, config, skin in jobs:
-        figures = time_config(config, args.steps, args.repeats, skin)
-        results.append({"scene": name, **figures})
+    for name, config in jobs:
+        delta, x_s, n_large, n_small = config_scene(config)
+        model = protocol_model(delta, x_s, n_large, n_small, args.skin)
+        figures = time_config(config, args.steps, args.repeats, model)
+        results.append({"scene": name, **figures, "skin_source": "--skin" if args.skin is not None else "default_skin"})
         if not args.json:
             print(f"  timed {name}", file=sys.stderr)
     if args.json:

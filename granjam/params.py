@@ -29,6 +29,17 @@ DT_FRACTION_LIMIT = 0.1
 #: the run protocols (RunParams.protocol): MD at finite rates, or FIRE minimisations
 PROTOCOLS = ("dynamic", "quasistatic")
 
+#: Verlet skin (r_L) of each standard benchmark scene, (delta, x_s, skin): the fastest skin
+#: of the throughput-against-skin measurement `python benchmarks/skin_table.py`, whose
+#: results are benchmarks/results/skin.json (its "table"; tests/test_skin.py checks that
+#: this copy equals it). `default_skin` picks a row for any (delta, x_s).
+SKIN_TABLE = (
+    (1.0, 0.0, 0.1),
+    (0.73, 0.4, 0.1),
+    (0.15, 0.1, 0.05),
+    (0.15, 0.4, 0.05),
+)
+
 
 class ParameterError(ValueError):
     """A run parameter is out of range; the message names the field."""
@@ -140,6 +151,24 @@ def min_contact_time(delta: float, n_large: int, n_small: int, kappa: float = 1.
     return min(contact_time(masses[p], kappa, gamma_n) for p in pair_types_present(n_large, n_small))
 
 
+def default_skin(delta: float, x_s: float) -> float:
+    """Verlet skin (r_L) for a (delta, x_s) packing, from the measured SKIN_TABLE.
+
+    One species (x_s = 0, x_s = 1 or delta = 1): the monodisperse row, scaled by the
+    particles' radius (1, or delta when x_s = 1). Two species: the bidisperse row nearest
+    in delta, then in x_s. Used by RunParams when its skin is not set, and by
+    `python -m granjam.bench`, so that the benchmark times the protocol's skin.
+    """
+    mono = [row for row in SKIN_TABLE if row[0] == 1.0 or row[1] == 0.0]
+    if x_s <= 0.0 or delta >= 1.0:
+        return mono[0][2]
+    if x_s >= 1.0:
+        return mono[0][2] * delta
+    rows = [row for row in SKIN_TABLE if row not in mono]
+    best = min(rows, key=lambda row: (round(abs(row[0] - delta), 9), round(abs(row[1] - x_s), 9)))
+    return best[2]
+
+
 # --------------------------------------------------------------------------- Furnas model
 
 
@@ -216,6 +245,10 @@ class RunParams:
     steps), and bisects every unloading interval where n_L or n_S changes by more than
     near_change down to phi_resolution. The rate and time-step fields then only drive the
     compression to phi_0 (dt is FIRE's starting step; its largest is 10 dt).
+
+    skin (Verlet skin, r_L) defaults to `default_skin(delta, x_s)`, the measured fastest
+    skin of the nearest benchmark scene (benchmarks/results/skin.json); it changes the
+    cost of a run, not its physics (the list always holds every contact).
     """
 
     n: int = 6000
@@ -236,7 +269,7 @@ class RunParams:
     v_ini: float = 1.0
     relax_ke: float = 1e-8
     relax_max_time: float = 2000.0
-    skin: float = 0.1
+    skin: float | None = None
     overlap_limit: float = 1.0
     keep_every: float = 0.01
     adaptive_speedup: float = 1.0
@@ -274,6 +307,8 @@ class RunParams:
             raise ParameterError("n", f"need at least 2 particles, got {self.n}")
         if self.seed < 0:
             raise ParameterError("seed", f"must be >= 0, got {self.seed}")
+        if self.skin is None:
+            set_("skin", default_skin(self.delta, self.x_s))
         for name in ("kappa", "rate_compress", "rate_load", "phi_step", "skin", "overlap_limit", "keep_every", "relax_max_time"):
             if getattr(self, name) <= 0.0:
                 raise ParameterError(name, f"must be > 0, got {getattr(self, name)}")
@@ -393,10 +428,10 @@ def particle_volume(radius: np.ndarray) -> float:
 
 
 __all__ = [
-    "LARGE", "SMALL", "PAIR_TYPES", "PROTOCOLS", "PHI_MONO", "DT_FRACTION_LIMIT", "ParameterError", "RunParams",
-    "particle_counts", "realised_x_s", "SPECIES_RTOL", "species_from_radius", "sphere_mass", "effective_mass",
-    "contact_time", "restitution", "pair_masses",
-    "pair_types_present", "min_contact_time", "furnas_x_star", "furnas_lower", "furnas_upper",
+    "LARGE", "SMALL", "PAIR_TYPES", "PROTOCOLS", "PHI_MONO", "DT_FRACTION_LIMIT", "SKIN_TABLE", "ParameterError",
+    "RunParams", "particle_counts", "realised_x_s", "SPECIES_RTOL", "species_from_radius", "sphere_mass",
+    "effective_mass", "contact_time", "restitution", "pair_masses",
+    "pair_types_present", "min_contact_time", "default_skin", "furnas_x_star", "furnas_lower", "furnas_upper",
     "furnas_phi_j", "furnas_second_line", "default_phi_bounds", "radii_and_species", "box_length",
     "particle_volume",
 ]

@@ -131,7 +131,9 @@ def _place(params: RunParams):
     return pos, vel, radius, species, box
 
 
-def _model(params: RunParams) -> Model:
+def engine_model(params: RunParams) -> Model:
+    """The engine's contact model and numerics for a run: dt, kappa, gamma_n, gamma_b and the
+    Verlet skin (params.skin: set by the spec, or `default_skin` of the scene)."""
     return Model(dt=params.dt, kappa=params.kappa, gamma_n=params.gamma_n, gamma_b=params.gamma_b, skin=params.skin)
 
 
@@ -280,7 +282,7 @@ class _Run:
 
     def start(self) -> None:
         pos, vel, radius, species, box = _place(self.params)
-        model = _model(self.params)
+        model = engine_model(self.params)
         box_max = box_length(radius, self.params.phi_ini) * 1.01
         self.state = make_state(pos, vel, radius, box, model, species=species, box_max=box_max)
         initial_forces(self.state)
@@ -505,7 +507,7 @@ class _Run:
         if str(saved["params"]) != params:
             raise ValueError("resume: the checkpoint was written for other run parameters")
         s = saved
-        self.state = make_state(s["pos"], s["vel"], s["radius"], float(s["box_state"][0]), _model(self.params),
+        self.state = make_state(s["pos"], s["vel"], s["radius"], float(s["box_state"][0]), engine_model(self.params),
                                 species=s["species"], force=s["force"], ids=s["ids"],
                                 box_max=box_length(np.asarray(s["radius"]), self.params.phi_ini) * 1.01)
         self.state.box_state[:] = s["box_state"]

@@ -1,0 +1,120 @@
+"""Engine throughput against Verlet skin on the standard scenes: the table behind `default_skin`.
+
+    python benchmarks/skin_table.py [--n 6000] [--steps 2000] [--repeats 3] [--out benchmarks/results/skin.json]
+
+For each scene of `granjam.bench.SCENES` (relaxed as `python -m granjam.bench` does) and
+each skin of the grid, the engine is timed over STEPS steps at fixed box with the
+protocol's model (`granjam.bench.protocol_model`) and only the skin changed; the skins
+are timed in turn, one run each per round, REPEATS rounds, so that all skins of a scene
+share the machine's load. The fastest skin (median over rounds) of each scene is the
+scene's row of the table; `granjam.params.SKIN_TABLE` is a copy of the written
+"table" (tests/test_skin.py checks it). Every measurement records the 1-minute load
+average: on a shared machine compare skins within one file, not absolute figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+if str(REPO_ROOT) not in sys.path:
+    sys.path.insert(0, str(REPO_ROOT))
+
+from granjam.bench import SCENES, config_scene, make_scene, protocol_model, time_config  # noqa: E402
+
+SKINS = (0.02, 0.03, 0.05, 0.075, 0.1, 0.15, 0.2, 0.3)
+
+#: the skin the scenes are relaxed with (any skin gives the same packing up to round-off)
+RELAX_SKIN = 0.1
+
+
+def cpu_name() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor()
+
+
+def measure_scene(name: str, n: int, steps: int, repeats: int, skins, log=print) -> dict:
+    """Median particle-steps/s per skin on one relaxed scene, skins interleaved per round."""
+    scene = SCENES[name]
+    config = make_scene(scene, n, skin=RELAX_SKIN)
+    delta, x_s, n_large, n_small = config_scene(config)
+    base = protocol_model(delta, x_s, n_large, n_small)
+    runs = {skin: [] for skin in skins}
+    for r in range(repeats):
+        for skin in skins:
+            runs[skin].append(time_config(config, steps, 1, dataclasses.replace(base, skin=skin)))
+        log(f"  {name} round {r + 1}/{repeats}: " + ", ".join(
+            f"{skin:g}: {runs[skin][-1]['particle_steps_per_s'] / 1e6:.2f}" for skin in skins) + " M particle-steps/s")
+    rows = []
+    for skin in skins:
+        seconds = [t["wall_s"][0] for t in runs[skin]]
+        rows.append({
+            "skin": skin,
+            "particle_steps_per_s": n * steps / statistics.median(seconds),
+            "seconds": seconds,
+            "rebuilds": [t["rebuilds"] for t in runs[skin]],
+            "neighbors_per_particle": runs[skin][-1]["neighbors_per_particle"],
+            "contacts_per_particle": runs[skin][-1]["contacts_per_particle"],
+            "load_average_1min": [t["load_average_1min"] for t in runs[skin]],
+        })
+    best = max(rows, key=lambda row: row["particle_steps_per_s"])
+    return {"scene": name, "delta": scene.delta, "x_s": scene.x_s, "phi": scene.phi, "n": n, "steps": steps,
+            "dt": base.dt, "repeats": repeats, "best_skin": best["skin"], "skins": rows}
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--scene", action="append", choices=sorted(SCENES), help="scene (repeatable; default all)")
+    parser.add_argument("--n", type=int, default=6000)
+    parser.add_argument("--steps", type=int, default=2000)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--skins", type=float, nargs="+", default=list(SKINS))
+    parser.add_argument("--out", type=Path, default=None, help="write the JSON document here")
+    args = parser.parse_args(argv)
+    if args.steps < 1 or args.repeats < 1:
+        parser.error("--steps, --repeats: must be >= 1")
+    if any(not s > 0.0 for s in args.skins):
+        parser.error("--skins: every skin must be > 0")
+    log = lambda *a: print(*a, file=sys.stderr, flush=True)  # noqa: E731
+    document = {
+        "command": " ".join(["python", "benchmarks/skin_table.py", *(argv if argv is not None else sys.argv[1:])]),
+        "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "machine": {"cpu": cpu_name(), "cores": os.cpu_count(), "load_average_at_start": os.getloadavg(),
+                    "python": platform.python_version(), "numba_num_threads": os.environ.get("NUMBA_NUM_THREADS")},
+        "note": "one core; skins of a scene interleaved per round; the machine is shared, so the load average "
+                "is recorded with every timing and only skins within one scene are compared",
+        "scenes": [],
+    }
+    for name in args.scene or list(SCENES):
+        log(f"scene {name}")
+        document["scenes"].append(measure_scene(name, args.n, args.steps, args.repeats, args.skins, log))
+    document["table"] = [[s["delta"], s["x_s"], s["best_skin"]] for s in document["scenes"]]
+    text = json.dumps(document, indent=1) + "\n"
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(text)
+    for s in document["scenes"]:
+        log(f"{s['scene']:>10s}: best skin {s['best_skin']:g} ("
+            + ", ".join(f"{row['skin']:g}: {row['particle_steps_per_s'] / 1e6:.2f}" for row in s["skins"]) + " M)")
+    if not args.out:
+        print(text, end="")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
