@@ -133,94 +133,46 @@ def _wrap_cell(g, n_side):
 
 @nb.njit(cache=True, nogil=True, error_model="numpy")
 def _stencil(box, n_side, reach, same_species):
-    """Rows of cells to visit from a particle's cell: (K, 4) int64 (a, b, c_lo, c_hi), and
-    whether the rows are absolute.
+    """Cell offsets (K, 3) to visit from a particle's cell, and whether each is the own cell.
 
-    A row is the cells at offset (a, b, c) for c_lo <= c <= c_hi: consecutive in the
-    grid's cell order, so a particle whose row does not wrap in z scans it as one range.
     The cube of half-width ceil(reach / cell) is culled to the cells whose nearest point
     can lie within reach. For same-species scans only half of it is kept (offsets after
-    (0, 0, 0) in lexicographic order, and the own cell, row (0, 0, 0, 0), with j > i), so
-    every pair of cells is met once. When the cube would wrap onto itself every cell is
-    visited once instead (rows are then whole absolute z-columns, flagged by the second
-    return value). Cells are visited in lexicographic offset order either way.
+    (0, 0, 0) in lexicographic order; the own cell with j > i), so every pair of cells is
+    met once. When the cube would wrap onto itself every cell is visited once instead
+    (offsets are then absolute cell coordinates, flagged by the second return value).
     """
     width = box / n_side
     half = int(math.ceil(reach / width))
     if 2 * half + 1 > n_side:
-        out = np.empty((n_side * n_side, 4), np.int64)
+        out = np.empty((n_side * n_side * n_side, 3), np.int64)
         k = 0
         for a in range(n_side):
             for b in range(n_side):
-                out[k, 0] = a
-                out[k, 1] = b
-                out[k, 2] = 0
-                out[k, 3] = n_side - 1
-                k += 1
+                for c in range(n_side):
+                    out[k, 0] = a
+                    out[k, 1] = b
+                    out[k, 2] = c
+                    k += 1
         return out, True
     reach_cells_sq = (reach / width) ** 2
     side = 2 * half + 1
-    out = np.empty((side * side + 1, 4), np.int64)
+    out = np.empty((side * side * side, 3), np.int64)
     k = 0
     for a in range(-half, half + 1):
         da = max(abs(a) - 1, 0)
         for b in range(-half, half + 1):
             db = max(abs(b) - 1, 0)
-            if same_species and (a < 0 or (a == 0 and b < 0)):
-                continue
-            c_max = -1  # the culled row is the symmetric range |c| <= c_max
-            for c in range(0, half + 1):
-                dc = max(c - 1, 0)
-                if da * da + db * db + dc * dc <= reach_cells_sq:
-                    c_max = c
-            if c_max < 0:
-                continue
-            c_lo = -c_max
-            if same_species and a == 0 and b == 0:
-                out[k, 0] = 0
-                out[k, 1] = 0
-                out[k, 2] = 0
-                out[k, 3] = 0
-                k += 1
-                c_lo = 1
-                if c_max < 1:
+            for c in range(-half, half + 1):
+                dc = max(abs(c) - 1, 0)
+                if da * da + db * db + dc * dc > reach_cells_sq:
                     continue
-            out[k, 0] = a
-            out[k, 1] = b
-            out[k, 2] = c_lo
-            out[k, 3] = c_max
-            k += 1
+                if same_species and (a < 0 or (a == 0 and (b < 0 or (b == 0 and c < 0)))):
+                    continue
+                out[k, 0] = a
+                out[k, 1] = b
+                out[k, 2] = c
+                k += 1
     return out[:k], False
-
-
-@nb.njit(cache=True, nogil=True, error_model="numpy")
-def _stencil_cells(stencil):
-    """Number of cells a particle visits through `stencil` (rows of `_stencil`)."""
-    total = 0
-    for s in range(stencil.shape[0]):
-        total += stencil[s, 3] - stencil[s, 2] + 1
-    return total
-
-
-@nb.njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def _scan_items(i, xi, yi, zi, ri, k0, k1, check_order, pos, radius, box, half_box, cell_items, skin,
-                owner, neighbors, count):
-    capacity = neighbors.shape[0]
-    for k in range(k0, k1):
-        j = cell_items[k]
-        if check_order and j <= i:
-            continue
-        dx = nearest_image(xi - pos[j, 0], box, half_box)
-        dy = nearest_image(yi - pos[j, 1], box, half_box)
-        dz = nearest_image(zi - pos[j, 2], box, half_box)
-        cut = ri + radius[j] + skin
-        if dx * dx + dy * dy + dz * dz < cut * cut:
-            if count >= capacity:
-                return -1
-            owner[count] = i
-            neighbors[count] = j
-            count += 1
-    return count
 
 
 @nb.njit(cache=True, nogil=True, error_model="numpy")
@@ -228,10 +180,11 @@ def _scan(i, pos, radius, box, n_side, cell_start, cell_items, stencil, absolute
           owner, neighbors, count):
     """Append to `neighbors` every j of one grid within r_i + r_j + skin of particle i.
 
-    stencil : cell rows from `_stencil`; with only_above, j > i is required in the own
+    stencil : cell offsets from `_stencil`; with only_above, j > i is required in the own
     cell (or everywhere for an absolute stencil). Returns the new count, or -1 when
     `neighbors` is full.
     """
+    capacity = neighbors.shape[0]
     half_box = 0.5 * box
     xi = pos[i, 0]
     yi = pos[i, 1]
@@ -242,33 +195,31 @@ def _scan(i, pos, radius, box, n_side, cell_start, cell_items, stencil, absolute
     cy = _cell_coordinate(yi, scale, n_side)
     cz = _cell_coordinate(zi, scale, n_side)
     for s in range(stencil.shape[0]):
-        a = stencil[s, 0]
-        b = stencil[s, 1]
-        c_lo = stencil[s, 2]
-        c_hi = stencil[s, 3]
         if absolute:
-            base = (a * n_side + b) * n_side
-            count = _scan_items(i, xi, yi, zi, ri, cell_start[base], cell_start[base + n_side], only_above, pos,
-                                radius, box, half_box, cell_items, skin, owner, neighbors, count)
-            if count < 0:
-                return -1
-            continue
-        base = (_wrap_cell(cx + a, n_side) * n_side + _wrap_cell(cy + b, n_side)) * n_side
-        check_order = only_above and a == 0 and b == 0 and c_lo == 0 and c_hi == 0
-        lo = cz + c_lo
-        hi = cz + c_hi
-        if lo >= 0 and hi < n_side:  # the row's cells are consecutive: one range of items
-            count = _scan_items(i, xi, yi, zi, ri, cell_start[base + lo], cell_start[base + hi + 1], check_order,
-                                pos, radius, box, half_box, cell_items, skin, owner, neighbors, count)
-            if count < 0:
-                return -1
+            gx = stencil[s, 0]
+            gy = stencil[s, 1]
+            gz = stencil[s, 2]
+            check_order = only_above
         else:
-            for c in range(c_lo, c_hi + 1):
-                cell = base + _wrap_cell(cz + c, n_side)
-                count = _scan_items(i, xi, yi, zi, ri, cell_start[cell], cell_start[cell + 1], check_order,
-                                    pos, radius, box, half_box, cell_items, skin, owner, neighbors, count)
-                if count < 0:
+            gx = _wrap_cell(cx + stencil[s, 0], n_side)
+            gy = _wrap_cell(cy + stencil[s, 1], n_side)
+            gz = _wrap_cell(cz + stencil[s, 2], n_side)
+            check_order = only_above and stencil[s, 0] == 0 and stencil[s, 1] == 0 and stencil[s, 2] == 0
+        cell = (gx * n_side + gy) * n_side + gz
+        for k in range(cell_start[cell], cell_start[cell + 1]):
+            j = cell_items[k]
+            if check_order and j <= i:
+                continue
+            dx = nearest_image(xi - pos[j, 0], box, half_box)
+            dy = nearest_image(yi - pos[j, 1], box, half_box)
+            dz = nearest_image(zi - pos[j, 2], box, half_box)
+            cut = ri + radius[j] + skin
+            if dx * dx + dy * dy + dz * dz < cut * cut:
+                if count >= capacity:
                     return -1
+                owner[count] = i
+                neighbors[count] = j
+                count += 1
     return count
 
 
@@ -300,8 +251,8 @@ def build_list(pos, radius, species, box, skin, r_large, r_small,
     # large-small pairs are found from whichever side examines fewer candidates: at
     # extreme size ratio the few large particles scan the fine grid, near delta = 1 the
     # small particles scan the 27 coarse cells
-    from_large = (n_large * _stencil_cells(stencil_ls) * (n_small / side_s**3)
-                  <= n_small * _stencil_cells(stencil_sl) * (n_large / side_l**3))
+    from_large = (n_large * stencil_ls.shape[0] * (n_small / side_s**3)
+                  <= n_small * stencil_sl.shape[0] * (n_large / side_l**3))
     count = 0
     for i in range(n):
         start[i] = count
