@@ -116,17 +116,21 @@ def rebuild(particles, nlist, work, sim, box_state, counters):
 
 
 @nb.njit(cache=True, nogil=True, error_model="numpy")
+def _half_kick(vel, force, inv_mass, half):
+    for i in range(vel.shape[0]):
+        w = half * inv_mass[i]
+        vel[i, 0] += w * force[i, 0]
+        vel[i, 1] += w * force[i, 1]
+        vel[i, 2] += w * force[i, 2]
+
+
+@nb.njit(cache=True, nogil=True, error_model="numpy")
 def _finish_step(particles, nlist, sim, box_state, counters):
     pos, vel, force, radius, inv_mass, species, ids = particles
     start, owner, neighbors, ref = nlist
     # force already holds the background damping -gamma_b v (set during the drift)
     add_pair_forces(pos, vel, radius, box_state[BOX], owner, neighbors, counters[PAIRS], sim[KAPPA], sim[GAMMA_N], force)
-    half = 0.5 * sim[DT]
-    for i in range(pos.shape[0]):
-        w = half * inv_mass[i]
-        vel[i, 0] += w * force[i, 0]
-        vel[i, 1] += w * force[i, 1]
-        vel[i, 2] += w * force[i, 2]
+    _half_kick(vel, force, inv_mass, 0.5 * sim[DT])
 
 
 @nb.njit(cache=True, nogil=True, error_model="numpy")
@@ -158,6 +162,11 @@ def run_steps(particles, nlist, work, sim, box_state, counters, phi_start, dphi,
         counters[PENDING] = 0
         counters[STEPS] += 1
         done += 1
+    # the closing half-kick v <- v + dt/2 F/m of a step is fused into the next step's
+    # opening kick-drift pass (one pass over the particles less per step): `owed` says that
+    # vel still holds the previous step's half-step velocity. The arithmetic is the same,
+    # in the same order, as two separate passes, so results do not depend on where calls end.
+    owed = False
     for k in range(first + done, last):
         box = box_state[BOX]
         if dphi != 0.0:
@@ -171,9 +180,16 @@ def run_steps(particles, nlist, work, sim, box_state, counters, phi_start, dphi,
         finite = True
         for i in range(n):
             w = half * inv_mass[i]
-            vx = vel[i, 0] + w * force[i, 0]
-            vy = vel[i, 1] + w * force[i, 1]
-            vz = vel[i, 2] + w * force[i, 2]
+            vx = vel[i, 0]
+            vy = vel[i, 1]
+            vz = vel[i, 2]
+            if owed:
+                vx += w * force[i, 0]
+                vy += w * force[i, 1]
+                vz += w * force[i, 2]
+            vx += w * force[i, 0]
+            vy += w * force[i, 1]
+            vz += w * force[i, 2]
             # below jamming the damping drives free velocities towards zero exponentially;
             # once subnormal, every operation on them takes a slow microcode path (4x
             # slower runs measured); |v| < VELOCITY_FLOOR is zero for all purposes
@@ -214,7 +230,12 @@ def run_steps(particles, nlist, work, sim, box_state, counters, phi_start, dphi,
             if rebuild(particles, nlist, work, sim, box_state, counters) != LIST_OK:
                 counters[PENDING] = 1
                 return STEPS_LIST_OVERFLOW, done
-        _finish_step(particles, nlist, sim, box_state, counters)
+        # force holds the background damping -gamma_b v (set during the drift)
+        add_pair_forces(pos, vel, radius, box_state[BOX], owner, neighbors, counters[PAIRS], sim[KAPPA],
+                        sim[GAMMA_N], force)
+        owed = True
         counters[STEPS] += 1
         done += 1
+    if owed:
+        _half_kick(vel, force, inv_mass, half)
     return STEPS_OK, done
