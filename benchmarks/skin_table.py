@@ -6,8 +6,8 @@ For each scene of `granjam.bench.SCENES` (relaxed as `python -m granjam.bench` d
 each skin of the grid, the engine is timed over STEPS steps at fixed box with the
 protocol's model (`granjam.bench.protocol_model`) and only the skin changed; the skins
 are timed in turn, one run each per round, REPEATS rounds, so that all skins of a scene
-share the machine's load. The fastest skin (median over rounds) of each scene is the
-scene's row of the table; `granjam.params.SKIN_TABLE` is a copy of the written
+share the machine's load. The fastest skin of each scene (by its fastest round: on a
+shared machine other jobs only ever add time) is the scene's row of the table; `granjam.params.SKIN_TABLE` is a copy of the written
 "table" (tests/test_skin.py checks it). Every measurement records the 1-minute load
 average: on a shared machine compare skins within one file, not absolute figures.
 """
@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import hashlib
 import json
 import os
 import platform
@@ -30,9 +31,13 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 if str(REPO_ROOT) not in sys.path:
     sys.path.insert(0, str(REPO_ROOT))
 
+import numpy as np  # noqa: E402
+
 from granjam.bench import SCENES, config_scene, make_scene, protocol_model, time_config  # noqa: E402
 
-SKINS = (0.02, 0.03, 0.05, 0.075, 0.1, 0.15, 0.2, 0.3)
+#: skins timed (r_L): scenes whose small radius is >= 0.5 / the others
+SKINS_COARSE = (0.05, 0.075, 0.1, 0.15, 0.2)
+SKINS_FINE = (0.02, 0.035, 0.05, 0.075, 0.1)
 
 #: the skin the scenes are relaxed with (any skin gives the same packing up to round-off)
 RELAX_SKIN = 0.1
@@ -48,10 +53,21 @@ def cpu_name() -> str:
     return platform.processor()
 
 
-def measure_scene(name: str, n: int, steps: int, repeats: int, skins, log=print) -> dict:
-    """Median particle-steps/s per skin on one relaxed scene, skins interleaved per round."""
+def measure_scene(name: str, n: int, steps: int, repeats: int, skins, config_dir: Path | None = None,
+                  log=print) -> dict:
+    """Particle-steps/s per skin on one relaxed scene, skins interleaved per round."""
     scene = SCENES[name]
-    config = make_scene(scene, n, skin=RELAX_SKIN)
+    source = "relaxed here (granjam.bench.make_scene)"
+    if config_dir is not None and (config_dir / f"{name}.npz").is_file():
+        path = config_dir / f"{name}.npz"
+        with np.load(path) as data:
+            config = {key: data[key] for key in data.files}
+        source = f"{path} (sha256 {hashlib.sha256(path.read_bytes()).hexdigest()})"
+        n = int(config["radius"].shape[0])
+    else:
+        config = make_scene(scene, n, skin=RELAX_SKIN)
+    if skins is None:
+        skins = SKINS_COARSE if min(scene.delta, 1.0) >= 0.5 or scene.x_s == 0.0 else SKINS_FINE
     delta, x_s, n_large, n_small = config_scene(config)
     base = protocol_model(delta, x_s, n_large, n_small)
     runs = {skin: [] for skin in skins}
@@ -66,15 +82,19 @@ def measure_scene(name: str, n: int, steps: int, repeats: int, skins, log=print)
         rows.append({
             "skin": skin,
             "particle_steps_per_s": n * steps / statistics.median(seconds),
+            "particle_steps_per_s_fastest": n * steps / min(seconds),
             "seconds": seconds,
             "rebuilds": [t["rebuilds"] for t in runs[skin]],
             "neighbors_per_particle": runs[skin][-1]["neighbors_per_particle"],
             "contacts_per_particle": runs[skin][-1]["contacts_per_particle"],
             "load_average_1min": [t["load_average_1min"] for t in runs[skin]],
         })
-    best = max(rows, key=lambda row: row["particle_steps_per_s"])
+    # a CPU-bound loop on a shared machine only ever loses time to other jobs: the fastest
+    # round is the least disturbed estimate of each skin's cost
+    best = max(rows, key=lambda row: row["particle_steps_per_s_fastest"])
     return {"scene": name, "delta": scene.delta, "x_s": scene.x_s, "phi": scene.phi, "n": n, "steps": steps,
-            "dt": base.dt, "repeats": repeats, "best_skin": best["skin"], "skins": rows}
+            "dt": base.dt, "repeats": repeats, "config": source, "best_skin": best["skin"],
+            "best_by": "particle_steps_per_s_fastest", "skins": rows}
 
 
 def main(argv=None) -> int:
@@ -83,12 +103,15 @@ def main(argv=None) -> int:
     parser.add_argument("--n", type=int, default=6000)
     parser.add_argument("--steps", type=int, default=2000)
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--skins", type=float, nargs="+", default=list(SKINS))
+    parser.add_argument("--skins", type=float, nargs="+", default=None,
+                        help=f"skins to time (default {SKINS_COARSE} at delta >= 0.5, else {SKINS_FINE})")
+    parser.add_argument("--configs", type=Path, default=None, metavar="DIR",
+                        help="use DIR/<scene>.npz where present (from python -m granjam.bench --save-config DIR)")
     parser.add_argument("--out", type=Path, default=None, help="write the JSON document here")
     args = parser.parse_args(argv)
     if args.steps < 1 or args.repeats < 1:
         parser.error("--steps, --repeats: must be >= 1")
-    if any(not s > 0.0 for s in args.skins):
+    if args.skins is not None and any(not s > 0.0 for s in args.skins):
         parser.error("--skins: every skin must be > 0")
     log = lambda *a: print(*a, file=sys.stderr, flush=True)  # noqa: E731
     document = {
@@ -102,7 +125,7 @@ def main(argv=None) -> int:
     }
     for name in args.scene or list(SCENES):
         log(f"scene {name}")
-        document["scenes"].append(measure_scene(name, args.n, args.steps, args.repeats, args.skins, log))
+        document["scenes"].append(measure_scene(name, args.n, args.steps, args.repeats, args.skins, args.configs, log))
     document["table"] = [[s["delta"], s["x_s"], s["best_skin"]] for s in document["scenes"]]
     text = json.dumps(document, indent=1) + "\n"
     if args.out:

@@ -28,12 +28,14 @@ def test_table_is_the_committed_measurement(measured):
 
 def test_each_row_is_the_fastest_measured_skin(measured):
     for scene in measured["scenes"]:
-        fastest = max(scene["skins"], key=lambda row: row["particle_steps_per_s"])
+        fastest = max(scene["skins"], key=lambda row: row[scene["best_by"]])
         assert scene["best_skin"] == fastest["skin"]
         # the figure is the median of the recorded timings
         for row in scene["skins"]:
             median = float(np.median(row["seconds"]))
             assert math.isclose(row["particle_steps_per_s"], scene["n"] * scene["steps"] / median, rel_tol=1e-12)
+            assert math.isclose(row["particle_steps_per_s_fastest"], scene["n"] * scene["steps"] / min(row["seconds"]),
+                                rel_tol=1e-12)
         assert [scene["delta"], scene["x_s"], scene["best_skin"]] in measured["table"]
 
 
