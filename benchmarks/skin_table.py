@@ -6,8 +6,9 @@ For each scene of `granjam.bench.SCENES` (relaxed as `python -m granjam.bench` d
 each skin of the grid, the engine is timed over STEPS steps at fixed box with the
 protocol's model (`granjam.bench.protocol_model`) and only the skin changed; the skins
 are timed in turn, one run each per round, REPEATS rounds, so that all skins of a scene
-share the machine's load. The fastest skin of each scene (by its fastest round: on a
-shared machine other jobs only ever add time) is the scene's row of the table; `granjam.params.SKIN_TABLE` is a copy of the written
+share the machine's load. Skins are ranked by a paired comparison: per round each
+skin's rate relative to the mean of all skins in that round, median over rounds; the
+first of each scene is the scene's row of the table; `granjam.params.SKIN_TABLE` is a copy of the written
 "table" (tests/test_skin.py checks it). Every measurement records the 1-minute load
 average: on a shared machine compare skins within one file, not absolute figures.
 """
@@ -89,12 +90,16 @@ def measure_scene(name: str, n: int, steps: int, repeats: int, skins, config_dir
             "contacts_per_particle": runs[skin][-1]["contacts_per_particle"],
             "load_average_1min": [t["load_average_1min"] for t in runs[skin]],
         })
-    # a CPU-bound loop on a shared machine only ever loses time to other jobs: the fastest
-    # round is the least disturbed estimate of each skin's cost
-    best = max(rows, key=lambda row: row["particle_steps_per_s_fastest"])
+    # paired comparison: in each round every skin's rate relative to the mean rate of all
+    # skins in that round (the machine's load, shared within a round, divides out); the
+    # median over rounds of that relative rate ranks the skins
+    per_round = [[1.0 / row["seconds"][r] for row in rows] for r in range(repeats)]
+    for k, row in enumerate(rows):
+        row["relative_rate_median"] = statistics.median(rates[k] / statistics.fmean(rates) for rates in per_round)
+    best = max(rows, key=lambda row: row["relative_rate_median"])
     return {"scene": name, "delta": scene.delta, "x_s": scene.x_s, "phi": scene.phi, "n": n, "steps": steps,
             "dt": base.dt, "repeats": repeats, "config": source, "best_skin": best["skin"],
-            "best_by": "particle_steps_per_s_fastest", "skins": rows}
+            "best_by": "relative_rate_median", "skins": rows}
 
 
 def main(argv=None) -> int:

@@ -256,8 +256,12 @@ def full_list(n, start, nbr, n_pairs, full_start, full_nbr):
         full_nbr[full_start[i]:full_start[i + 1]] = np.sort(full_nbr[full_start[i]:full_start[i + 1]])
 
 
-def measure_scene(name: str, n: int, rounds: int, calls: int, log=print) -> dict:
-    config = make_scene(SCENES[name], n)
+def measure_scene(name: str, n: int, rounds: int, calls: int, config_dir: Path | None = None, log=print) -> dict:
+    if config_dir is not None and (config_dir / f"{name}.npz").is_file():
+        with np.load(config_dir / f"{name}.npz") as data:
+            config = {key: data[key] for key in data.files}
+    else:
+        config = make_scene(SCENES[name], n)
     delta, x_s, n_large, n_small = config_scene(config)
     model = protocol_model(delta, x_s, n_large, n_small)
     st = make_state(config["pos"], config["vel"], config["radius"], float(config["box"]), model,
@@ -345,13 +349,15 @@ def main(argv=None) -> int:
     parser.add_argument("--rounds", type=int, default=9)
     parser.add_argument("--calls", type=int, default=50, help="calls per timing")
     parser.add_argument("--out", type=Path, default=None)
+    parser.add_argument("--configs", type=Path, default=None, metavar="DIR",
+                        help="use DIR/<scene>.npz where present (from python -m granjam.bench --save-config DIR)")
     args = parser.parse_args(argv)
     log = lambda *a: print(*a, file=sys.stderr, flush=True)  # noqa: E731
     document = {"command": " ".join(["python", "benchmarks/speed_ideas.py", *(argv if argv is not None else sys.argv[1:])]),
                 "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "cores": os.cpu_count(),
                 "load_average_at_start": os.getloadavg(), "scenes": []}
     for name in args.scene or list(SCENES):
-        document["scenes"].append(measure_scene(name, args.n, args.rounds, args.calls, log))
+        document["scenes"].append(measure_scene(name, args.n, args.rounds, args.calls, args.configs, log))
     text = json.dumps(document, indent=1) + "\n"
     if args.out:
         args.out.write_text(text)

@@ -34,10 +34,10 @@ PROTOCOLS = ("dynamic", "quasistatic")
 #: results are benchmarks/results/skin.json (its "table"; tests/test_skin.py checks that
 #: this copy equals it). `default_skin` picks a row for any (delta, x_s).
 SKIN_TABLE = (
-    (1.0, 0.0, 0.1),
-    (0.73, 0.4, 0.1),
-    (0.15, 0.1, 0.05),
-    (0.15, 0.4, 0.05),
+    (1.0, 0.0, 0.15),
+    (0.73, 0.4, 0.15),
+    (0.15, 0.1, 0.035),
+    (0.15, 0.4, 0.02),
 )
 
 

@@ -28,13 +28,17 @@ def test_table_is_the_committed_measurement(measured):
 
 def test_each_row_is_the_fastest_measured_skin(measured):
     for scene in measured["scenes"]:
-        fastest = max(scene["skins"], key=lambda row: row[scene["best_by"]])
-        assert scene["best_skin"] == fastest["skin"]
-        # the figure is the median of the recorded timings
-        for row in scene["skins"]:
-            median = float(np.median(row["seconds"]))
-            assert math.isclose(row["particle_steps_per_s"], scene["n"] * scene["steps"] / median, rel_tol=1e-12)
-            assert math.isclose(row["particle_steps_per_s_fastest"], scene["n"] * scene["steps"] / min(row["seconds"]),
+        # recompute the paired ranking from the raw timings: per round each skin's rate over
+        # the round's mean rate, median over rounds
+        seconds = np.array([row["seconds"] for row in scene["skins"]])  # (skins, rounds)
+        assert seconds.shape[1] == scene["repeats"] >= 3
+        rates = 1.0 / seconds
+        relative = np.median(rates / rates.mean(axis=0), axis=1)
+        assert scene["best_by"] == "relative_rate_median"
+        assert scene["best_skin"] == scene["skins"][int(np.argmax(relative))]["skin"]
+        for row, value in zip(scene["skins"], relative):
+            assert math.isclose(row["relative_rate_median"], value, rel_tol=1e-12)
+            assert math.isclose(row["particle_steps_per_s"], scene["n"] * scene["steps"] / np.median(row["seconds"]),
                                 rel_tol=1e-12)
         assert [scene["delta"], scene["x_s"], scene["best_skin"]] in measured["table"]
 
