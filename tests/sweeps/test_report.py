@@ -91,7 +91,10 @@ def test_reductions_on_a_store_equal_the_analysis_on_the_same_series(study):
     assert float(below) < 0.1 * float(above), (float(below), float(above))
     cell = jam.sel(delta=point.delta, x_s=point.x_s)
     values = jam.phi_j_L.sel(delta=point.delta, x_s=point.x_s).values
-    assert float(cell.phi_j_L_mean) == pytest.approx(values.mean()) and float(cell.phi_j_L_std) == pytest.approx(values.std(ddof=1))
+    found = values[np.isfinite(values)]  # the statistics are over the seeds where phi_J was found
+    assert int(cell.phi_j_L_count) == len(found) >= 1
+    assert float(cell.phi_j_L_mean) == pytest.approx(found.mean())
+    np.testing.assert_allclose(float(cell.phi_j_L_std), found.std(ddof=1) if len(found) >= 2 else np.nan, equal_nan=True)
 
 
 def test_report_writes_tables_figures_and_reductions_without_touching_the_store(study, report):
@@ -122,7 +125,9 @@ def test_report_writes_tables_figures_and_reductions_without_touching_the_store(
     # tables: the Markdown rows and the CSV agree with the reductions
     jam = R.open_reductions(path, "jamming")
     cell = jam.sel(delta=0.73, x_s=0.3)
-    row = f"| 0.73 | 0.3 | 2/2 | {float(cell.phi_j_L_mean):.4f} ± {float(cell.phi_j_L_std):.4f} (2)"
+    count = int(cell.phi_j_L_count)  # seeds where phi_J^L was found; the std is printed from two on
+    spread = f" ± {float(cell.phi_j_L_std):.4f}" if count >= 2 else ""
+    row = f"| 0.73 | 0.3 | 2/2 | {float(cell.phi_j_L_mean):.4f}{spread} ({count})"
     assert row in text and row in (index.parent / "jamming.md").read_text()
     with open(index.parent / "jamming.csv") as handle:
         rows = {(float(r["delta"]), float(r["x_s"])): r for r in csv.DictReader(handle)}
