@@ -215,7 +215,11 @@ def test_report_counts_damaged_runs_and_averages_only_intact_seeds(study, tmp_pa
 
     path = tmp_path / "study.zarr"
     shutil.copytree(study[0], path)
-    victim = next(p for p in study[1].points() if p.delta == 0.73 and p.x_s == 0.3 and p.seed == 1)
+    # damage a seed whose partner found phi_J^L (which seed does depends on round-off in this tiny study)
+    found = R.open_reductions(study[0], "jamming").found_L.sel(delta=0.73, x_s=0.3)
+    assert bool(found.any())
+    keep = int(found.seed.values[int(np.argmax(found.values))])
+    victim = next(p for p in study[1].points() if p.delta == 0.73 and p.x_s == 0.3 and p.seed != keep)
     chunk = path / next(f for f in store.read_status(path, victim.run_id)["files"] if f.startswith("n_L/"))
     if damage == "delete":
         chunk.unlink()
@@ -230,6 +234,6 @@ def test_report_counts_damaged_runs_and_averages_only_intact_seeds(study, tmp_pa
     with open(tmp_path / "out" / "jamming.csv") as handle:
         cell = next(r for r in csv.DictReader(handle) if float(r["delta"]) == 0.73 and float(r["x_s"]) == 0.3)
     with open(tmp_path / "out" / "jamming_runs.csv") as handle:
-        seed0 = next(r for r in csv.DictReader(handle) if float(r["delta"]) == 0.73 and float(r["x_s"]) == 0.3 and r["seed"] == "0")
+        seed0 = next(r for r in csv.DictReader(handle) if float(r["delta"]) == 0.73 and float(r["x_s"]) == 0.3 and r["seed"] == str(keep))
     assert cell["n_done"] == "1" and cell["n_damaged"] == "1"
     assert float(cell["phi_j_L_mean"]) == pytest.approx(float(seed0["phi_j_L"]), abs=1e-12)  # the intact seed alone
