@@ -455,6 +455,23 @@ def _say(console, label: str, style: str, message: str) -> None:
     console.print(Text.assemble((label + ":", style), " ", message), highlight=False, soft_wrap=True)
 
 
+def _estimate(spec, args, console) -> bool:
+    """Print the cost estimate (sweeps/estimate.py): per run and in total with --dry-run
+    (then True: nothing else is done), one line at the start of a real sweep."""
+    from rich.console import Console
+
+    from sweeps.estimate import estimate_spec, run_table, summary_line
+
+    est = estimate_spec(spec, args.workers or os.cpu_count() or 1, store=args.store)
+    if args.dry_run:
+        out = Console(width=None if console.is_terminal else 160)
+        out.print(run_table(est))
+        out.print(summary_line(est), highlight=False)
+        return True
+    console.print(summary_line(est), highlight=False)
+    return False
+
+
 def main(argv=None) -> int:
     """The CLI; exit codes: 0 all runs done, 1 some runs failed, 2 bad input, 3 store conflict,
     4 cluster unreachable, 130 interrupted (see README "Exit codes")."""
@@ -473,6 +490,8 @@ def main(argv=None) -> int:
     parser.add_argument("--verify", action="store_true", help="check the crc32 of every file of every done run (sizes are always checked)")
     parser.add_argument("--no-progress", action="store_true", help="no live progress display")
     parser.add_argument("--no-report", action="store_true", help="do not write the report (python -m sweeps.report) at the end")
+    parser.add_argument("--dry-run", action="store_true", help="validate the spec, print each run's estimated steps and "
+                        "core-seconds, the total and the wall time for the workers; create nothing")
     parser.add_argument("--runner", default=DEFAULT_RUNNER, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     from rich.console import Console
@@ -500,10 +519,18 @@ def _main(args, console) -> int:
         return 2
     for note in spec.notes:
         _say(console, "note", "bold", note)
+    if _estimate(spec, args, console):
+        return 0
     try:
-        report = run_sweep(spec, store=args.store, scheduler=args.scheduler, workers=args.workers, runner=args.runner,
-                           progress=not args.no_progress, console=console, connect_timeout_s=args.connect_timeout,
-                           verify=args.verify)
+        sweep_kwargs = dict(store=args.store, scheduler=args.scheduler, workers=args.workers, runner=args.runner,
+                            progress=not args.no_progress, console=console, connect_timeout_s=args.connect_timeout,
+                            verify=args.verify)
+        if spec.x_s_refine is not None:
+            from sweeps.refine import run_refined
+
+            spec, report = run_refined(spec, run_sweep, **sweep_kwargs)
+        else:
+            report = run_sweep(spec, **sweep_kwargs)
     except _store.StorePathError as err:
         _say(console, "bad input", "bold red", str(err))
         return 2

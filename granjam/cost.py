@@ -1,0 +1,138 @@
+"""Cost model of a protocol run: steps per phase times a measured cost per particle-step
+(docs/design.md "Jamming diagram: bounds, cost model, refinement").
+
+Pure arithmetic on RunParams, no simulation: `estimate_run(params)` gives the steps of
+each phase exactly as `granjam.protocol` will take them (the relaxation's length is the
+one estimated quantity), and the core-seconds
+
+    core_s = particle_steps * seconds_per_particle_step(delta) + samples * N * SAMPLE_S
+
+with the per-particle-step cost interpolated (linearly in delta) in a table measured on
+this project's 2-core machine with both cores busy (CALIBRATION), and the per-sample
+analysis cost (contacts, statistics, Q~l) per particle from
+benchmarks/results/cost_breakdown.json.
+
+Phases are modelled per protocol (PHASE_MODELS): "dynamic" (compress, relax, load,
+unload) is the only protocol today; a quasi-static protocol adds its own function that
+returns {phase: steps} (e.g. minimiser iterations per phi step) and its own cost table.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .params import RunParams
+
+#: steps of one compression or relaxation chunk (granjam.protocol.CHUNK_STEPS)
+CHUNK_STEPS = 2000
+
+#: seconds of one core per particle-step, by size ratio, with both cores of the 2-core
+#: machine busy: (delta, s) from benchmarks/results/cost_calibration.json
+#: (python benchmarks/cost_calibration.py), medians over its X_S values
+CALIBRATION: tuple[tuple[float, float], ...] = (
+    (0.15, 6.1e-08),
+    (1.0, 6.1e-08),
+)
+
+#: analysis at one grid sample (contacts, contact statistics, Q~l, energies, kept
+#: configurations), seconds per particle: benchmarks/results/cost_breakdown.json
+#: (3.57 s over 2 x 289 grid samples + 47 x 3 sub-samples of N = 3000)
+SAMPLE_S = 1.7e-06
+
+#: relaxation time (dimensionless) assumed by the estimate, capped by relax_max_time;
+#: measured: 65 at delta = 0.15, N = 3000 (cost_breakdown.json)
+RELAX_TIME = 100.0
+
+#: share of unloading intervals run slowly with adaptive unloading (adaptive_speedup > 1);
+#: measured 47 of 289 (0.16) at delta = 0.15, X_S = 0.1 (cost_breakdown.json)
+NEAR_FRACTION = 0.2
+
+
+class CostModelError(ValueError):
+    """No cost model for these parameters (e.g. a protocol without a phase model)."""
+
+
+@dataclass(frozen=True)
+class RunEstimate:
+    """Estimated cost of one run: steps per phase, grid samples, particle-steps, core-seconds."""
+
+    steps: dict
+    samples: int
+    particle_steps: int
+    core_s: float
+
+    @property
+    def total_steps(self) -> int:
+        return int(sum(self.steps.values()))
+
+
+def _grid_intervals(params: RunParams) -> tuple[float, int]:
+    k0 = math.ceil(params.phi_0 / params.phi_step - 1e-9)
+    k1 = math.floor(params.phi_max / params.phi_step + 1e-9)
+    return k0 * params.phi_step, k1 - k0
+
+
+def _per_sample(params: RunParams, rate: float) -> int:
+    return max(1, int(round(params.phi_step / (rate * params.dt))))
+
+
+def dynamic_phase_steps(params: RunParams) -> dict:
+    """{phase: steps} of the dynamic protocol (granjam.protocol._Run's step counts)."""
+    dt = params.dt
+    phi_first, intervals = _grid_intervals(params)
+    compress = max(1, int(round((phi_first - params.phi_ini) / (params.rate_compress * dt))))
+    relax_chunks = max(1, math.ceil(min(RELAX_TIME, params.relax_max_time) / (CHUNK_STEPS * dt)))
+    load = _per_sample(params, params.rate_load)
+    refine = params.refine
+    unload = refine * max(1, int(round(_per_sample(params, params.rate_unload) / refine)))
+    fast = refine * max(1, int(round(unload / params.adaptive_speedup / refine)))
+    if params.adaptive_speedup > 1.0:
+        unload_steps = intervals * (NEAR_FRACTION * unload + (1.0 - NEAR_FRACTION) * fast)
+    else:
+        unload_steps = intervals * unload
+    return {"compress": compress, "relax": relax_chunks * CHUNK_STEPS, "load": intervals * load,
+            "unload": int(round(unload_steps))}
+
+
+#: protocol name -> function(params) -> {phase: steps}
+PHASE_MODELS = {"dynamic": dynamic_phase_steps}
+
+
+def seconds_per_particle_step(delta: float) -> float:
+    """Measured core-seconds per particle-step at size ratio delta (CALIBRATION, linear in delta)."""
+    table = np.array(CALIBRATION)
+    return float(np.interp(delta, table[:, 0], table[:, 1]))
+
+
+def estimate_run(params: RunParams) -> RunEstimate:
+    """Estimated steps per phase and core-seconds of one protocol run of `params`."""
+    protocol = getattr(params, "protocol", "dynamic")
+    model = PHASE_MODELS.get(protocol)
+    if model is None:
+        raise CostModelError(f"protocol: no cost model for {protocol!r} (known: {', '.join(PHASE_MODELS)})")
+    steps = model(params)
+    _, intervals = _grid_intervals(params)
+    samples = 2 * (intervals + 1)
+    particle_steps = int(sum(steps.values())) * params.n
+    core_s = particle_steps * seconds_per_particle_step(params.delta) + samples * params.n * SAMPLE_S
+    return RunEstimate(steps=steps, samples=samples, particle_steps=particle_steps, core_s=core_s)
+
+
+def makespan_s(costs, workers: int) -> float:
+    """Wall time of running jobs of these core-seconds on `workers` single-core workers:
+    longest first, each to the worker that frees up first (what a Dask scheduler does
+    with one task per run)."""
+    if workers < 1:
+        raise ValueError(f"workers: must be >= 1, got {workers}")
+    loads = [0.0] * workers
+    for cost in sorted(costs, reverse=True):
+        k = loads.index(min(loads))
+        loads[k] += cost
+    return max(loads) if loads else 0.0
+
+
+__all__ = ["CALIBRATION", "SAMPLE_S", "RELAX_TIME", "NEAR_FRACTION", "CostModelError", "RunEstimate",
+           "PHASE_MODELS", "dynamic_phase_steps", "seconds_per_particle_step", "estimate_run", "makespan_s"]

@@ -1,0 +1,82 @@
+"""The cost model (granjam/cost.py) and `python -m sweeps.run SPEC --dry-run`."""
+
+import time
+
+import pytest
+
+from granjam.cost import CostModelError, dynamic_phase_steps, estimate_run, makespan_s
+from granjam.params import RunParams
+from granjam.protocol import run_protocol
+from sweeps.run import main
+from sweeps.spec import parse_spec
+
+TINY_SPEC = """\
+[sweep]
+name = "tiny-cost"
+store = "tiny-cost.zarr"
+
+[grid]
+delta = [0.3, 0.73]
+x_s = [0.3]
+seeds = 1
+
+[run]
+n = 500
+rate_compress = 1e-2
+rate_load = 1e-3
+rate_unload = 1e-4
+phi_step = 0.002
+"""
+
+
+def test_phase_steps_are_the_protocols_own():
+    """The model's step counts are those the protocol takes (relaxation aside: it stops on its own)."""
+    params = RunParams(n=200, delta=0.73, x_s=0.4, phi_0=0.6, phi_max=0.68, rate_compress=1e-2, rate_load=1e-2,
+                       rate_unload=1e-3, phi_step=0.004, relax_max_time=20.0)
+    steps = dynamic_phase_steps(params)
+    result = run_protocol(params)
+    stats = result.stats
+    intervals = stats["unload_intervals"]
+    assert steps["load"] == intervals * stats["steps_per_sample_load"]
+    assert steps["unload"] == intervals * stats["steps_per_sample_unload"]
+    relax_steps = round(stats["relax_time"] / params.dt)
+    assert stats["steps"] == steps["compress"] + relax_steps + steps["load"] + steps["unload"]
+
+
+def test_makespan_puts_the_longest_runs_first():
+    assert makespan_s([4.0, 3.0, 3.0, 2.0], 2) == 6.0
+    assert makespan_s([10.0, 1.0], 4) == 10.0
+    assert makespan_s([], 2) == 0.0
+    with pytest.raises(ValueError, match="workers"):
+        makespan_s([1.0], 0)
+
+
+def test_a_protocol_without_a_phase_model_is_named():
+    class Quasistatic:
+        protocol = "quasistatic"
+
+    with pytest.raises(CostModelError, match="protocol: no cost model for 'quasistatic'"):
+        estimate_run(Quasistatic())
+
+
+def test_dry_run_writes_nothing_and_its_estimate_is_within_2x_of_the_measured_cost(tmp_path, monkeypatch, capsys):
+    """A benchmark-like check: the dry-run's core-seconds of a tiny spec against the CPU time
+    of its runs done in this process (CPU time: the machine may be shared)."""
+    spec_file = tmp_path / "tiny.toml"
+    spec_file.write_text(TINY_SPEC)
+    monkeypatch.chdir(tmp_path)
+    assert main([str(spec_file), "--dry-run", "--workers", "2"]) == 0
+    out = capsys.readouterr().out
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["tiny.toml"]  # no store, no lock, no report
+    assert "estimate: 2 run(s) to compute (0 already done)" in out and "on 2 worker(s)" in out
+    spec = parse_spec(TINY_SPEC, "tiny.toml")
+    run_protocol(RunParams(n=100, delta=0.73, x_s=0.3, phi_0=0.6, phi_max=0.64, phi_step=0.01, rate_compress=1e-2,
+                           rate_load=1e-2, relax_max_time=5.0))  # compile outside the measurement
+    estimated = measured = 0.0
+    for point in spec.points():
+        estimated += estimate_run(point.params).core_s
+        t0 = time.process_time()
+        run_protocol(point.params)
+        measured += time.process_time() - t0
+    print(f"tiny spec: estimated {estimated:.2f} core-s, measured {measured:.2f} CPU-s")
+    assert 0.5 <= estimated / measured <= 2.0
