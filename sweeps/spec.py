@@ -57,6 +57,11 @@ SWEEP_KEYS = {
     "checkpoint_interval_s": float,
     "max_worker_losses": int,
 }
+#: [grid] x_s_refine: default cap on the spec's runs, grid and refinement points together
+REFINE_MAX_RUNS = 500
+#: [grid] x_s_refine: most bisection levels accepted
+REFINE_MAX_LEVELS = 6
+
 SWEEP_DEFAULTS = {"name": "sweep", "description": "", "store": "results/sweep.zarr", "checkpoint_interval_s": 120.0, "max_worker_losses": 3}
 
 
@@ -98,6 +103,23 @@ def run_id(params: RunParams) -> str:
 
 
 @dataclass(frozen=True)
+class RefineSettings:
+    """[grid] x_s_refine = {levels, max_runs}: adaptive X_S refinement (sweeps/refine.py).
+
+    levels: bisections of a grid interval where the two-transition region of a delta
+    ends (X*_S) or starts (X_S°); max_runs: cap on the spec's runs, grid and added
+    points together, checked against the most the refinement can add.
+    """
+
+    levels: int
+    max_runs: int = REFINE_MAX_RUNS
+
+    def most_added(self, n_delta: int, n_seeds: int) -> int:
+        """Upper bound of the runs the refinement adds: two places per delta, one point per level."""
+        return 2 * self.levels * n_delta * n_seeds
+
+
+@dataclass(frozen=True)
 class SweepSpec:
     """A validated sweep: grid axes, the shared run parameters and service settings."""
 
@@ -112,6 +134,11 @@ class SweepSpec:
     run: dict  # the [run] table as given (RunParams keys other than the grid fields)
     source: str | None = None
     notes: tuple[str, ...] = ()  # what parsing changed (grid values rounded), for the CLI to print
+    x_s_refine: RefineSettings | None = None
+    #: refinement points ((delta, x_s, overrides), ...): runs at (delta, x_s) for every seed,
+    #: overrides a tuple of (RunParams field, value) pairs (sweeps/refine.py)
+    added: tuple = ()
+    grid_x_s_count: int | None = None
 
     @property
     def run_defaults(self) -> dict:
@@ -130,17 +157,28 @@ class SweepSpec:
     def phi_step(self) -> float:
         return float(self.run_defaults["phi_step"])
 
+    @property
+    def n_grid_x_s(self) -> int:
+        """How many of the x_s values are the [grid] ones (the rest are the store axis
+        values that only refinement points use)."""
+        return len(self.x_s) if self.grid_x_s_count is None else self.grid_x_s_count
+
     def points(self) -> list[RunPoint]:
-        """All runs, in grid order (delta outermost, seed innermost)."""
-        return [
+        """All runs: the grid in grid order (delta outermost, seed innermost), then the
+        refinement points in the order they were added."""
+        out = [
             RunPoint(d, x, s, RunParams.from_dict({**self.run, "delta": d, "x_s": x, "seed": s}))
             for d in self.delta
-            for x in self.x_s
+            for x in self.x_s[: self.n_grid_x_s]
             for s in self.seeds
         ]
+        for d, x, overrides in self.added:
+            for s in self.seeds:
+                out.append(RunPoint(d, x, s, RunParams.from_dict({**self.run, **dict(overrides), "delta": d, "x_s": x, "seed": s})))
+        return out
 
     def __len__(self) -> int:
-        return len(self.delta) * len(self.x_s) * len(self.seeds)
+        return len(self.delta) * self.n_grid_x_s * len(self.seeds) + len(self.added) * len(self.seeds)
 
 
 # --------------------------------------------------------------------------- parsing
@@ -208,8 +246,8 @@ def parse_spec(text: str, source: str | None = None) -> SweepSpec:
     axes, given_axes = {}, {}
     notes = []
     for key in grid:
-        if key not in ("delta", "x_s", "seeds"):
-            fail("grid", key, "unknown key (allowed: delta, x_s, seeds)")
+        if key not in ("delta", "x_s", "seeds", "x_s_refine"):
+            fail("grid", key, "unknown key (allowed: delta, x_s, seeds, x_s_refine)")
     for key in ("delta", "x_s"):
         if key not in grid:
             fail("grid", None, f"missing key {key!r}")
@@ -240,6 +278,10 @@ def parse_spec(text: str, source: str | None = None) -> SweepSpec:
     if len(set(seeds)) != len(seeds):
         fail("grid", "seeds", f"repeated values in {seeds}")
 
+    refine = None
+    if "x_s_refine" in grid:
+        refine = _parse_refine(grid["x_s_refine"], lambda message: fail("grid", "x_s_refine", message))
+
     run = dict(data.get("run", {}))
     known = {f.name for f in fields(RunParams)}
     for key in run:
@@ -260,7 +302,17 @@ def parse_spec(text: str, source: str | None = None) -> SweepSpec:
         run=run,
         source=source,
         notes=tuple(notes),
+        x_s_refine=refine,
     )
+    if refine is not None:
+        if len(spec.x_s) < 2:
+            fail("grid", "x_s_refine", "needs at least two x_s values to refine between")
+        most = refine.most_added(len(spec.delta), len(spec.seeds))
+        if len(spec) + most > refine.max_runs:
+            fail("grid", "x_s_refine",
+                 f"refinement may add up to {most} runs (2 places x {refine.levels} levels x {len(spec.delta)} delta x "
+                 f"{len(spec.seeds)} seeds) to the grid's {len(spec)}: {len(spec) + most} > max_runs = {refine.max_runs}; "
+                 "lower levels, split the spec or raise max_runs")
     # every run must be valid before anything is computed, with the grid values as given
     # (so that rounding never turns an invalid value into a valid one) and as canonical
     for delta in sorted(set(spec.delta) | set(given_axes["delta"])):
@@ -279,6 +331,24 @@ def parse_spec(text: str, source: str | None = None) -> SweepSpec:
     return spec
 
 
+def _parse_refine(value, fail) -> RefineSettings:
+    """[grid] x_s_refine: an inline table {levels = L[, max_runs = M]}."""
+    if not isinstance(value, dict):
+        fail(f"must be a table such as {{levels = 2}}, got {value!r}")
+    unknown = sorted(set(value) - {"levels", "max_runs"})
+    if unknown:
+        fail(f"unknown key {unknown[0]!r} (allowed: levels, max_runs)")
+    if "levels" not in value:
+        fail("missing key 'levels' (bisections per refined interval)")
+    levels = value["levels"]
+    if not isinstance(levels, int) or isinstance(levels, bool) or not 1 <= levels <= REFINE_MAX_LEVELS:
+        fail(f"levels: must be an integer in 1..{REFINE_MAX_LEVELS}, got {levels!r}")
+    max_runs = value.get("max_runs", REFINE_MAX_RUNS)
+    if not isinstance(max_runs, int) or isinstance(max_runs, bool) or max_runs < 1:
+        fail(f"max_runs: must be an integer >= 1, got {max_runs!r}")
+    return RefineSettings(levels=levels, max_runs=max_runs)
+
+
 def load_spec(path: str | Path | None = None) -> SweepSpec:
     """Read and validate a spec file; None gives the embedded default spec (sweeps/default.toml)."""
     if path is None:
@@ -292,4 +362,5 @@ def load_spec(path: str | Path | None = None) -> SweepSpec:
     return parse_spec(text, str(path))
 
 
-__all__ = ["STORE_SCHEMA", "GRID_DECIMALS", "canonical_grid_value", "SpecError", "RunPoint", "SweepSpec", "run_id", "parse_spec", "load_spec"]
+__all__ = ["STORE_SCHEMA", "GRID_DECIMALS", "canonical_grid_value", "REFINE_MAX_RUNS", "SpecError", "RefineSettings",
+           "RunPoint", "SweepSpec", "run_id", "parse_spec", "load_spec"]
