@@ -163,6 +163,7 @@ def execute_run(task: RunTask) -> dict:
     compile_s = compiling.duration if compiling.done else 0.0
     if stats.get("wall_s") is not None:
         stats["wall_s"] = max(0.0, stats["wall_s"] - compile_s)  # compute time only: compile_s is apart
+    bracket = _bracket(params, result.series)
     record = {
         **base,
         **{k: stats.get(k) for k in ("steps", "dt", "wall_s", "particle_steps", "rebuilds", "code_version",
@@ -174,6 +175,7 @@ def execute_run(task: RunTask) -> dict:
         "checkpoints_written": checkpoints["n"],
         "unstored_variables": missing,
         "configurations": [f"{c.branch}/{c.label}@{c.phi:.4f}" for c in result.configs],
+        "bracket": bracket,  # does the unloading branch start jammed and end unjammed?
         "write_s": None,
         "started": _dt_iso(t_start),
         "finished": _store.now_iso(),
@@ -202,6 +204,19 @@ def worker_losses(task: RunTask) -> int:
     if not isinstance(previous, dict) or previous.get("invocation") != task.invocation:
         return 0
     return int(previous.get("attempt", 0))
+
+
+def _bracket(params, series) -> dict:
+    """granjam.analysis.jamming.bracket_check of the run's unloading branch."""
+    from granjam.analysis.jamming import bracket_check
+
+    try:
+        unload = series.sel(branch="unload")
+        n_large, n_small = params.counts
+        return bracket_check(unload.phi.values, unload["n_L"].values, unload["n_S"].values,
+                             n_large / params.n, n_small / params.n)
+    except (KeyError, ValueError) as err:  # a runner without n_L / n_S
+        return {"brackets": None, "reason": f"not checked: {type(err).__name__}: {err}"}
 
 
 def _dt_iso(t: float) -> str:

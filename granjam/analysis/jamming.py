@@ -245,6 +245,50 @@ def find_phi_j(phi, n_large, n_small, peak_ratio=3.0, min_jump=0.02, jump_window
                             large.reason, small.reason)
 
 
+#: a species counts as jammed at a sample with at least this fraction of it in contact ...
+JAMMED_FRACTION = 0.5
+#: ... and as unjammed with at most this fraction (the prescan's thresholds, docs/design.md)
+UNJAMMED_FRACTION = 0.1
+
+
+def bracket_check(phi, n_large, n_small, share_large: float, share_small: float) -> dict:
+    """Does an unloading branch bracket its transitions? (docs/design.md "Jamming diagram")
+
+    phi : (n,) grid (either order); n_large, n_small : (n,) fractions of all N in contact;
+    share_large, share_small : N_L / N, N_S / N (a species with share 0 is absent and
+    not checked). The branch starts jammed when at its highest phi every species present
+    has at least JAMMED_FRACTION of its particles in contact, and ends unjammed when at its
+    lowest phi every one has at most UNJAMMED_FRACTION. Returns {"brackets",
+    "starts_jammed", "ends_unjammed", "fraction_top": {L, S}, "fraction_bottom": {L, S},
+    "reason"} ("" when it brackets; NaN samples are dropped).
+    """
+    phi = np.asarray(phi, dtype=np.float64)
+    values = {"L": (np.asarray(n_large, dtype=np.float64), share_large),
+              "S": (np.asarray(n_small, dtype=np.float64), share_small)}
+    finite = np.isfinite(phi)
+    for arr, share in values.values():
+        if share > 0.0:
+            finite &= np.isfinite(arr)
+    if finite.sum() < 2:
+        return {"brackets": False, "starts_jammed": False, "ends_unjammed": False, "fraction_top": {},
+                "fraction_bottom": {}, "reason": "fewer than 2 finite unloading samples"}
+    idx = np.flatnonzero(finite)
+    top, bottom = idx[np.argmax(phi[idx])], idx[np.argmin(phi[idx])]
+    frac_top = {k: float(a[top] / s) for k, (a, s) in values.items() if s > 0.0}
+    frac_bottom = {k: float(a[bottom] / s) for k, (a, s) in values.items() if s > 0.0}
+    starts = all(f >= JAMMED_FRACTION for f in frac_top.values())
+    ends = all(f <= UNJAMMED_FRACTION for f in frac_bottom.values())
+    reasons = []
+    if not starts:
+        low = ", ".join(f"{k} {100 * f:.0f} %" for k, f in frac_top.items() if f < JAMMED_FRACTION)
+        reasons.append(f"not jammed at phi_max = {phi[top]:.4g} (in contact: {low}; raise phi_max)")
+    if not ends:
+        high = ", ".join(f"{k} {100 * f:.0f} %" for k, f in frac_bottom.items() if f > UNJAMMED_FRACTION)
+        reasons.append(f"still jammed at phi_0 = {phi[bottom]:.4g} (in contact: {high}; lower phi_0)")
+    return {"brackets": starts and ends, "starts_jammed": starts, "ends_unjammed": ends, "fraction_top": frac_top,
+            "fraction_bottom": frac_bottom, "reason": "; ".join(reasons)}
+
+
 def sharpest_step(phi, y, around: float, window: float, min_rise: float = 0.0) -> tuple[float, float]:
     """Locate a step finer than the grid: the largest rise of y between consecutive samples.
 

@@ -12,7 +12,9 @@ import numpy as np
 
 from sweeps import reductions as R
 from sweeps import store as _store
+from sweeps.refine import read_refinement
 from sweeps.report.data import KeptConfigurations, load_fine
+from sweeps.report.diagram import bracket_section, cell_notes, refinement_section
 from sweeps.report.figures import (MAX_X_S, chosen_deltas, figure_bulk_modulus, figure_derivatives, figure_n_contact,
                                    figure_phi_j, figures_q6_distribution, figures_q_tilde_vs_phi, figures_structure_factor)
 from sweeps.report.provenance import compute_cost, versions_section
@@ -61,12 +63,15 @@ def write_report(store_path, out_dir=None, sq_deltas=None, max_x_s: int = MAX_X_
     out = Path(out_dir) if out_dir is not None else default_out_dir(path)
     out.mkdir(parents=True, exist_ok=True)
     csvs = write_csvs(out, jam, q)
+    refinement = read_refinement(path)
     tables = {
-        "jamming": jamming_table(jam),
+        "jamming": jamming_table(jam, cell_notes(records, refinement)),
         "x_star": x_star_table(jam),
         "q_phi_j": q_table(jam, q, "phi_j"),
         "q_phi_j_2": q_table(jam, q, "phi_j_2") if int(q.phi_sampled_count.sel(at="phi_j_2").sum()) else "",
         "q_all": q_all_table(jam, q),
+        "bracket": bracket_section(records),
+        "refinement": refinement_section(refinement),
     }
     made_by = f"Made by the {protocol_text(info.get('run_params', {}))}."
     (out / "jamming.md").write_text(f"# Jamming densities\n\n{made_by}\n\n{tables['jamming']}\n\n## X*_S\n\n{tables['x_star']}\n")
@@ -170,6 +175,9 @@ def _index_text(path, info, ds, jam, records, tables, figures, csvs, reduction_p
         "",
         status_md,
         "",
+        tables["bracket"],
+        "",
+        *(["## X_S refinement", "", tables["refinement"], ""] if tables["refinement"] else []),
         "## Jamming densities",
         "",
         f"Made by the {protocol_text(params)}. "

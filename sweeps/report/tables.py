@@ -44,12 +44,15 @@ def _runs_cell(n_runs, n_done, n_failed, n_damaged=0) -> str:
 # --------------------------------------------------------------------------- tables
 
 
-def jamming_table(jam) -> str:
-    """Markdown table of phi_J^L, phi_J^S per (delta, x_s) (mean ± std over seeds, seeds used)."""
+def jamming_table(jam, notes: dict | None = None) -> str:
+    """Markdown table of phi_J^L, phi_J^S per (delta, x_s) (mean ± std over seeds, seeds used);
+    notes: {(delta, x_s): [text, ...]} for a last column (sweeps/report/diagram.py)."""
     fine = "phi_j_L_fine_mean" in jam
     header = ["δ", "X_S", "runs done", "φ_J^L", "φ_J^S", "two transitions", "φ_J", "φ_J,2"]
     if fine:
         header += ["φ_J^L (fine)", "φ_J^S (fine)"]
+    if notes:
+        header += ["notes"]
     rows = []
     for delta in jam.delta.values:
         for x_s in jam.x_s.values:
@@ -64,6 +67,8 @@ def jamming_table(jam) -> str:
                    stat("phi_j"), second]
             if fine:
                 row += [stat("phi_j_L_fine"), stat("phi_j_S_fine")]
+            if notes:
+                row += ["; ".join(notes.get((round(float(delta), 10), round(float(x_s), 10)), [])) or ""]
             rows.append(row)
     return md_table(header, rows)
 
