@@ -131,7 +131,9 @@ def read_refinement(store) -> dict | None:
 
 
 def with_added(spec, added: list[dict]):
-    """The spec with refinement points: x_s axis = grid x_s + the added values, points = grid + added."""
+    """The spec with refinement points: x_s axis = grid x_s + the added values, points = grid + added.
+    Points at a delta the spec does not have (another piece of a study in the same store) are left out."""
+    added = [p for p in added if _isin(p["delta"], spec.delta)]
     new_x = []
     for p in added:
         if not _isin(p["x_s"], list(spec.x_s) + new_x):
@@ -179,13 +181,14 @@ def run_refined(spec, run_sweep, store=None, console=None, **kwargs):
     path = Path(store if store is not None else spec.store)
     record = read_refinement(path) or {"levels": settings.levels, "max_runs": settings.max_runs, "added": []}
     record.update({"levels": settings.levels, "max_runs": settings.max_runs, "grid_x_s": list(spec.x_s)})
-    added = list(record["added"])
+    others = [p for p in record["added"] if not _isin(p["delta"], spec.delta)]  # other pieces of the study
+    added = [p for p in record["added"] if _isin(p["delta"], spec.delta)]
     current = with_added(spec, added)
     report = run_sweep(current, store=path, console=console, **kwargs)
     record["complete"], record["note"] = False, ""
     for _ in range(settings.levels + 1):
         ds = open_results(path)
-        jam = jamming_lines(ds)
+        jam = jamming_lines(ds).sel(delta=list(spec.delta))
         new = refine_x_s(jam, spec.x_s, settings.levels, planned=_planned(added))
         if not new:
             record["complete"] = True
@@ -202,14 +205,14 @@ def run_refined(spec, run_sweep, store=None, console=None, **kwargs):
         for p in new:
             p["overrides"] = _overrides(spec, p, phi_low)
         added += new
-        record["added"] = added
+        record["added"] = others + added
         _write(path, record)  # before computing: a resumed sweep redoes these points
         if console is not None:
             where = ", ".join(f"{_where(p)} ({p['feature']}, level {p['level']})" for p in new)
             console.print(f"refinement: {len(new)} new X_S point(s): {where}", highlight=False)
         current = with_added(spec, added)
         report = run_sweep(current, store=path, console=console, **kwargs)
-    record["added"] = added
+    record["added"] = others + added
     _write(path, record)
     return current, report
 

@@ -10,6 +10,7 @@ A spec has three tables::
     delta = [0.15, 0.73]
     x_s = [0.1, 0.4]
     seeds = 2               # a count (seeds 0..1) or an explicit list [0, 4, 7]
+    x_s_refine = {levels = 2, max_runs = 500}   # optional: adaptive X_S points (sweeps/refine.py)
 
     [run]                   # any granjam.params.RunParams field except delta, x_s, seed
     n = 400
