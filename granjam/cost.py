@@ -29,12 +29,13 @@ from .params import RunParams
 #: steps of one compression or relaxation chunk (granjam.protocol.CHUNK_STEPS)
 CHUNK_STEPS = 2000
 
-#: seconds of one core per particle-step, by size ratio, with both cores of the 2-core
-#: machine busy: (delta, s) from benchmarks/results/cost_calibration.json
-#: (python benchmarks/cost_calibration.py), medians over its X_S values
+#: CPU seconds per particle-step by size ratio: (delta, s), the median over X_S of the
+#: pre-scan's runs (benchmarks/results/phi_bounds_prescan.json: CPU time less the
+#: per-sample analysis, over particle-steps; N = 500-1000, both cores of the 2-core
+#: machine busy); interpolated linearly in delta
 CALIBRATION: tuple[tuple[float, float], ...] = (
-    (0.15, 6.1e-08),
-    (1.0, 6.1e-08),
+    (0.15, 6.2e-08), (0.2, 6.0e-08), (0.25, 6.3e-08), (0.3, 6.2e-08), (0.41, 6.6e-08), (0.5, 6.5e-08),
+    (0.73, 7.5e-08), (1.0, 8.2e-08),
 )
 
 #: analysis at one grid sample (contacts, contact statistics, Q~l, energies, kept
@@ -42,9 +43,10 @@ CALIBRATION: tuple[tuple[float, float], ...] = (
 #: (3.57 s over 2 x 289 grid samples + 47 x 3 sub-samples of N = 3000)
 SAMPLE_S = 1.7e-06
 
-#: relaxation time (dimensionless) assumed by the estimate, capped by relax_max_time;
-#: measured: 65 at delta = 0.15, N = 3000 (cost_breakdown.json)
-RELAX_TIME = 100.0
+#: relaxation time (dimensionless) assumed by the estimate, capped by relax_max_time:
+#: the pre-scan's median (11 ... 1091 over its 52 runs, compression at 1e-2 to phi 0.55);
+#: 65 at delta = 0.15, N = 3000 with the default compression (cost_breakdown.json)
+RELAX_TIME = 300.0
 
 #: share of unloading intervals run slowly with adaptive unloading (adaptive_speedup > 1);
 #: measured 47 of 289 (0.16) at delta = 0.15, X_S = 0.1 (cost_breakdown.json)

@@ -201,20 +201,59 @@ def furnas_second_line(x_s, phi_mono: float = PHI_MONO):
     return np.where(x_s <= x_star, 1.0 - (1.0 - top) * x_s / x_star, np.nan)
 
 
-def default_phi_bounds(delta: float, x_s: float) -> tuple[float, float]:
-    """Default (phi_0, phi_max) bracketing the expected transitions.
+#: nodes of the default phi bounds (docs/design.md "Jamming diagram"): phi_0 and phi_max
+#: per (delta, x_s), from benchmarks/results/phi_bounds_rule.json, made by
+#: `python benchmarks/phi_bounds_prescan.py --derive` from a measured pre-scan
+#: (benchmarks/results/phi_bounds_prescan.json) and the N = 6000 runs of
+#: benchmarks/results/paper_reproduction.json: phi_0 = phi_unjammed - 0.04,
+#: phi_max = min(0.92, phi_jammed + 0.05); rows delta, columns x_s
+BOUNDS_DELTA = (0.15, 0.2, 0.25, 0.3, 0.41, 0.5, 0.73, 1.0)
+BOUNDS_X_S = (0.0, 0.05, 0.1, 0.2, 0.3, 0.4, 0.6, 0.8, 0.9, 1.0)
+BOUNDS_PHI_0 = (
+    (0.600, 0.600, 0.670, 0.680, 0.700, 0.721, 0.677, 0.606, 0.606, 0.600),  # delta = 0.15
+    (0.600, 0.634, 0.686, 0.670, 0.718, 0.708, 0.667, 0.626, 0.606, 0.600),  # delta = 0.2
+    (0.600, 0.622, 0.656, 0.684, 0.696, 0.690, 0.662, 0.632, 0.622, 0.600),  # delta = 0.25
+    (0.600, 0.624, 0.640, 0.676, 0.684, 0.676, 0.654, 0.628, 0.618, 0.600),  # delta = 0.3
+    (0.600, 0.612, 0.624, 0.642, 0.648, 0.648, 0.636, 0.616, 0.610, 0.600),  # delta = 0.41
+    (0.600, 0.606, 0.614, 0.624, 0.630, 0.628, 0.624, 0.614, 0.612, 0.600),  # delta = 0.5
+    (0.600, 0.604, 0.600, 0.603, 0.606, 0.605, 0.604, 0.608, 0.604, 0.600),  # delta = 0.73
+    (0.600, 0.600, 0.600, 0.600, 0.600, 0.600, 0.600, 0.600, 0.600, 0.600),  # delta = 1
+)
+BOUNDS_PHI_MAX = (
+    (0.696, 0.920, 0.894, 0.838, 0.830, 0.822, 0.778, 0.698, 0.698, 0.696),  # delta = 0.15
+    (0.696, 0.902, 0.862, 0.788, 0.814, 0.804, 0.762, 0.720, 0.698, 0.696),  # delta = 0.2
+    (0.696, 0.856, 0.826, 0.782, 0.796, 0.786, 0.758, 0.726, 0.714, 0.696),  # delta = 0.25
+    (0.696, 0.814, 0.790, 0.776, 0.782, 0.774, 0.750, 0.720, 0.710, 0.696),  # delta = 0.3
+    (0.696, 0.736, 0.738, 0.742, 0.746, 0.746, 0.734, 0.716, 0.706, 0.696),  # delta = 0.41
+    (0.696, 0.710, 0.716, 0.724, 0.730, 0.728, 0.722, 0.712, 0.704, 0.696),  # delta = 0.5
+    (0.696, 0.698, 0.701, 0.704, 0.700, 0.706, 0.705, 0.700, 0.698, 0.696),  # delta = 0.73
+    (0.696, 0.696, 0.696, 0.696, 0.696, 0.696, 0.696, 0.696, 0.696, 0.696),  # delta = 1
+)
 
-    Rule: for delta >= 0.5 the packing behaves nearly monodisperse (phi_J ~ 0.64-0.66):
-    (0.60, 0.70). For smaller delta the Furnas first line sets phi_0 = phi_F - 0.08
-    (at least 0.58) and phi_max = 0.92 below X*_S (to catch the second transition of the
-    small particles) or phi_F + 0.06 above it.
+
+def default_phi_bounds(delta: float, x_s: float) -> tuple[float, float]:
+    """Default (phi_0, phi_max) that bracket the transitions at (delta, x_s).
+
+    Bilinear interpolation in the measured node table BOUNDS_* (delta in [0.15, 1],
+    x_s in [0, 1]; delta below 0.15 takes the delta = 0.15 row), phi_0 rounded down and
+    phi_max up to 0.001. The nodes hold the margins: 0.04 below the highest phi at which
+    a fast (rate 1e-4) unloading was unjammed, 0.05 above the lowest phi at which it
+    was jammed, phi_max at most 0.92 (docs/design.md "Jamming diagram").
     """
-    if delta >= 0.5 or x_s <= 0.0 or x_s >= 1.0:
-        return 0.60, 0.70
-    phi_f = float(furnas_phi_j(x_s))
-    phi_0 = max(0.58, phi_f - 0.08)
-    phi_max = 0.92 if x_s < furnas_x_star() else min(0.92, phi_f + 0.06)
-    return round(phi_0, 3), round(phi_max, 3)
+    d = min(max(float(delta), BOUNDS_DELTA[0]), BOUNDS_DELTA[-1])
+    x = min(max(float(x_s), 0.0), 1.0)
+    i = min(int(np.searchsorted(BOUNDS_DELTA, d, side="right")) - 1, len(BOUNDS_DELTA) - 2)
+    j = min(int(np.searchsorted(BOUNDS_X_S, x, side="right")) - 1, len(BOUNDS_X_S) - 2)
+    u = (d - BOUNDS_DELTA[i]) / (BOUNDS_DELTA[i + 1] - BOUNDS_DELTA[i])
+    v = (x - BOUNDS_X_S[j]) / (BOUNDS_X_S[j + 1] - BOUNDS_X_S[j])
+
+    def at(table):
+        return ((1 - u) * (1 - v) * table[i][j] + u * (1 - v) * table[i + 1][j]
+                + (1 - u) * v * table[i][j + 1] + u * v * table[i + 1][j + 1])
+
+    phi_0 = math.floor(at(BOUNDS_PHI_0) * 1000 + 1e-6) / 1000
+    phi_max = math.ceil(at(BOUNDS_PHI_MAX) * 1000 - 1e-6) / 1000
+    return phi_0, phi_max
 
 
 # --------------------------------------------------------------------------- run parameters
@@ -432,6 +471,7 @@ __all__ = [
     "RunParams", "particle_counts", "realised_x_s", "SPECIES_RTOL", "species_from_radius", "sphere_mass",
     "effective_mass", "contact_time", "restitution", "pair_masses",
     "pair_types_present", "min_contact_time", "default_skin", "furnas_x_star", "furnas_lower", "furnas_upper",
-    "furnas_phi_j", "furnas_second_line", "default_phi_bounds", "radii_and_species", "box_length",
+    "furnas_phi_j", "furnas_second_line", "default_phi_bounds", "BOUNDS_DELTA", "BOUNDS_X_S", "radii_and_species",
+    "box_length",
     "particle_volume",
 ]
