@@ -466,9 +466,9 @@ def _estimate(spec, args, console) -> bool:
     if args.dry_run:
         out = Console(width=None if console.is_terminal else 160)
         out.print(run_table(est))
-        out.print(summary_line(est), highlight=False)
+        out.print(summary_line(est), highlight=False, soft_wrap=True)
         return True
-    console.print(summary_line(est), highlight=False)
+    console.print(summary_line(est), highlight=False, soft_wrap=True)
     return False
 
 
