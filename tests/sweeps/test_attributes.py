@@ -70,7 +70,8 @@ def assert_root_attrs(attrs: dict, spec) -> None:
         assert attrs[name] == value, name  # readable attributes, not only the JSON blob
         assert f"{name} = {value:g}" in attrs["protocol"] or (name == "n" and f"{value} spheres" in attrs["protocol"]), name
     assert attrs["protocol"].startswith("protocol = dynamic: 100 spheres")  # the sentence keeps the field's value
-    assert attrs["phi_0"] == 0.6  # the resolved default, the same for every run here
+    assert attrs["dt_fraction"] == 0.02  # a resolved default, the same for every run here
+    assert attrs["phi_0"].startswith("per run: depends on (delta, x_s)")  # default_phi_bounds differs between the runs
     assert attrs["kappa"] == 1.0 and attrs["rate_unload"] == pytest.approx(1e-3)
 
 
