@@ -19,7 +19,8 @@ two points the bounds rule needs:
 `--derive` turns the results into the node table of `default_phi_bounds`
 (benchmarks/results/phi_bounds_rule.json, and the literal pasted into granjam/params.py):
 phi_0 = phi_unjammed - MARGIN_LO and phi_max = min(PHI_MAX_CAP, phi_jammed + MARGIN_HI)
-per node. Nodes the scan could not run at N <= 1000 (too few large particles for the
+per node, and phi_max = PHI_MAX_CAP at nodes with a second line (two transitions, or a
+jamming range wider than 0.03: the small particles' step is the rate-sensitive one). Nodes the scan could not run at N <= 1000 (too few large particles for the
 minimum image) come from the N = 6000 default-protocol runs of
 benchmarks/results/paper_reproduction.json (phi_J^L - 0.005, max(phi_J^L, phi_J^S) + 0.005;
 where both exist, the lower phi_unjammed and the higher phi_jammed are taken) or, where
@@ -68,6 +69,8 @@ MARGIN_HI = 0.05
 #: old rule's value below X*_S, run without overlap failures at delta = 0.15)
 PHI_MAX_CAP = 0.92
 RULE_X_S = (0.0,) + X_S + (1.0,)
+#: a jamming range (phi_jammed - phi_unjammed) wider than this marks a second line
+SECOND_LINE_WIDTH = 0.03
 
 
 def scan_range(delta: float) -> tuple[float, float]:
@@ -165,10 +168,29 @@ def derive(scan: dict, paper: dict) -> dict:
             source[i][j] = f"interpolated in X_S ({RULE_X_S[a]}, {RULE_X_S[b]})"
     phi_0 = np.floor((lo - MARGIN_LO) * 1000 + 1e-9) / 1000
     phi_max = np.minimum(PHI_MAX_CAP, np.ceil((hi + MARGIN_HI) * 1000 - 1e-9) / 1000)
+    second = second_line_nodes(runs, repro, lo, hi)
+    phi_max = np.where(second, PHI_MAX_CAP, phi_max)
     phi_max = np.maximum(phi_max, phi_0 + 0.06)
-    return {"delta": list(DELTAS), "x_s": list(RULE_X_S), "phi_unjammed": lo.round(4).tolist(),
+    return {"delta": list(DELTAS), "x_s": list(RULE_X_S), "second_line": second.tolist(), "phi_unjammed": lo.round(4).tolist(),
             "phi_jammed": hi.round(4).tolist(), "phi_0": phi_0.round(3).tolist(), "phi_max": phi_max.round(3).tolist(),
             "source": source, "margin_lo": MARGIN_LO, "margin_hi": MARGIN_HI, "phi_max_cap": PHI_MAX_CAP}
+
+
+def second_line_nodes(runs: dict, repro: dict, lo, hi):
+    """Nodes where the small particles jam apart (second line): two transitions in the scan or
+    the paper reproduction, or a jamming range phi_jammed - phi_unjammed wider than
+    SECOND_LINE_WIDTH. There phi_max is PHI_MAX_CAP: the second transition is the
+    protocol-sensitive one (README "Speed against error": +0.05 from rate 1e-3 to 3e-5 at
+    delta = 0.15, X_S = 0.1; the paper reports 0.871 there)."""
+    import numpy as np
+
+    out = np.zeros(lo.shape, dtype=bool)
+    for i, d in enumerate(DELTAS):
+        for j, x in enumerate(RULE_X_S):
+            r, row = runs.get((d, x)), repro.get((d, x))
+            two = bool(r and r["two_transitions"]) or bool(row and row["two_fraction"] > 0.5)
+            out[i, j] = two or (hi[i, j] - lo[i, j] > SECOND_LINE_WIDTH)
+    return out
 
 
 def main_derive(scan_file: str) -> int:

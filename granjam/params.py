@@ -206,7 +206,8 @@ def furnas_second_line(x_s, phi_mono: float = PHI_MONO):
 #: `python benchmarks/phi_bounds_prescan.py --derive` from a measured pre-scan
 #: (benchmarks/results/phi_bounds_prescan.json) and the N = 6000 runs of
 #: benchmarks/results/paper_reproduction.json: phi_0 = phi_unjammed - 0.04,
-#: phi_max = min(0.92, phi_jammed + 0.05); rows delta, columns x_s
+#: phi_max = min(0.92, phi_jammed + 0.05), and 0.92 where a second line was seen (two
+#: transitions, or a jamming range wider than 0.03); rows delta, columns x_s
 BOUNDS_DELTA = (0.15, 0.2, 0.25, 0.3, 0.41, 0.5, 0.73, 1.0)
 BOUNDS_X_S = (0.0, 0.05, 0.1, 0.2, 0.3, 0.4, 0.6, 0.8, 0.9, 1.0)
 BOUNDS_PHI_0 = (
@@ -220,11 +221,11 @@ BOUNDS_PHI_0 = (
     (0.600, 0.600, 0.600, 0.600, 0.600, 0.600, 0.600, 0.600, 0.600, 0.600),  # delta = 1
 )
 BOUNDS_PHI_MAX = (
-    (0.696, 0.920, 0.894, 0.838, 0.830, 0.822, 0.778, 0.698, 0.698, 0.696),  # delta = 0.15
-    (0.696, 0.902, 0.862, 0.788, 0.814, 0.804, 0.762, 0.720, 0.698, 0.696),  # delta = 0.2
-    (0.696, 0.856, 0.826, 0.782, 0.796, 0.786, 0.758, 0.726, 0.714, 0.696),  # delta = 0.25
-    (0.696, 0.814, 0.790, 0.776, 0.782, 0.774, 0.750, 0.720, 0.710, 0.696),  # delta = 0.3
-    (0.696, 0.736, 0.738, 0.742, 0.746, 0.746, 0.734, 0.716, 0.706, 0.696),  # delta = 0.41
+    (0.696, 0.920, 0.920, 0.920, 0.920, 0.822, 0.778, 0.698, 0.698, 0.696),  # delta = 0.15
+    (0.696, 0.920, 0.920, 0.920, 0.814, 0.804, 0.762, 0.720, 0.698, 0.696),  # delta = 0.2
+    (0.696, 0.920, 0.920, 0.782, 0.796, 0.786, 0.758, 0.726, 0.714, 0.696),  # delta = 0.25
+    (0.696, 0.920, 0.920, 0.776, 0.782, 0.774, 0.750, 0.720, 0.710, 0.696),  # delta = 0.3
+    (0.696, 0.920, 0.738, 0.742, 0.746, 0.746, 0.734, 0.716, 0.706, 0.696),  # delta = 0.41
     (0.696, 0.710, 0.716, 0.724, 0.730, 0.728, 0.722, 0.712, 0.704, 0.696),  # delta = 0.5
     (0.696, 0.698, 0.701, 0.704, 0.700, 0.706, 0.705, 0.700, 0.698, 0.696),  # delta = 0.73
     (0.696, 0.696, 0.696, 0.696, 0.696, 0.696, 0.696, 0.696, 0.696, 0.696),  # delta = 1
@@ -238,7 +239,8 @@ def default_phi_bounds(delta: float, x_s: float) -> tuple[float, float]:
     x_s in [0, 1]; delta below 0.15 takes the delta = 0.15 row), phi_0 rounded down and
     phi_max up to 0.001. The nodes hold the margins: 0.04 below the highest phi at which
     a fast (rate 1e-4) unloading was unjammed, 0.05 above the lowest phi at which it
-    was jammed, phi_max at most 0.92 (docs/design.md "Jamming diagram").
+    was jammed, phi_max at most 0.92 and 0.92 where the small particles jam apart (the
+    second line, whose transition moves up at slower rates; docs/design.md "Jamming diagram").
     """
     d = min(max(float(delta), BOUNDS_DELTA[0]), BOUNDS_DELTA[-1])
     x = min(max(float(x_s), 0.0), 1.0)

@@ -468,7 +468,7 @@ def _estimate(spec, args, console) -> bool:
         out.print(run_table(est))
         out.print(summary_line(est), highlight=False, soft_wrap=True)
         return True
-    console.print(summary_line(est), highlight=False, soft_wrap=True)
+    Console().print(summary_line(est), highlight=False, soft_wrap=True)  # stdout: stderr ends with one message line
     return False
 
 

@@ -12,10 +12,11 @@ from granjam.protocol import run_protocol
 #: rule's lower margin is what is tested here; slower runs move phi_J up (upper margin)
 FAST = dict(rate_compress=1e-2, rate_load=3e-3, rate_unload=3e-4, phi_step=0.004, keep_every=0.04, seed=1)
 
-#: off the rule's nodes, over delta in [0.15, 1] and X_S in (0, 1), the issue's failing
-#: cases (delta 0.3, 0.45 x X_S 0.3, 0.4) included
+#: mostly off the rule's nodes, over delta in [0.15, 1] and X_S in (0, 1), the issue's
+#: failing cases (delta 0.3, 0.45 x X_S 0.3, 0.4) and the default sweep's cells included
 POINTS = [(0.15, 0.07), (0.15, 0.15), (0.18, 0.3), (0.22, 0.12), (0.27, 0.5), (0.3, 0.3), (0.3, 0.4), (0.45, 0.3),
-          (0.45, 0.4), (0.6, 0.15), (0.73, 0.7), (0.9, 0.5)]
+          (0.45, 0.4), (0.6, 0.15), (0.73, 0.7), (0.9, 0.5),
+          (0.3, 0.1), (0.73, 0.1), (0.73, 0.4)]  # the default sweep's other cells (sweeps/default.toml)
 
 
 def params_at(delta, x_s):

@@ -17,8 +17,10 @@ def all_specs():
 def test_every_spec_is_valid_and_has_its_own_store():
     specs = all_specs()  # load_spec validates every run of every spec
     assert len(specs) >= 10
-    stores = [s.store for s in specs.values()]
+    stores = [s.store for name, s in specs.items() if not name.startswith("paper_diagram")]
     assert len(set(stores)) == len(stores)
+    # the pieces of the diagram study (issue 10) share one store on purpose: one Fig. 6 over every delta
+    assert {s.store for name, s in specs.items() if name.startswith("paper_diagram")} == {"results/paper_diagram.zarr"}
     for name, spec in specs.items():
         assert spec.name == name and spec.checkpoint_interval_s <= 600.0  # pieces resume from recent checkpoints
 

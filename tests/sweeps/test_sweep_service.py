@@ -70,7 +70,10 @@ def test_end_to_end_store_matches_direct_runs_and_readme_queries(tmp_path, dask_
     assert ds.n_S.dims == ("delta", "x_s", "seed", "branch", "phi")
     assert list(ds.delta.values) == [0.5, 0.73] and list(ds.x_s.values) == [0.1, 0.3] and list(ds.seed.values) == [0, 1]
     assert list(ds.branch.values) == ["load", "unload"]
-    np.testing.assert_allclose(ds.phi.values, np.round(np.arange(60, 71) * 0.01, 10))
+    # the store's phi grid spans every run's default bounds (granjam.params.default_phi_bounds)
+    k_lo = min(int(np.floor(p.params.phi_0 / 0.01 + 1e-9)) for p in spec.points())
+    k_hi = max(int(np.ceil(p.params.phi_max / 0.01 - 1e-9)) for p in spec.points())
+    np.testing.assert_allclose(ds.phi.values, np.round(np.arange(k_lo, k_hi + 1) * 0.01, 10))
     assert (ds.status == "done").all() and (ds.steps > 0).all()
     for point in (spec.points()[0], spec.points()[-1]):
         assert_run_matches(ds, path, point, run_protocol(point.params))
@@ -86,7 +89,8 @@ def test_end_to_end_store_matches_direct_runs_and_readme_queries(tmp_path, dask_
     assert table.shape == (2, 2)
     configs = sweeps.load_configurations(path, delta=0.5, x_s=0.3, seed=0)
     top = next(c for c in configs if c.label == "phi_max")
-    assert top.pos.shape == (100, 3) and top.phi == pytest.approx(0.7)
+    phi_max = next(p for p in spec.points() if p.key == (0.5, 0.3, 0)).params.phi_max
+    assert top.pos.shape == (100, 3) and top.phi == pytest.approx(np.floor(phi_max / 0.01 + 1e-9) * 0.01)
     with pytest.raises(KeyError):
         sweeps.load_configurations(path, delta=0.4, x_s=0.3, seed=0)
 

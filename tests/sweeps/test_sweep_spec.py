@@ -48,12 +48,14 @@ def test_good_spec_gives_the_grid_product():
 
 
 def test_default_spec_brackets_the_jamming_transitions_of_two_size_ratios():
+    from granjam.params import default_phi_bounds
+
     spec = load_spec()
     assert len(set(spec.delta)) >= 2 and len(spec) >= 4
     for p in spec.points():
-        # a bidisperse packing jams no lower than the monodisperse phi_J ~ 0.64 (paper
-        # section 3, Fig. 6): every run starts unjammed below it
-        assert p.params.phi_0 < 0.64, p.key
+        # the measured default bounds, no override: tests/test_phi_bounds.py runs the
+        # protocol at these (delta, X_S) and checks that unloading starts jammed and ends unjammed
+        assert (p.params.phi_0, p.params.phi_max) == default_phi_bounds(p.delta, p.x_s), p.key
         # and ends above the paper's jamming densities at delta = 0.73 (0.647 ... 0.655,
         # captions of Figs. 13-14), the lowest of any bidisperse mixture with delta < 1
         assert p.params.phi_max > 0.655, p.key
