@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import sweeps
-from granjam.protocol import run_protocol
+from granjam.protocol import phi_grid, run_protocol
 from sweeps import store
 from sweeps.run import main, run_sweep
 from sweeps.spec import parse_spec
@@ -80,7 +80,8 @@ def test_end_to_end_store_matches_direct_runs_and_readme_queries(tmp_path, dask_
 
     # the README's queries ("Querying a store")
     curve = ds.n_S.sel(delta=0.5, x_s=0.3, seed=0, branch="unload")
-    assert curve.dims == ("phi",) and np.isfinite(curve.values).all()
+    own = phi_grid(next(p for p in spec.points() if p.key == (0.5, 0.3, 0)).params)  # the run's own phi range
+    assert curve.dims == ("phi",) and np.isfinite(curve.sel(phi=own).values).all()
     mean = ds.n_S.sel(delta=0.5, x_s=0.3, branch="unload").mean("seed")
     np.testing.assert_allclose(mean.values, ds.n_S.sel(delta=0.5, x_s=0.3, branch="unload").values.mean(axis=0))
     at_phi = ds.z.sel(phi=0.65, branch="unload").mean("seed")
