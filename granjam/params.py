@@ -261,6 +261,14 @@ def default_phi_bounds(delta: float, x_s: float) -> tuple[float, float]:
 # --------------------------------------------------------------------------- run parameters
 
 
+#: Fields that decide only whether a run fails, never what a finished run returns (a run
+#: that finishes within a step cap is bit for bit the same under any larger cap). They
+#: enter a run's identity (RunParams.identity: run id, checkpoints) at these fixed values,
+#: the cap's default when ids were first made, so a spec that raises the cap keeps its
+#: store: done runs stay done and failed ones resume from their last checkpoint.
+LIMIT_FIELDS = {"fire_max_steps": 1_000_000}
+
+
 @dataclass(frozen=True)
 class RunParams:
     """All parameters of one (delta, x_s, seed) compression run, validated on creation.
@@ -319,7 +327,7 @@ class RunParams:
     refine: int = 4
     protocol: str = "dynamic"
     fire_force_tol: float = 1e-6
-    fire_max_steps: int = 1_000_000
+    fire_max_steps: int = 10_000_000
     phi_resolution: float = 1e-4
 
     def __post_init__(self):
@@ -434,8 +442,13 @@ class RunParams:
         return self.dt_fraction * self.contact_time_min
 
     def to_dict(self) -> dict:
-        """Plain dict of every field (resolved defaults), for storage and hashing."""
+        """Plain dict of every field (resolved defaults), for storage."""
         return dataclasses.asdict(self)
+
+    def identity(self) -> dict:
+        """to_dict() with the LIMIT_FIELDS at their fixed identity values: what a run's id
+        and its checkpoints are keyed on, so raising a step cap reruns only failed runs."""
+        return {**self.to_dict(), **LIMIT_FIELDS}
 
     @classmethod
     def from_dict(cls, values: dict) -> "RunParams":
@@ -470,7 +483,7 @@ def particle_volume(radius: np.ndarray) -> float:
 
 __all__ = [
     "LARGE", "SMALL", "PAIR_TYPES", "PROTOCOLS", "PHI_MONO", "DT_FRACTION_LIMIT", "SKIN_TABLE", "ParameterError",
-    "RunParams", "particle_counts", "realised_x_s", "SPECIES_RTOL", "species_from_radius", "sphere_mass",
+    "RunParams", "LIMIT_FIELDS", "particle_counts", "realised_x_s", "SPECIES_RTOL", "species_from_radius", "sphere_mass",
     "effective_mass", "contact_time", "restitution", "pair_masses",
     "pair_types_present", "min_contact_time", "default_skin", "furnas_x_star", "furnas_lower", "furnas_upper",
     "furnas_phi_j", "furnas_second_line", "default_phi_bounds", "BOUNDS_DELTA", "BOUNDS_X_S", "radii_and_species",

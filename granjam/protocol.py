@@ -481,7 +481,7 @@ class _Run:
         s = self.state
         out = {
             "format": np.array(1), "code_version": np.array(code_version()),
-            "params": np.array(repr(sorted(self.params.to_dict().items()))),
+            "params": np.array(repr(sorted(self.params.identity().items()))),
             "pos": s.pos, "vel": s.vel, "force": s.force, "radius": s.radius, "species": s.species, "ids": s.ids,
             "box_state": s.box_state, "counters": s.counters,
             "phase": np.array(self.phase), "segment": np.array(self.segment), "relax_time": np.array(self.relax_time),
@@ -503,7 +503,7 @@ class _Run:
         return {k: np.array(v, copy=True) for k, v in out.items()}
 
     def from_checkpoint(self, saved: dict) -> None:
-        params = repr(sorted(self.params.to_dict().items()))
+        params = repr(sorted(self.params.identity().items()))
         if str(saved["params"]) != params:
             raise ValueError("resume: the checkpoint was written for other run parameters")
         s = saved

@@ -98,8 +98,9 @@ class RunPoint:
 
 
 def run_id(params: RunParams) -> str:
-    """16 hex digits of sha256 over the canonical JSON of the resolved parameters + schema."""
-    canonical = json.dumps({"params": params.to_dict(), "schema": STORE_SCHEMA}, sort_keys=True, separators=(",", ":"))
+    """16 hex digits of sha256 over the canonical JSON of the resolved parameters (their
+    identity: RunParams.identity, step caps at fixed values) + schema."""
+    canonical = json.dumps({"params": params.identity(), "schema": STORE_SCHEMA}, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(canonical.encode()).hexdigest()[:16]
 
 

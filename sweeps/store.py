@@ -48,6 +48,7 @@ import numpy as np
 import xarray as xr
 import zarr
 
+from granjam.params import LIMIT_FIELDS
 from sweeps import attributes as _attributes
 from sweeps.lock import StoreError, StoreLock, StoreLockedError, StorePathError, lock_path  # noqa: F401 - re-exported
 from sweeps.spec import GRID_DECIMALS
@@ -240,10 +241,13 @@ def read_store_info(path) -> dict | None:
 
 
 def check_compatible(info: dict, spec) -> None:
-    """Refuse a spec whose shared run parameters or phi_step contradict the store's."""
+    """Refuse a spec whose shared run parameters or phi_step contradict the store's.
+
+    Step caps (granjam.params.LIMIT_FIELDS) may change: they decide only whether a run
+    fails, so a larger one reruns the failed runs and leaves the done ones as they are."""
     stored = info["run_params"]
     given = spec.run_defaults
-    differ = sorted(k for k in set(stored) | set(given) if stored.get(k) != given.get(k))
+    differ = sorted(k for k in set(stored) | set(given) if k not in LIMIT_FIELDS and stored.get(k) != given.get(k))
     if differ:
         lines = ", ".join(f"{k}: store {stored.get(k)!r} vs spec {given.get(k)!r}" for k in differ)
         raise StoreError(
@@ -310,6 +314,9 @@ def prepare_store(path, spec, variables, code_version: str = "unknown") -> dict[
         }
     else:
         check_compatible(info, spec)
+        # the store's shared parameters name the step caps of its latest sweep (each run's own are in its status)
+        info["run_params"] = {**{k: v for k, v in info["run_params"].items() if k not in LIMIT_FIELDS},
+                              **{k: v for k, v in spec.run_defaults.items() if k in LIMIT_FIELDS}}
         root = _open_root(path)
         shape = root[info["series_variables"][0]].shape if info["series_variables"] else None
         for name in variables:

@@ -108,3 +108,23 @@ def test_monodisperse_quasistatic_unloading_jams_near_0_64():
     assert jd.found_L and 0.62 <= jd.phi_j_L <= 0.66
     where, spacing = sharpest_step(result.fine.phi.values, result.fine.n_L.values, around=jd.phi_j_L, window=4e-3)
     assert 0.62 <= where <= 0.66 and spacing <= 1e-4
+
+
+def test_a_step_cap_is_no_part_of_a_runs_identity():
+    from sweeps.spec import run_id
+
+    base = RunParams(**TINY_QS)
+    assert run_id(RunParams(**{**TINY_QS, "fire_max_steps": 123})) == run_id(base)
+    assert run_id(RunParams(**{**TINY_QS, "fire_force_tol": 1e-5})) != run_id(base)
+    assert RunParams(**{**TINY_QS, "fire_max_steps": 123}).to_dict()["fire_max_steps"] == 123  # stored as run
+
+
+def test_a_run_failed_at_its_step_cap_resumes_under_a_larger_cap_bit_for_bit(qs_run):
+    checkpoints = []
+    with pytest.raises(SimulationError, match="max_steps = 3000"):
+        run_protocol(RunParams(**{**TINY_QS, "fire_max_steps": 3000}), checkpoint=checkpoints.append,
+                     checkpoint_interval_s=0.0)
+    assert int(checkpoints[-1]["phase"]) >= 2  # it failed during loading, not at its first minimisation
+    resumed = run_protocol(RunParams(**TINY_QS), resume=checkpoints[-1])
+    assert_same_result(qs_run[0], resumed)
+    np.testing.assert_array_equal(qs_run[0].fine.n_L.values, resumed.fine.n_L.values)

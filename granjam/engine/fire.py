@@ -79,7 +79,7 @@ class Fire:
 
     force_tol: float = 1e-6  # max |F_i| / mean contact force at convergence
     overlap_tol: float = OVERLAP_TOL  # r_L; all overlaps below: converged (unjammed)
-    max_steps: int = 1_000_000  # per minimisation; beyond: MinimizationError
+    max_steps: int = 10_000_000  # per minimisation; beyond: MinimizationError
     alpha0: float = 0.25
     f_inc: float = 1.1
     f_dec: float = 0.5

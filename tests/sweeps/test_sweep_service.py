@@ -349,3 +349,25 @@ def test_deleted_truncated_and_altered_files_are_found_and_recomputed(tmp_path, 
     assert (ds.status == "done").all()
     for point in (a, d):
         assert_run_matches(ds, path, point, run_protocol(point.params))
+
+
+def test_raising_the_fire_step_cap_reruns_only_the_failed_runs_from_their_checkpoints(tmp_path, dask_client):
+    path = tmp_path / "qs.zarr"
+    text = TINY.format(delta="[1.0]", x_s="[0.0]", seeds="2", n=200, rate_load="1e-2").replace("phi_step = 0.01", "phi_step = 4e-3")
+    text += 'protocol = "quasistatic"\nphi_0 = 0.60\nphi_max = 0.68\nrate_compress = 5e-3\nkeep_every = 0.02\n'
+    text = text.replace("rate_compress = 1e-2\n", "")
+    capped = parse_spec(text + "fire_max_steps = 3000\n", "qs.toml")
+    first = run_sweep(capped, store=path, client=dask_client, progress=False)
+    assert first.failed == 2 and first.done == 0
+    assert all("max_steps = 3000" in store.read_status(path, p.run_id)["reason"] for p in capped.points())
+    spec = parse_spec(text, "qs.toml")
+    assert [p.run_id for p in spec.points()] == [p.run_id for p in capped.points()]
+    again = run_sweep(spec, store=path, client=dask_client, progress=False)
+    assert again.ok and sorted(again.computed) == sorted(p.run_id for p in spec.points())
+    ds = sweeps.open_results(path)
+    for p in spec.points():
+        record = store.read_status(path, p.run_id)
+        assert record["status"] == "done" and record["resumed"] and record["params"]["fire_max_steps"] == 10_000_000
+        assert_run_matches(ds, path, p, run_protocol(p.params))
+    # a third sweep finds every run done and computes nothing
+    assert run_sweep(spec, store=path, client=dask_client, progress=False).computed == []
