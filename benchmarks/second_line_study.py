@@ -7,9 +7,9 @@
 Every piece of the study is a sweep spec under sweeps/specs/ (one store per spec under
 results/second_line/, so one protocol and one parameter set per store):
 
-  qs_n3000, dyn_r1e-4_n3000, dyn_r3e-5_n3000, dyn_r1e-5_n3000
+  qs_n3000, dyn_r3e-4_n3000, dyn_r1e-4_n3000, dyn_r3e-5_n3000, dyn_r1e-5_n3000
       delta = 0.15, X_S in {0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4}, N = 3000, 3 seeds:
-      quasi-static against the dynamic protocol at three unloading rates;
+      quasi-static against the dynamic protocol at four unloading rates;
   qs_phimax086_n3000, dyn_r3e-5_phimax086_n3000
       phi_max = 0.86 at X_S <= 0.2 (the stores above use the default 0.92 there);
   final_qs_n6000
@@ -46,7 +46,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 SPECS = ROOT / "sweeps" / "specs"  # --specs DIR replaces it (e.g. a smoke study)
-ORDER = ("qs_n3000", "dyn_r1e-4_n3000", "dyn_r3e-5_n3000", "dyn_r1e-5_n3000", "qs_phimax086_n3000",
+ORDER = ("qs_n3000", "dyn_r3e-4_n3000", "dyn_r1e-4_n3000", "dyn_r3e-5_n3000", "dyn_r1e-5_n3000", "qs_phimax086_n3000",
          "dyn_r3e-5_phimax086_n3000", "ref_mono_qs_n2000", "ref_mono_dyn_r3e-5_n2000", "ref_mono_dyn_r1e-5_n2000",
          "ref_d073_x04_qs_n2000", "ref_d073_x04_dyn_r3e-5_n2000", "ref_d073_x04_dyn_r1e-5_n2000", "final_qs_n6000")
 

@@ -30,7 +30,7 @@ def test_second_line_study_design():
     main = {name: s for name, s in specs.items() if name.endswith("_n3000") and "phimax" not in name}
     protocols = sorted((s.run_defaults["protocol"], s.run_defaults["rate_unload"]) for s in main.values())
     assert [p for p, _ in protocols].count("quasistatic") == 1
-    assert sorted(r for p, r in protocols if p == "dynamic") == [1e-5, 3e-5, 1e-4]
+    assert sorted(r for p, r in protocols if p == "dynamic") == [1e-5, 3e-5, 1e-4, 3e-4]
     for spec in main.values():
         assert spec.delta == (0.15,) and spec.x_s == X_S and len(spec.seeds) >= 3
         assert spec.run_defaults["n"] == 3000
