@@ -46,6 +46,10 @@ def test_quasistatic_store_reductions_use_the_bisection(qs_study):
     assert ds.attrs["protocol"].startswith("protocol = quasistatic: ") and "FIRE 2.0" in ds.attrs["protocol"]
     records = sweeps.run_records(path)
     assert all(r["status"] == "done" for r in records.values())
+    # the records carry the minimiser's counts: 2 x 20 grid intervals + the start + the bisection points
+    for r in records.values():
+        assert r["minimizations"] == 2 * 20 + 1 + r["bisection_points"] and r["bisection_points"] > 0
+        assert 0 < r["fire_steps"] < r["steps"]
     fine = {(1.0, 0.0, s): store.load_fine_series(path, 1.0, 0.0, s) for s in (0, 1)}
     jam = R.jamming_lines(ds, fine=fine)
     assert bool(jam.found_L.all())
