@@ -124,7 +124,8 @@ REDUCTIONS = {
                   "the steepest step of the five-point dn_L/dphi on unloading, parabolic sub-grid refinement "
                   "(paper section 3; rule: granjam.analysis.jamming)"),
     "phi_j_S": _a("jamming density of the small particles phi_J^S", "1",
-                  "the highest-phi step of the five-point dn_S/dphi on unloading, parabolic sub-grid refinement "
+                  "the highest-phi step of the five-point dn_S/dphi on unloading that brings >= 20 % of the small particles "
+                  "into contact, parabolic sub-grid refinement "
                   "(paper section 3; rule: granjam.analysis.jamming)"),
     "phi_j": _a("first jamming density phi_J", "1", "the lower of phi_J^L and phi_J^S with two transitions, else their mean"),
     "phi_j_2": _a("second jamming density", "1", "the higher of phi_J^L and phi_J^S; runs with two transitions only"),

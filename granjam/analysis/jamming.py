@@ -21,13 +21,20 @@ when
     (below) away from it, with dy/dphi falling below `valley_ratio` x the lower of the two
     peaks somewhere between them (one broad, noisy step is one step).
 
-phi_J^L is the steepest step of n_L. phi_J^S is the step of n_S at the *highest* phi: below
-X*_S the small particles jam inside the large network at a higher density (the paper's
-second line), and n_S usually also drops at phi_J^L, often by more (small particles
-attached to the large network), so the steepest n_S step alone would hide the second
-transition. With a single n_S step (one transition) both rules agree. "No transition
-found" (found_* False, phi_j_* NaN, a reason) is returned, never an arbitrary number,
-when no step of the species passes.
+phi_J^L is the steepest step of n_L. phi_J^S is the step of n_S at the *highest* phi among
+the steps that bring at least `min_jump_small` (default 0.2) of the small particles into
+contact (the jump test above with min_jump = min_jump_small): below X*_S the small
+particles jam inside the large network at a higher density (the paper's second line), and
+n_S usually also drops at phi_J^L, often by more (small particles attached to the large
+network), so the steepest n_S step alone would hide the second transition. The larger
+jump keeps the creep out: above a transition n_S keeps rising as rattlers join, in bumps
+of a few particles that pass the tests above (measured: 2-6 % of the small particles per
+0.02 of phi at delta = 0.73, X_S = 0.4 and at delta = 0.15, X_S = 0.05, quasi-static and
+dynamic; the small particles' own transitions carry 30-90 %), and "the highest step"
+would otherwise be the last bump below phi_max. With a single n_S step (one transition)
+both rules agree. "No transition found" (found_* False, phi_j_* NaN, a reason) is
+returned, never an arbitrary number, when no step of the species passes: at delta = 0.15,
+X_S = 0.05, quasi-static, fewer than half of the small particles touch at phi_max = 0.92.
 
 Two transitions: both are found and |phi_J^S - phi_J^L| > max(min_separation, 3 dphi).
 The default min_separation = 0.008 is half the smallest separation the paper reports as
@@ -179,8 +186,10 @@ def find_steps(phi, y, peak_ratio=3.0, min_jump=0.02, jump_window=0.01, count=No
     """Every distinct step of y(phi) that passes the module's tests, in increasing phi.
 
     Candidates are the local maxima of dy/dphi, taken steepest first; one is kept when it
-    passes the tests and is distinct from every step kept before (farther than
-    `separation`, with dy/dphi below valley_ratio x the lower peak somewhere between).
+    passes the tests, its jump still passes with the window cut halfway to every step kept
+    before (a bump beside a large step does not borrow that step's rise), and it is distinct
+    from every step kept before (farther than `separation`, with dy/dphi below
+    valley_ratio x the lower peak somewhere between).
     """
     prepared = _prepare(phi, y)
     if prepared is None:
@@ -191,9 +200,20 @@ def find_steps(phi, y, peak_ratio=3.0, min_jump=0.02, jump_window=0.01, count=No
     candidates = [k for k in interior if d[k] > 0.0 and d[k] >= d[k - 1] and d[k] >= d[k + 1]]
     candidates.sort(key=lambda k: (-d[k], k))
     kept: list[tuple[int, PeakResult]] = []
+    w = max(2, int(round(jump_window / h)))
+    need = max(min_jump, min_particles * quantum)
     for k in candidates:
         result = _test_step(phi, y, h, d, k, peak_ratio, min_jump, jump_window, quantum, min_particles)
         if not result.found:
+            continue
+        # the jump of a step near a steeper one is its own: its window stops halfway to the other
+        lo, hi = max(k - w, 0), min(k + w, len(y) - 1)
+        for k_other, _ in kept:
+            if k_other < k:
+                lo = max(lo, (k + k_other + 1) // 2)
+            else:
+                hi = min(hi, (k + k_other) // 2)
+        if float(y[hi] - y[lo]) < need:
             continue
         distinct = True
         for k_other, other in kept:
@@ -209,7 +229,7 @@ def find_steps(phi, y, peak_ratio=3.0, min_jump=0.02, jump_window=0.01, count=No
 
 def find_phi_j(phi, n_large, n_small, peak_ratio=3.0, min_jump=0.02, jump_window=0.01,
                min_separation=0.008, share_large=1.0, share_small=1.0, n=None, min_particles=3,
-               valley_ratio=0.5) -> JammingDensities:
+               valley_ratio=0.5, min_jump_small=0.2) -> JammingDensities:
     """Jamming densities phi_J^L and phi_J^S from the unloading branch (paper section 3).
 
     phi : (n,) uniform grid of packing fractions (either order); n_large, n_small : (n,)
@@ -219,7 +239,8 @@ def find_phi_j(phi, n_large, n_small, peak_ratio=3.0, min_jump=0.02, jump_window
     fraction of that species in contact: at delta = 0.15, X_S = 0.4 the large particles
     are 0.5 % of N, so n_L itself never rises by more than 0.005. n : total particle
     number N; with it each species' count round(share N) sets the one-particle floor of
-    the tests (module rules); phi_j_S is the highest-phi step of n_S.
+    the tests (module rules); phi_j_S is the highest-phi step of n_S that raises n_S / share
+    by at least min_jump_small.
     """
     phi = np.asarray(phi, dtype=np.float64)
     for name, arr in (("n_large", n_large), ("n_small", n_small)):
@@ -238,8 +259,9 @@ def find_phi_j(phi, n_large, n_small, peak_ratio=3.0, min_jump=0.02, jump_window
     y_l = np.asarray(n_large, dtype=np.float64) / share_large
     y_s = np.asarray(n_small, dtype=np.float64) / share_small
     large = find_peak(phi, y_l, peak_ratio, min_jump, jump_window, count_l, min_particles)
-    steps = find_steps(phi, y_s, peak_ratio, min_jump, jump_window, count_s, min_particles, threshold, valley_ratio)
-    small = steps[-1] if steps else find_peak(phi, y_s, peak_ratio, min_jump, jump_window, count_s, min_particles)
+    jump_s = max(min_jump, min_jump_small)
+    steps = find_steps(phi, y_s, peak_ratio, jump_s, jump_window, count_s, min_particles, threshold, valley_ratio)
+    small = steps[-1] if steps else find_peak(phi, y_s, peak_ratio, jump_s, jump_window, count_s, min_particles)
     two = bool(large.found and small.found and abs(small.phi_j - large.phi_j) > threshold)
     return JammingDensities(large.phi_j, small.phi_j, large.found, small.found, two, resolution, threshold,
                             large.reason, small.reason)

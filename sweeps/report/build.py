@@ -181,7 +181,7 @@ def _index_text(path, info, ds, jam, records, tables, figures, csvs, reduction_p
         "## Jamming densities",
         "",
         f"Made by the {protocol_text(params)}. "
-        "φ_J^L: the steepest step of n_L, φ_J^S: the highest-φ step of n_S on the unloading branch (five-point "
+        "φ_J^L: the steepest step of n_L, φ_J^S: the highest-φ step of n_S that brings ≥ 20 % of the small particles into contact, on the unloading branch (five-point "
         "derivative, parabolic sub-grid refinement; the full rule is under Rules), per run; mean ± sample standard deviation over the seeds where the transition was found (count in "
         "parentheses). φ_J is the first (or only) transition, φ_J,2 the second one. 'missing': no done run in the "
         "cell; 'not found': the runs show no step.",

@@ -199,3 +199,43 @@ def test_sharpest_step_answers_no_rise():
     small = 0.01 * (phi > 0.641)
     assert all(math.isnan(v) for v in sharpest_step(phi, small, around=0.641, window=0.005, min_rise=0.02))
     assert sharpest_step(phi, small, around=0.641, window=0.005)[0] == pytest.approx(0.641125)
+
+
+def _creep(phi, start, end, count, rng, per_sample=(0, 4)):
+    """Rattlers joining above a transition: a staircase of 0-3 particles of `count` per sample."""
+    joins = np.where((phi > start) & (phi < end), rng.integers(*per_sample, phi.size), 0)
+    return np.cumsum(joins) / count
+
+
+def test_rattlers_creeping_in_above_one_transition_are_no_second_one():
+    """delta = 0.73, X_S = 0.4, N = 2000 (1260 small particles), as measured: both species jam
+    together at 0.652, then n_S / share creeps from 0.92 to ~0.99 in bumps of a few particles.
+    Each bump passes the stand-out and 2 % jump tests; none brings 20 % of the small particles."""
+    rng = np.random.default_rng(7)
+    phi = np.round(np.arange(0.62, 0.72 + 1e-9, 0.001), 6)
+    y_l = step(phi, 0.652, 0.0005, 1.0)
+    y_s = step(phi, 0.652, 0.0005, 0.92) + _creep(phi, 0.653, 0.70, 1260, rng)
+    assert 0.04 < y_s[-1] - y_s[phi > 0.653][0] < 0.12
+    kwargs = dict(n=2000, share_large=740 / 2000, share_small=1260 / 2000)
+    jd = find_phi_j(phi[::-1], (0.37 * y_l)[::-1], (0.63 * y_s)[::-1], **kwargs)
+    assert jd.found_S and not jd.two_transitions and jd.phi_j_S == pytest.approx(0.652, abs=1e-3)
+    # without the small species' jump floor, the last bump reads as a second transition
+    loose = find_phi_j(phi[::-1], (0.37 * y_l)[::-1], (0.63 * y_s)[::-1], min_jump_small=0.0, **kwargs)
+    assert loose.two_transitions and loose.phi_j_S > 0.66
+
+
+def test_small_particles_that_never_jam_in_the_range_have_no_phi_j_s():
+    """delta = 0.15, X_S = 0.05, quasi-static, as measured: above phi_J^L the small particles in
+    contact rise slowly, in bumps, to 0.44 at phi_max. There is no step of theirs: NaN, a reason."""
+    rng = np.random.default_rng(3)
+    phi = np.round(np.arange(0.60, 0.92 + 1e-9, 0.001), 6)
+    y_l = step(phi, 0.688, 0.0005, 1.0)
+    y_s = _creep(phi, 0.70, 0.92, 2819, rng, per_sample=(0, 12))
+    assert 0.3 < y_s[-1] < 0.6
+    jd = find_phi_j(phi, 0.06 * y_l, 0.94 * y_s, n=3000, share_large=0.06, share_small=0.94)
+    assert jd.found_L and jd.phi_j_L == pytest.approx(0.688, abs=1e-3)
+    assert not jd.found_S and math.isnan(jd.phi_j_S) and jd.reason_S
+    # a real second step on the same creep is found where it is
+    y_two = y_s + step(phi, 0.875, 0.004, 0.5)
+    jd = find_phi_j(phi, 0.06 * y_l, 0.94 * y_two, n=3000, share_large=0.06, share_small=0.94)
+    assert jd.two_transitions and jd.phi_j_S == pytest.approx(0.875, abs=2e-3)
