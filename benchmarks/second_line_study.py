@@ -145,6 +145,17 @@ def reduce_piece(name: str, base: Path) -> list[dict]:
                 ok = done & cell[found].values.astype(bool)
                 row[key], row[f"{key}_sem"], row[f"{key}_count"] = _mean_sem(cell[key].values[ok])
             row["two_fraction"] = float(cell.two_fraction)
+            # the small particles' contact fraction at the top of each done run's unloading branch
+            from granjam.params import particle_counts
+
+            n_small = particle_counts(int(params["n"]), float(delta), float(x_s))[1]
+            tops = []
+            for seed in runs.seed.values[done]:
+                y = runs.n_S.sel(seed=seed, branch="unload").values
+                finite = np.flatnonzero(np.isfinite(y))
+                if n_small and finite.size:
+                    tops.append(float(y[finite[-1]]) * int(params["n"]) / n_small)
+            row["small_in_contact_at_top"] = float(np.mean(tops)) if tops else math.nan
             row["particle_steps"] = float(np.nanmean(runs.particle_steps.values[done]))
             row["core_hours"] = float(np.nanmean(runs.wall_s.values[done])) / 3600.0
             rows.append(row)
@@ -160,14 +171,15 @@ def _fmt(row, key) -> str:
 
 def markdown(rows: list[dict]) -> str:
     head = ("| piece | protocol | rate_unload | φ_max | N | X_S | done/runs | φ_J^L | φ_J^L (fine) | φ_J^S | φ_J^S (fine) "
-            "| two transitions | particle-steps / run | core-h / run |\n|" + "---|" * 14)
+            "| two transitions | small in contact at φ_max | particle-steps / run | core-h / run |\n|" + "---|" * 15)
     lines = [head]
     for r in rows:
         rate = "—" if r["protocol"] == "quasistatic" else f"{r['rate_unload']:g}"
         phi_max = "default" if r["phi_max"] is None else f"{r['phi_max']:g}"
         lines.append(f"| {r['piece']} | {r['protocol']} | {rate} | {phi_max} | {r['n']} | {r['x_s']:g} | "
                      f"{r['done']}/{r['runs']} | {_fmt(r, 'phi_j_L')} | {_fmt(r, 'phi_j_L_fine')} | {_fmt(r, 'phi_j_S')} | "
-                     f"{_fmt(r, 'phi_j_S_fine')} | {r['two_fraction']:.2f} | {r['particle_steps']:.3g} | {r['core_hours']:.3g} |")
+                     f"{_fmt(r, 'phi_j_S_fine')} | {r['two_fraction']:.2f} | {r.get('small_in_contact_at_top', math.nan):.2f} | "
+                     f"{r['particle_steps']:.3g} | {r['core_hours']:.3g} |")
     return "\n".join(lines) + "\n"
 
 
