@@ -96,6 +96,15 @@ def _dataset_statuses(path) -> dict[str, str]:
     return out
 
 
+def _retrying(record: dict, running: dict | None, dead: bool) -> bool:
+    """A run whose last attempt did not finish it (failed, say) is running again: a live
+    running.json started after that attempt finished (a later sweep reruns it)."""
+    if running is None or dead or record.get("status") == "done":
+        return False
+    started, finished = _parse_time(running.get("started")), _parse_time(record.get("finished"))
+    return started is not None and finished is not None and started > finished
+
+
 def sweep_status(store_path, now: _dt.datetime | None = None) -> SweepStatus:
     """Read where the sweep of store_path stands (module docstring); StoreError if it is not a store."""
     path = Path(store_path)
@@ -110,13 +119,16 @@ def sweep_status(store_path, now: _dt.datetime | None = None) -> SweepStatus:
         record = _store.read_status(path, rid)
         running = _read_json(_store.running_path(path, rid))
         state = RunState(rid, float(delta), float(x_s), int(seed), "missing", record, running)
-        if record is not None:
+        dead = running is not None and running.get("host") == host and not _pid_alive(running.get("pid"))
+        if record is not None and not _retrying(record, running, dead):
             state.status = str(record.get("status") or "missing")
         elif running is not None:
-            if running.get("host") == host and not _pid_alive(running.get("pid")):
+            if dead:
                 state.note = "interrupted"
             else:
                 state.status = "running"
+                if record is not None:
+                    state.note = f"rerun of a {record.get('status')} run"
         if rid in from_dataset:
             state.status = from_dataset[rid]
         runs.append(state)

@@ -84,3 +84,21 @@ def test_status_of_a_finished_sweep_and_of_what_is_not_a_store(faulty_store, tmp
     cli = subprocess.run([sys.executable, "-m", "sweeps.status", str(tmp_path / "nothing.zarr")], env=env,
                          capture_output=True, text=True, timeout=120)
     assert cli.returncode == 2 and "not a granjam sweep store" in cli.stderr and "Traceback" not in cli.stderr
+
+
+def test_a_failed_run_that_a_later_sweep_reruns_counts_as_running(mixed_store):
+    path, rid, _ = mixed_store
+    failed = rid(0.1, 1)
+    record = store.read_status(path, failed)
+    assert record["status"] == "failed"
+    finished = dt.datetime.fromisoformat(record["finished"])
+    # a running.json of a dead process, or one older than the failure, leaves it failed
+    store.write_json_atomic(store.running_path(path, failed), {
+        "pid": os.getpid(), "host": socket.gethostname(), "started": (finished - dt.timedelta(seconds=5)).isoformat()})
+    assert next(r for r in sweep_status(path).runs if r.run_id == failed).status == "failed"
+    store.write_json_atomic(store.running_path(path, failed), {
+        "pid": os.getpid(), "host": socket.gethostname(), "started": (finished + dt.timedelta(seconds=5)).isoformat(),
+        "phase": "load", "phi": 0.61, "fraction": 0.2})
+    state = next(r for r in sweep_status(path).runs if r.run_id == failed)
+    assert state.status == "running" and state.note == "rerun of a failed run"
+    assert sweep_status(path).counts[(0.73, 0.1)] == {"done": 1, "running": 1, "failed": 0, "damaged": 0, "missing": 1}
