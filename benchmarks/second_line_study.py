@@ -183,6 +183,39 @@ def markdown(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+#: the paper's values at delta = 0.15 (captions of its Figs. 13-14): X_S -> (phi_J^L, phi_J^S)
+PAPER = {0.1: (0.717, 0.871), 0.2: (0.804, 0.820), 0.4: (0.769, 0.769)}
+
+#: the delta = 0.15, N = 3000, phi_max = 0.92 pieces side by side, slowest last
+COMPARED = ("dyn_r3e-4_n3000", "dyn_r1e-4_n3000", "dyn_r3e-5_n3000", "dyn_r1e-5_n3000", "qs_n3000")
+
+
+def comparison(rows: list[dict]) -> str:
+    """One line per X_S: phi_J^L / phi_J^S (sub-grid, mean +- sem, seeds found) and the
+    two-transition fraction of each protocol, beside the paper's values."""
+    by = {(r["piece"], r["x_s"]): r for r in rows}
+    pieces_here = [p for p in COMPARED if any(k[0] == p for k in by)]
+    x_values = sorted({x for p, x in by if p in pieces_here})
+
+    def cell(r, key):
+        value, sem, count = r.get(key, math.nan), r.get(f"{key}_sem", math.nan), r.get(f"{key}_count", 0)
+        if not np.isfinite(value):
+            return "—"
+        return f"{value:.3f}" + (f" ± {sem:.3f}" if np.isfinite(sem) else "") + ("" if count == r["runs"] else f" ({count}/{r['runs']})")
+
+    head = "| X_S | " + " | ".join(f"{p}: φ_J^L / φ_J^S (two)" for p in pieces_here) + " | paper φ_J^L / φ_J^S |"
+    lines = [head, "|" + "---|" * (len(pieces_here) + 2)]
+    for x in x_values:
+        cells = []
+        for p in pieces_here:
+            r = by.get((p, x))
+            cells.append("not run" if r is None else
+                         f"{cell(r, 'phi_j_L_fine')} / {cell(r, 'phi_j_S_fine')} ({r['two_fraction']:.2f}; {r['done']}/{r['runs']} done)")
+        paper = PAPER.get(round(x, 6))
+        lines.append(f"| {x:g} | " + " | ".join(cells) + f" | {'—' if paper is None else f'{paper[0]} / {paper[1]}'} |")
+    return "\n".join(lines) + "\n"
+
+
 def main(argv=None) -> int:
     global SPECS
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -215,7 +248,9 @@ def main(argv=None) -> int:
     results.mkdir(parents=True, exist_ok=True)
     (results / "second_line_study.json").write_text(json.dumps({"command": command, "cores": os.cpu_count(),
                                                                 "rows": rows}, indent=1))
-    (results / "second_line_study.md").write_text(f"Command: `{command}` ({os.cpu_count()} cores)\n\n" + markdown(rows))
+    (results / "second_line_study.md").write_text(f"Command: `{command}` ({os.cpu_count()} cores)\n\n" + markdown(rows)
+                                                  + "\n\nδ = 0.15, N = 3000, φ_max = 0.92, sub-grid values:\n\n"
+                                                  + comparison(rows))
     print(markdown(rows))
     return 0
 
