@@ -354,6 +354,7 @@ def test_deleted_truncated_and_altered_files_are_found_and_recomputed(tmp_path, 
 def test_raising_the_fire_step_cap_reruns_only_the_failed_runs_from_their_checkpoints(tmp_path, dask_client):
     path = tmp_path / "qs.zarr"
     text = TINY.format(delta="[1.0]", x_s="[0.0]", seeds="2", n=200, rate_load="1e-2").replace("phi_step = 0.01", "phi_step = 4e-3")
+    text = text.replace("checkpoint_interval_s = 0.2", "checkpoint_interval_s = 1e-6")  # a checkpoint at every boundary, on any machine
     text += 'protocol = "quasistatic"\nphi_0 = 0.60\nphi_max = 0.68\nrate_compress = 5e-3\nkeep_every = 0.02\n'
     text = text.replace("rate_compress = 1e-2\n", "")
     capped = parse_spec(text + "fire_max_steps = 3000\n", "qs.toml")
