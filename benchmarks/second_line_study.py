@@ -109,6 +109,7 @@ def _mean_sem(values) -> tuple[float, float, int]:
 def reduce_piece(name: str, base: Path) -> list[dict]:
     """Per X_S of one store: phi_J^L, phi_J^S (grid, sub-grid), two-transition fraction, cost."""
     import sweeps
+    from granjam.params import particle_counts
     from sweeps import reductions as R
     from sweeps.store import load_fine_series
 
@@ -146,8 +147,6 @@ def reduce_piece(name: str, base: Path) -> list[dict]:
                 row[key], row[f"{key}_sem"], row[f"{key}_count"] = _mean_sem(cell[key].values[ok])
             row["two_fraction"] = float(cell.two_fraction)
             # the small particles' contact fraction at the top of each done run's unloading branch
-            from granjam.params import particle_counts
-
             n_small = particle_counts(int(params["n"]), float(delta), float(x_s))[1]
             tops = []
             for seed in runs.seed.values[done]:
