@@ -80,11 +80,10 @@ def main(argv=None) -> int:
     for _ in range(reps):
         rebuild_now(state)
     per_build = (time.perf_counter() - t) / reps
-    pairs = int(state.counters[it.PAIRS])
     t = time.perf_counter()
     for _ in range(reps * 10):
-        compute_forces(state.pos, state.vel, state.radius, state.box, state.owner, state.neighbors, pairs,
-                       1.0, 0.038, 0.038, state.force)
+        compute_forces(state.pos, state.vel, state.radius, state.box, state.owner, state.neighbors,
+                       state.pairs - state.image_pairs, state.image_pairs, 1.0, 0.038, 0.038, state.force)
     per_force = (time.perf_counter() - t) / (reps * 10)
     builds_in_loop = result.stats["rebuilds"] - calls(stats, "rebuild_now")
     t_builds = min(t_steps, max(0, builds_in_loop) * per_build)

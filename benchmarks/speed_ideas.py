@@ -10,7 +10,9 @@ machine only ever adds time) and the median, relative to the engine's kernel
 `granjam.engine.forces.add_pair_forces`. Variants (each checked to give the engine's
 forces to 1e-12 relative; fastmath ones differ at round-off):
 
-  flat_half         the engine: half list walked flat, select instead of branch
+  engine            the engine: half list walked flat, direct pairs without the
+                    periodic shift, then the image pairs with it (granjam.engine.neighbors)
+  flat_half         the engine before that: every pair with the periodic shift
   csr_half          half list per particle, the i-force in registers, scatter to j only
   full_strict       full list (each pair twice), no scatter, strict IEEE order
   full_fastmath     the same with fastmath (lets LLVM reassociate / vectorise the sum)
@@ -48,8 +50,32 @@ if str(REPO_ROOT) not in sys.path:
 from granjam.bench import SCENES, config_scene, make_scene, protocol_model  # noqa: E402
 from granjam.engine import initial_forces, make_state, run  # noqa: E402
 from granjam.engine.forces import add_pair_forces  # noqa: E402
+from granjam.engine.integrate import UNIFORM_CONTACT  # noqa: E402
 
 BLOCK = 128
+
+
+@nb.njit(error_model="numpy")
+def flat_half(pos, vel, radius, box, owner, nbr, n_pairs, kappa, gamma_n, force):
+    inv_box = 1.0 / box
+    for k in range(n_pairs):
+        i, j = owner[k], nbr[k]
+        dx, dy, dz = pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2]
+        dx -= box * np.rint(dx * inv_box)
+        dy -= box * np.rint(dy * inv_box)
+        dz -= box * np.rint(dz * inv_box)
+        contact = radius[i] + radius[j]
+        r = math.sqrt(dx * dx + dy * dy + dz * dz)
+        inv_r = 1.0 / r
+        v_n = ((vel[i, 0] - vel[j, 0]) * dx + (vel[i, 1] - vel[j, 1]) * dy + (vel[i, 2] - vel[j, 2]) * dz) * inv_r
+        f_n = (kappa * (contact - r) - gamma_n * v_n) * inv_r
+        f_n = f_n if r < contact else 0.0
+        force[i, 0] += f_n * dx
+        force[i, 1] += f_n * dy
+        force[i, 2] += f_n * dz
+        force[j, 0] -= f_n * dx
+        force[j, 1] -= f_n * dy
+        force[j, 2] -= f_n * dz
 
 
 @nb.njit(error_model="numpy")
@@ -270,7 +296,12 @@ def measure_scene(name: str, n: int, rounds: int, calls: int, config_dir: Path |
     run(st, 200)
     pairs, box = st.pairs, st.box
     pos, vel, radius = st.pos, st.vel, st.radius
-    owner, nbr, start = st.owner[:pairs].copy(), st.neighbors[:pairs].copy(), st.start.copy()
+    # the variants below walk the half list in CSR order (pairs grouped by owner)
+    listed_owner, listed_nbr = st.listed_pairs()
+    by_owner = np.argsort(listed_owner, kind="stable")
+    owner, nbr = listed_owner[by_owner].copy(), listed_nbr[by_owner].copy()
+    start = np.concatenate([[0], np.cumsum(np.bincount(owner, minlength=st.n))]).astype(np.int64)
+    direct, image = st.pairs - st.image_pairs, st.image_pairs
     sorted_nbr = nbr.copy()
     for i in range(st.n):
         sorted_nbr[start[i]:start[i + 1]] = np.sort(nbr[start[i]:start[i + 1]])
@@ -280,17 +311,19 @@ def measure_scene(name: str, n: int, rounds: int, calls: int, config_dir: Path |
     fp, buf = np.zeros((pairs, 3)), np.zeros((8, BLOCK))
     k, g = model.kappa, model.gamma_n
     variants = {
-        "flat_half": lambda f: add_pair_forces(pos, vel, radius, box, owner, nbr, pairs, k, g, f),
+        "engine": lambda f: add_pair_forces(pos, vel, radius, box, st.owner, st.neighbors, direct, image, k, g,
+                                            st.sim[UNIFORM_CONTACT], f),
+        "flat_half": lambda f: flat_half(pos, vel, radius, box, owner, nbr, pairs, k, g, f),
         "csr_half": lambda f: csr_half(pos, vel, radius, box, start, nbr, k, g, f),
         "full_strict": lambda f: full_strict(pos, vel, radius, box, full_start, full_nbr, k, g, f),
         "full_fastmath": lambda f: full_fastmath(pos, vel, radius, box, full_start, full_nbr, k, g, f),
         "full_soa": lambda f: full_soa(*soa, radius, box, full_start, full_nbr, k, g, f),
         "two_pass": lambda f: two_pass(pos, vel, radius, box, owner, nbr, pairs, k, g, f, fp),
         "blocked": lambda f: blocked(pos, vel, radius, box, owner, nbr, pairs, k, g, f, buf),
-        "sorted_j": lambda f: add_pair_forces(pos, vel, radius, box, owner, sorted_nbr, pairs, k, g, f),
+        "sorted_j": lambda f: flat_half(pos, vel, radius, box, owner, sorted_nbr, pairs, k, g, f),
     }
     reference = np.zeros_like(pos)
-    variants["flat_half"](reference)
+    variants["engine"](reference)
     scale = np.abs(reference).max()
     deviation = {}
     for key, fn in variants.items():
@@ -324,7 +357,7 @@ def measure_scene(name: str, n: int, rounds: int, calls: int, config_dir: Path |
             times[key].append((time.perf_counter() - t0) / calls)
         loads.append(os.getloadavg()[0])
         log(f"  {name} round {r + 1}/{rounds} (load {loads[-1]:.1f})")
-    base = min(times["flat_half"])
+    base = min(times["engine"])
     base_int = min(times["kick_drift_plus_kick"])
     out = {"scene": name, "n": st.n, "skin": model.skin, "pairs": pairs, "load_average_1min": loads, "force_pass": {},
            "integrator_pass": {}}
@@ -333,7 +366,7 @@ def measure_scene(name: str, n: int, rounds: int, calls: int, config_dir: Path |
                                   "ns_per_half_pair_min": min(times[key]) / pairs * 1e9,
                                   "relative_to_engine_min": min(times[key]) / base,
                                   "relative_to_engine_median": statistics.median(times[key]) /
-                                  statistics.median(times["flat_half"]),
+                                  statistics.median(times["engine"]),
                                   "max_relative_force_deviation": deviation[key]}
     for key in integrators:
         out["integrator_pass"][key] = {"min_s": min(times[key]), "median_s": statistics.median(times[key]),

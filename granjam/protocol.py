@@ -529,7 +529,10 @@ class _Run:
         # the list is not saved: rebuilding it from the boundary's (sorted, wrapped) state
         # reproduces the boundary's list exactly
         rebuild_now(self.state)
-        self.state.counters[:] = s["counters"]
+        # a checkpoint of an older engine may hold fewer counter slots; the list slots it
+        # lacks are those of the rebuild just made
+        saved_counters = np.asarray(s["counters"])
+        self.state.counters[:saved_counters.shape[0]] = saved_counters
 
     def result(self):
         import xarray as xr

@@ -83,6 +83,18 @@ def test_resume_from_checkpoint_is_bit_for_bit(tiny_run, where):
     assert_same_result(result, resumed)
 
 
+def test_resume_from_a_checkpoint_with_the_older_counter_layout(tiny_run):
+    """Checkpoints written before the list counted its image pairs hold 5 counter slots;
+    the missing one is the rebuilt list's, and the resumed run is the same."""
+    from granjam.engine import integrate
+
+    result, _, checkpoints = tiny_run
+    saved = dict(next(c for c in checkpoints if int(c["phase"]) == 3))
+    assert saved["counters"].shape == (integrate.N_COUNTERS,) and integrate.IMAGE_PAIRS == 5
+    saved["counters"] = saved["counters"][:5].copy()
+    assert_same_result(result, run_protocol(RunParams(**TINY), resume=saved))
+
+
 def test_resume_refuses_other_parameters(tiny_run):
     _, _, checkpoints = tiny_run
     with pytest.raises(ValueError, match="resume"):

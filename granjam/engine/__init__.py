@@ -53,4 +53,4 @@ def initial_forces(state: EngineState) -> None:
 
     rebuild_now(state)
     compute_forces(state.pos, state.vel, state.radius, state.box, state.owner, state.neighbors,
-                   state.pairs, state.model.kappa, state.model.gamma_n, state.model.gamma_b, state.force)
+                   state.pairs - state.image_pairs, state.image_pairs, state.model.kappa, state.model.gamma_n, state.model.gamma_b, state.force)

@@ -116,14 +116,18 @@ class Minimized:
 
 
 @nb.njit(cache=True, nogil=True, error_model="numpy")
-def pair_statistics(pos, radius, box, owner, neighbors, n_pairs, kappa):
-    """(max overlap, sum of kappa xi, overlapping pairs, elastic energy) over the listed pairs."""
+def pair_statistics(pos, radius, box, owner, neighbors, n_direct, n_image, kappa):
+    """(max overlap, sum of kappa xi, overlapping pairs, elastic energy) over the listed pairs
+    (the list of `neighbors.build_list`: direct pairs first, image pairs in the last slots)."""
     inv_box = 1.0 / box
     max_xi = 0.0
     total = 0.0
     count = 0
     energy = 0.0
-    for k in range(n_pairs):
+    first_image = neighbors.shape[0] - n_image
+    for k in range(n_direct + n_image):
+        if k >= n_direct:
+            k = first_image + (k - n_direct)
         i = owner[k]
         j = neighbors[k]
         dx, dy, dz = pair_displacement(pos, i, j, box, inv_box)
@@ -141,13 +145,14 @@ def pair_statistics(pos, radius, box, owner, neighbors, n_pairs, kappa):
 @nb.njit(cache=True, nogil=True, error_model="numpy")
 def _elastic_forces(particles, nlist, sim, box_state, counters):
     pos, vel, force, radius, inv_mass, species, ids = particles
-    start, owner, neighbors, ref = nlist
+    owner, neighbors, ref = nlist
     for i in range(pos.shape[0]):
         force[i, 0] = 0.0
         force[i, 1] = 0.0
         force[i, 2] = 0.0
     # gamma_n = 0: the spring part only (the velocity enters multiplied by zero)
-    add_pair_forces(pos, vel, radius, box_state[it.BOX], owner, neighbors, counters[it.PAIRS], sim[it.KAPPA], 0.0, force)
+    add_pair_forces(pos, vel, radius, box_state[it.BOX], owner, neighbors, counters[it.PAIRS] - counters[it.IMAGE_PAIRS],
+                    counters[it.IMAGE_PAIRS], sim[it.KAPPA], 0.0, sim[it.UNIFORM_CONTACT], force)
 
 
 @nb.njit(cache=True, nogil=True, error_model="numpy")
@@ -160,7 +165,7 @@ def fire_steps(particles, nlist, work, sim, box_state, counters, fire, fire_coun
     FIRE_STEP_CAP, FIRE_NOT_FINITE or FIRE_LIST_OVERFLOW (enlarge the list, call again).
     """
     pos, vel, force, radius, inv_mass, species, ids = particles
-    start, owner, neighbors, ref = nlist
+    owner, neighbors, ref = nlist
     n = pos.shape[0]
     kappa = sim[it.KAPPA]
     skin = sim[it.SKIN]
@@ -184,7 +189,8 @@ def fire_steps(particles, nlist, work, sim, box_state, counters, fire, fire_coun
             return FIRE_NOT_FINITE
         if max_f_sq == 0.0 or fire_count[C_STEPS] % check_every == 0:
             max_xi, total, count, energy = pair_statistics(pos, radius, box_state[it.BOX], owner, neighbors,
-                                                           counters[it.PAIRS], kappa)
+                                                           counters[it.PAIRS] - counters[it.IMAGE_PAIRS],
+                                                           counters[it.IMAGE_PAIRS], kappa)
             mean_fc = total / count if count > 0 else 0.0
             fire[F_MAX_FORCE] = math.sqrt(max_f_sq)
             fire[F_MEAN_CONTACT] = mean_fc
@@ -305,7 +311,7 @@ def minimize(state, fire: Fire = Fire()) -> Minimized:
     state.vel[:] = 0.0
     while True:
         particles = (state.pos, state.vel, state.force, state.radius, state.inv_mass, state.species, state.ids)
-        nlist = (state.start, state.owner, state.neighbors, state.ref)
+        nlist = (state.owner, state.neighbors, state.ref)
         status = fire_steps(particles, nlist, state.work, state.sim, state.box_state, state.counters, params, count)
         if status == FIRE_LIST_OVERFLOW:
             rebuild_now(state)  # grows the list until the build fits; the forces follow in fire_steps

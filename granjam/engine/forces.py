@@ -17,77 +17,105 @@ from .space import pair_displacement
 
 
 @nb.njit(cache=True, nogil=True, error_model="numpy")
-def compute_forces(pos, vel, radius, box, owner, neighbors, n_pairs, kappa, gamma_n, gamma_b, force):
+def compute_forces(pos, vel, radius, box, owner, neighbors, n_direct, n_image, kappa, gamma_n, gamma_b, force):
     """Total force on every particle from the half Verlet list.
 
     pos, vel, force : (N, 3) float64 (force is overwritten)
-    owner, neighbors : pairs k < n_pairs of the half list from `neighbors.build_list`
+    owner, neighbors, n_direct, n_image : the list of `neighbors.build_list`
     """
     for i in range(pos.shape[0]):
         force[i, 0] = -gamma_b * vel[i, 0]
         force[i, 1] = -gamma_b * vel[i, 1]
         force[i, 2] = -gamma_b * vel[i, 2]
-    add_pair_forces(pos, vel, radius, box, owner, neighbors, n_pairs, kappa, gamma_n, force)
+    add_pair_forces(pos, vel, radius, box, owner, neighbors, n_direct, n_image, kappa, gamma_n, 0.0, force)
 
 
-@nb.njit(cache=True, nogil=True, error_model="numpy")
-def add_pair_forces(pos, vel, radius, box, owner, neighbors, n_pairs, kappa, gamma_n, force):
-    """Add the spring-dashpot forces of the overlapping listed pairs to `force`.
+@nb.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _add_pair(pos, vel, i, j, dx, dy, dz, contact, kappa, gamma_n, force):
+    # the contact test is a select rather than a branch: with ~80 % of listed pairs in
+    # contact, an unpredictable branch costs more than the arithmetic
+    r = math.sqrt(dx * dx + dy * dy + dz * dz)
+    inv_r = 1.0 / r
+    v_n = ((vel[i, 0] - vel[j, 0]) * dx + (vel[i, 1] - vel[j, 1]) * dy + (vel[i, 2] - vel[j, 2]) * dz) * inv_r
+    f_n = (kappa * (contact - r) - gamma_n * v_n) * inv_r  # F_ij / |r_ij|
+    f_n = f_n if r < contact else 0.0
+    fx = f_n * dx
+    fy = f_n * dy
+    fz = f_n * dz
+    force[i, 0] += fx
+    force[i, 1] += fy
+    force[i, 2] += fz
+    force[j, 0] -= fx
+    force[j, 1] -= fy
+    force[j, 2] -= fz
 
-    The list is walked flat, pair k = (owner[k], neighbors[k]), and the contact test is a
-    select rather than a branch: with ~80 % of listed pairs in contact, a short inner
-    loop per particle and an unpredictable branch cost more than the arithmetic.
-    """
+
+@nb.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _pair_loops(pos, vel, radius, box, owner, neighbors, n_direct, n_image, kappa, gamma_n, force, uniform,
+                uniform_contact):
+    # inlined with `uniform` a constant at each call site, so each copy is specialised
+    for k in range(n_direct):
+        i = owner[k]
+        j = neighbors[k]
+        contact = uniform_contact if uniform else radius[i] + radius[j]
+        _add_pair(pos, vel, i, j, pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2],
+                  contact, kappa, gamma_n, force)
     inv_box = 1.0 / box
-    for k in range(n_pairs):
+    for k in range(neighbors.shape[0] - n_image, neighbors.shape[0]):
         i = owner[k]
         j = neighbors[k]
         dx, dy, dz = pair_displacement(pos, i, j, box, inv_box)
-        contact = radius[i] + radius[j]
-        r = math.sqrt(dx * dx + dy * dy + dz * dz)
-        inv_r = 1.0 / r
-        v_n = ((vel[i, 0] - vel[j, 0]) * dx + (vel[i, 1] - vel[j, 1]) * dy + (vel[i, 2] - vel[j, 2]) * dz) * inv_r
-        f_n = (kappa * (contact - r) - gamma_n * v_n) * inv_r  # F_ij / |r_ij|
-        f_n = f_n if r < contact else 0.0
-        fx = f_n * dx
-        fy = f_n * dy
-        fz = f_n * dz
-        force[i, 0] += fx
-        force[i, 1] += fy
-        force[i, 2] += fz
-        force[j, 0] -= fx
-        force[j, 1] -= fy
-        force[j, 2] -= fz
+        contact = uniform_contact if uniform else radius[i] + radius[j]
+        _add_pair(pos, vel, i, j, dx, dy, dz, contact, kappa, gamma_n, force)
 
 
 @nb.njit(cache=True, nogil=True, error_model="numpy")
-def contact_pairs(pos, radius, box, start, neighbors, pair_i, pair_j, overlap):
-    """Extract the overlapping pairs of the Verlet list.
+def add_pair_forces(pos, vel, radius, box, owner, neighbors, n_direct, n_image, kappa, gamma_n, uniform_contact,
+                    force):
+    """Add the spring-dashpot forces (module docstring; paper section 2) of the overlapping
+    listed pairs to `force`.
 
-    pair_i, pair_j : (capacity,) int64 outputs; overlap : (capacity,) float64 output.
-    Returns the pair count M (entries [:M] are valid), or -1 if capacity is too small.
+    The list (`neighbors.build_list`) is walked flat, pair k = (owner[k], neighbors[k]):
+    the direct pairs k < n_direct with the plain difference r_i - r_j, then the image
+    pairs (the last n_image slots) with the minimum-image shift.
+    uniform_contact : r_i + r_j when all particles have one radius (monodisperse), else 0.
+    With one radius the loop skips the two radius loads per pair (the same numbers: r + r
+    is exact), which is 4 % of the pass.
     """
-    n = pos.shape[0]
+    if uniform_contact > 0.0:
+        _pair_loops(pos, vel, radius, box, owner, neighbors, n_direct, n_image, kappa, gamma_n, force, True,
+                    uniform_contact)
+    else:
+        _pair_loops(pos, vel, radius, box, owner, neighbors, n_direct, n_image, kappa, gamma_n, force, False, 0.0)
+
+
+@nb.njit(cache=True, nogil=True, error_model="numpy")
+def contact_pairs(pos, radius, box, owner, neighbors, n_direct, n_image, pair_i, pair_j, overlap):
+    """Extract the overlapping pairs of the Verlet list (`neighbors.build_list`).
+
+    pair_i, pair_j : (capacity,) int64 outputs, pair_i < pair_j; overlap : (capacity,)
+    float64 output. Returns the pair count M (entries [:M] are valid), or -1 if capacity
+    is too small.
+    """
     inv_box = 1.0 / box
     m = 0
     capacity = pair_i.shape[0]
-    for i in range(n):
-        for k in range(start[i], start[i + 1]):
-            j = neighbors[k]
-            dx, dy, dz = pair_displacement(pos, i, j, box, inv_box)
-            r2 = dx * dx + dy * dy + dz * dz
-            contact = radius[i] + radius[j]
-            if r2 < contact * contact:
-                if m >= capacity:
-                    return -1
-                if i < j:
-                    pair_i[m] = i
-                    pair_j[m] = j
-                else:
-                    pair_i[m] = j
-                    pair_j[m] = i
-                overlap[m] = contact - math.sqrt(r2)
-                m += 1
+    first_image = neighbors.shape[0] - n_image
+    for k in range(n_direct + n_image):
+        if k >= n_direct:
+            k = first_image + (k - n_direct)
+        i = owner[k]
+        j = neighbors[k]
+        dx, dy, dz = pair_displacement(pos, i, j, box, inv_box)
+        r2 = dx * dx + dy * dy + dz * dz
+        contact = radius[i] + radius[j]
+        if r2 < contact * contact:
+            if m >= capacity:
+                return -1
+            pair_i[m] = min(i, j)
+            pair_j[m] = max(i, j)
+            overlap[m] = contact - math.sqrt(r2)
+            m += 1
     return m
 
 

@@ -30,8 +30,9 @@ STEPS = 0  # steps completed in total
 REBUILDS = 1  # list builds in total
 NEED_REBUILD = 2  # 1: build the list before anything else (start, resume, overflow)
 PENDING = 3  # 1: the step after the last completed one has drifted; finish its forces
-PAIRS = 4  # pairs in the current list
-N_COUNTERS = 5
+PAIRS = 4  # pairs in the current list, direct and image (neighbors.build_list)
+IMAGE_PAIRS = 5  # of which image pairs (the last IMAGE_PAIRS slots of the list arrays)
+N_COUNTERS = 6
 
 # slots of the float64 `sim` array
 DT = 0
@@ -44,7 +45,8 @@ R_SMALL = 6  # grid radius of the small species
 VOLUME = 7  # total particle volume
 SORT_WIDTH = 8  # cell width of the locality sort
 R_MAX = 9
-N_SIM = 10
+UNIFORM_CONTACT = 10  # 2 r when every particle has radius r, else 0 (forces.add_pair_forces)
+N_SIM = 11
 
 # slots of the float64 `box_state` array
 BOX = 0
@@ -87,7 +89,7 @@ def _permute1(a, order, tmp):
 def rebuild(particles, nlist, work, sim, box_state, counters):
     """Wrap, re-order for locality and rebuild the Verlet list. Returns a list status."""
     pos, vel, force, radius, inv_mass, species, ids = particles
-    start, owner, neighbors, ref = nlist
+    owner, neighbors, ref = nlist
     keys, order, counts, cell_start_l, cell_items_l, cell_start_s, cell_items_s, cell_of, tmp3, tmp1, tmp_int, tmp_species = work
     box = box_state[BOX]
     wrap_and_sort(pos, box, sim[SORT_WIDTH], keys, order, counts)
@@ -98,8 +100,9 @@ def rebuild(particles, nlist, work, sim, box_state, counters):
     _permute1(inv_mass, order, tmp1)
     _permute1(ids, order, tmp_int)
     _permute1(species, order, tmp_species)
-    status, n_pairs = build_list(pos, radius, species, box, sim[SKIN], sim[R_LARGE], sim[R_SMALL],
-                                 start, owner, neighbors, cell_start_l, cell_items_l, cell_start_s, cell_items_s, cell_of)
+    status, n_direct, n_image = build_list(pos, radius, species, box, sim[SKIN], sim[R_LARGE], sim[R_SMALL],
+                                           owner, neighbors, cell_start_l, cell_items_l, cell_start_s, cell_items_s,
+                                           cell_of)
     if status != LIST_OK:
         counters[NEED_REBUILD] = 1
         return status
@@ -111,7 +114,8 @@ def rebuild(particles, nlist, work, sim, box_state, counters):
     box_state[BOX_BUILD] = box
     counters[NEED_REBUILD] = 0
     counters[REBUILDS] += 1
-    counters[PAIRS] = n_pairs
+    counters[PAIRS] = n_direct + n_image
+    counters[IMAGE_PAIRS] = n_image
     return LIST_OK
 
 
@@ -127,9 +131,10 @@ def _half_kick(vel, force, inv_mass, half):
 @nb.njit(cache=True, nogil=True, error_model="numpy")
 def _finish_step(particles, nlist, sim, box_state, counters):
     pos, vel, force, radius, inv_mass, species, ids = particles
-    start, owner, neighbors, ref = nlist
+    owner, neighbors, ref = nlist
     # force already holds the background damping -gamma_b v (set during the drift)
-    add_pair_forces(pos, vel, radius, box_state[BOX], owner, neighbors, counters[PAIRS], sim[KAPPA], sim[GAMMA_N], force)
+    add_pair_forces(pos, vel, radius, box_state[BOX], owner, neighbors, counters[PAIRS] - counters[IMAGE_PAIRS],
+                    counters[IMAGE_PAIRS], sim[KAPPA], sim[GAMMA_N], sim[UNIFORM_CONTACT], force)
     _half_kick(vel, force, inv_mass, 0.5 * sim[DT])
 
 
@@ -138,14 +143,14 @@ def run_steps(particles, nlist, work, sim, box_state, counters, phi_start, dphi,
     """Advance global steps first .. last-1 of a ramp phi_k = phi_start + (k + 1) dphi.
 
     particles : (pos, vel, force, radius, inv_mass, species, ids), (N, 3) / (N,) arrays
-    nlist : (start, owner, neighbors, ref) Verlet list and reduced positions at its build
+    nlist : (owner, neighbors, ref) Verlet list (`neighbors.build_list`) and reduced positions at its build
     work : scratch arrays of `workspace`; sim : float64 parameters (slots above)
     box_state : [box, box at last build]; counters : int64 bookkeeping (slots above)
     dphi = 0 keeps the box fixed. Returns (status, steps completed in this call); on
     STEPS_LIST_OVERFLOW the caller enlarges the list and calls again from first + done.
     """
     pos, vel, force, radius, inv_mass, species, ids = particles
-    start, owner, neighbors, ref = nlist
+    owner, neighbors, ref = nlist
     n = pos.shape[0]
     dt = sim[DT]
     half = 0.5 * dt
@@ -231,8 +236,8 @@ def run_steps(particles, nlist, work, sim, box_state, counters, phi_start, dphi,
                 counters[PENDING] = 1
                 return STEPS_LIST_OVERFLOW, done
         # force holds the background damping -gamma_b v (set during the drift)
-        add_pair_forces(pos, vel, radius, box_state[BOX], owner, neighbors, counters[PAIRS], sim[KAPPA],
-                        sim[GAMMA_N], force)
+        add_pair_forces(pos, vel, radius, box_state[BOX], owner, neighbors, counters[PAIRS] - counters[IMAGE_PAIRS],
+                        counters[IMAGE_PAIRS], sim[KAPPA], sim[GAMMA_N], sim[UNIFORM_CONTACT], force)
         owed = True
         counters[STEPS] += 1
         done += 1

@@ -11,10 +11,20 @@ just wider than that species' own cut-off (2 r + skin):
   larger than 27 coarse cells' worth of work, each small particle scans the large grid
   instead (the builder picks the side with fewer candidates).
 
-The list is a half list, every pair once, stored flat (pair k is (owner[k], neighbors[k]))
-and in CSR order (`start[i]:start[i+1]` are the pairs owned by i), holding all pairs closer than r_i + r_j + skin. Before each build, particles
-are wrapped into the box and re-ordered along a fine cell grid so that neighbours sit
-near each other in memory.
+The list is a half list, every pair once, stored flat (pair k is (owner[k], neighbors[k])),
+holding all pairs closer than r_i + r_j + skin, in two parts (docs/design.md "Verlet
+list"): *direct* pairs from the front of the arrays, whose plain difference r_i - r_j is
+the minimum image and stays so until the next build, and *image* pairs (those across the
+box's faces, ~9 % of them at N = 6000) from the back, which need the periodic shift. The
+force pass then skips the shift (three roundings, multiplies and subtractions) for
+nine pairs in ten. Before each build, particles are wrapped into the box and re-ordered
+along a fine cell grid so that neighbours sit near each other in memory.
+
+Why a direct pair stays direct: at the build every component of its difference is below
+L/2 - skin, and until the next build the list rule of `integrate.run_steps` keeps the
+peculiar motion of any two particles below skin L / L_build, while the affine box change
+scales the difference and L alike; so the difference stays below L / 2, where it is its
+own minimum image.
 
 All kernels are `njit(nogil, error_model="numpy")` and never raise (a zero division gives
 inf/NaN, which the caller detects): they report overflow of the fixed-size
@@ -177,15 +187,16 @@ def _stencil(box, n_side, reach, same_species):
 
 @nb.njit(cache=True, nogil=True, error_model="numpy")
 def _scan(i, pos, radius, box, n_side, cell_start, cell_items, stencil, absolute, only_above, skin,
-          owner, neighbors, count):
-    """Append to `neighbors` every j of one grid within r_i + r_j + skin of particle i.
+          owner, neighbors, count, back):
+    """List every j of one grid within r_i + r_j + skin of particle i.
 
-    stencil : cell offsets from `_stencil`; with only_above, j > i is required in the own
-    cell (or everywhere for an absolute stencil). Returns the new count, or -1 when
-    `neighbors` is full.
+    Direct pairs go to slot `count` onwards, image pairs to slot `back` downwards (module
+    docstring). stencil : cell offsets from `_stencil`; with only_above, j > i is required
+    in the own cell (or everywhere for an absolute stencil). Returns the new (count, back),
+    or count = -1 when the arrays are full.
     """
-    capacity = neighbors.shape[0]
     half_box = 0.5 * box
+    direct_limit = half_box - skin
     xi = pos[i, 0]
     yi = pos[i, 1]
     zi = pos[i, 2]
@@ -210,29 +221,37 @@ def _scan(i, pos, radius, box, n_side, cell_start, cell_items, stencil, absolute
             j = cell_items[k]
             if check_order and j <= i:
                 continue
-            dx = nearest_image(xi - pos[j, 0], box, half_box)
-            dy = nearest_image(yi - pos[j, 1], box, half_box)
-            dz = nearest_image(zi - pos[j, 2], box, half_box)
+            raw_x = xi - pos[j, 0]
+            raw_y = yi - pos[j, 1]
+            raw_z = zi - pos[j, 2]
+            dx = nearest_image(raw_x, box, half_box)
+            dy = nearest_image(raw_y, box, half_box)
+            dz = nearest_image(raw_z, box, half_box)
             cut = ri + radius[j] + skin
             if dx * dx + dy * dy + dz * dz < cut * cut:
-                if count >= capacity:
-                    return -1
-                owner[count] = i
-                neighbors[count] = j
-                count += 1
-    return count
+                if count > back:
+                    return -1, back
+                if abs(raw_x) < direct_limit and abs(raw_y) < direct_limit and abs(raw_z) < direct_limit:
+                    owner[count] = i
+                    neighbors[count] = j
+                    count += 1
+                else:
+                    owner[back] = i
+                    neighbors[back] = j
+                    back -= 1
+    return count, back
 
 
 @nb.njit(cache=True, nogil=True, error_model="numpy")
 def build_list(pos, radius, species, box, skin, r_large, r_small,
-               start, owner, neighbors, cell_start_l, cell_items_l, cell_start_s, cell_items_s, cell_of):
+               owner, neighbors, cell_start_l, cell_items_l, cell_start_s, cell_items_s, cell_of):
     """Build the half Verlet list of all pairs with |r_ij| < r_i + r_j + skin.
 
     pos : (N, 3) float64 in [0, box); radius (N,); species (N,) int8 (0 large, 1 small)
-    start : (N + 1,) int64 output (pairs of particle i are start[i]:start[i+1])
-    owner, neighbors : (capacity,) int64 outputs, pair k = (owner[k], neighbors[k])
+    owner, neighbors : (capacity,) int64 outputs, pair k = (owner[k], neighbors[k]): the
+    direct pairs are k < n_direct, the image pairs k >= capacity - n_image (module docstring)
     cell_* : work arrays; cell_start_* must hold cap^3 + 1 entries for the cap used below.
-    Returns (status, pair count).
+    Returns (status, n_direct, n_image).
     """
     n = pos.shape[0]
     cap_l = int(round((cell_start_l.shape[0] - 1) ** (1.0 / 3.0)))
@@ -253,25 +272,25 @@ def build_list(pos, radius, species, box, skin, r_large, r_small,
     # small particles scan the 27 coarse cells
     from_large = (n_large * stencil_ls.shape[0] * (n_small / side_s**3)
                   <= n_small * stencil_sl.shape[0] * (n_large / side_l**3))
+    capacity = neighbors.shape[0]
     count = 0
+    back = capacity - 1
     for i in range(n):
-        start[i] = count
         if species[i] == 0:
-            count = _scan(i, pos, radius, box, side_l, cell_start_l, cell_items_l, stencil_ll, abs_ll, True,
-                          skin, owner, neighbors, count)
+            count, back = _scan(i, pos, radius, box, side_l, cell_start_l, cell_items_l, stencil_ll, abs_ll, True,
+                                skin, owner, neighbors, count, back)
             if count >= 0 and n_small > 0 and from_large:
-                count = _scan(i, pos, radius, box, side_s, cell_start_s, cell_items_s, stencil_ls, abs_ls, False,
-                              skin, owner, neighbors, count)
+                count, back = _scan(i, pos, radius, box, side_s, cell_start_s, cell_items_s, stencil_ls, abs_ls,
+                                    False, skin, owner, neighbors, count, back)
         else:
-            count = _scan(i, pos, radius, box, side_s, cell_start_s, cell_items_s, stencil_ss, abs_ss, True,
-                          skin, owner, neighbors, count)
+            count, back = _scan(i, pos, radius, box, side_s, cell_start_s, cell_items_s, stencil_ss, abs_ss, True,
+                                skin, owner, neighbors, count, back)
             if count >= 0 and n_large > 0 and not from_large:
-                count = _scan(i, pos, radius, box, side_l, cell_start_l, cell_items_l, stencil_sl, abs_sl, False,
-                              skin, owner, neighbors, count)
+                count, back = _scan(i, pos, radius, box, side_l, cell_start_l, cell_items_l, stencil_sl, abs_sl,
+                                    False, skin, owner, neighbors, count, back)
         if count < 0:
-            return LIST_OVERFLOW, 0
-    start[n] = count
-    return LIST_OK, count
+            return LIST_OVERFLOW, 0, 0
+    return LIST_OK, count, capacity - 1 - back
 
 
 def grid_capacity(box_max: float, r_large: float, r_small: float, skin: float) -> tuple[int, int]:

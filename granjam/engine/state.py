@@ -56,7 +56,6 @@ class EngineState:
     model: Model
     box_state: np.ndarray  # [box, box at last build]
     counters: np.ndarray = field(default_factory=lambda: np.zeros(it.N_COUNTERS, np.int64))
-    start: np.ndarray = None
     owner: np.ndarray = None
     neighbors: np.ndarray = None
     ref: np.ndarray = None
@@ -84,6 +83,18 @@ class EngineState:
     def pairs(self) -> int:
         """Pairs in the current Verlet list."""
         return int(self.counters[it.PAIRS])
+
+    @property
+    def image_pairs(self) -> int:
+        """Of which pairs across the box's faces (the minimum-image part of the list)."""
+        return int(self.counters[it.IMAGE_PAIRS])
+
+    def listed_pairs(self) -> tuple[np.ndarray, np.ndarray]:
+        """(owner, neighbor) of every pair in the current Verlet list, (pairs,) int64 each."""
+        direct = self.pairs - self.image_pairs
+        first_image = self.neighbors.shape[0] - self.image_pairs
+        return (np.concatenate([self.owner[:direct], self.owner[first_image:]]),
+                np.concatenate([self.neighbors[:direct], self.neighbors[first_image:]]))
 
     @property
     def mass(self) -> np.ndarray:
@@ -160,6 +171,7 @@ def make_state(pos, vel, radius, box: float, model: Model, species=None, force=N
     sim[it.VOLUME] = volume
     sim[it.SORT_WIDTH] = 2.0 * min(r_large, r_small) + model.skin
     sim[it.R_MAX] = r_max
+    sim[it.UNIFORM_CONTACT] = 2.0 * r_max if float(radius.min()) == r_max else 0.0
     state = EngineState(pos=pos, vel=vel, force=force, radius=radius, inv_mass=1.0 / (4.0 / 3.0 * math.pi * radius**3),
                         species=species, ids=ids, model=model, box_state=np.array([box, box]), sim=sim)
     state.counters[it.NEED_REBUILD] = 1
@@ -173,7 +185,6 @@ def _allocate(state: EngineState, box_max: float, pairs_per_particle: float = 8.
     sort_side = max(1, int(box_max / state.sim[it.SORT_WIDTH]))
     sort_side = min(sort_side, 128)
     state.grid_sides = (side_l, side_s)
-    state.start = np.zeros(n + 1, np.int64)
     state.neighbors = np.zeros(max(16, int(pairs_per_particle * n)), np.int64)
     state.owner = np.zeros_like(state.neighbors)
     state.ref = np.zeros((n, 3))
@@ -198,7 +209,7 @@ def _particles(state: EngineState) -> tuple:
 
 
 def _nlist(state: EngineState) -> tuple:
-    return (state.start, state.owner, state.neighbors, state.ref)
+    return (state.owner, state.neighbors, state.ref)
 
 
 def _grow_list(state: EngineState) -> None:
@@ -244,9 +255,12 @@ def contacts(state: EngineState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         pair_i = np.empty(capacity, np.int64)
         pair_j = np.empty(capacity, np.int64)
         overlap = np.empty(capacity)
-        m = contact_pairs(state.pos, state.radius, state.box, state.start, state.neighbors, pair_i, pair_j, overlap)
+        m = contact_pairs(state.pos, state.radius, state.box, state.owner, state.neighbors,
+                          state.pairs - state.image_pairs, state.image_pairs, pair_i, pair_j, overlap)
         if m >= 0:
-            return pair_i[:m], pair_j[:m], overlap[:m]
+            # a canonical order, independent of how the list stores its pairs
+            order = np.lexsort((pair_j[:m], pair_i[:m]))
+            return pair_i[order], pair_j[order], overlap[order]
         capacity *= 2
 
 
