@@ -13,8 +13,12 @@ analysis cost (contacts, statistics, Q~l) per particle from
 benchmarks/results/cost_breakdown.json.
 
 Phases are modelled per protocol (PHASE_MODELS): "dynamic" (compress, relax, load,
-unload) is the only protocol today; a quasi-static protocol adds its own function that
-returns {phase: steps} (e.g. minimiser iterations per phi step) and its own cost table.
+unload) and "quasistatic" (compress; then 1 + 2 x grid intervals + bisection points
+minimisations, each of a measured mean number of FIRE steps). FIRE's steps depend on the
+packing far more than a dynamic step does (30 000 per minimisation at delta = 0.15,
+X_S = 0.15, 4 000 at delta = 0.73), so the quasi-static model is a measured table,
+QS_FIRE_STEPS, per (delta, X_S) with its own cost per particle-step, and it refuses
+(CostModelError) parameters far from every measured row rather than guess.
 """
 
 from __future__ import annotations
@@ -71,7 +75,8 @@ class RunEstimate:
         return int(sum(self.steps.values()))
 
 
-def _grid_intervals(params: RunParams) -> tuple[float, int]:
+def grid_intervals(params: RunParams) -> tuple[float, int]:
+    """(first grid point, grid intervals) of the phi grid k * phi_step in [phi_0, phi_max]."""
     k0 = math.ceil(params.phi_0 / params.phi_step - 1e-9)
     k1 = math.floor(params.phi_max / params.phi_step + 1e-9)
     return k0 * params.phi_step, k1 - k0
@@ -81,11 +86,17 @@ def _per_sample(params: RunParams, rate: float) -> int:
     return max(1, int(round(params.phi_step / (rate * params.dt))))
 
 
+def compress_steps(params: RunParams) -> int:
+    """Steps of the compression from phi_ini to the first grid point (both protocols)."""
+    phi_first, _ = grid_intervals(params)
+    return max(1, int(round((phi_first - params.phi_ini) / (params.rate_compress * params.dt))))
+
+
 def dynamic_phase_steps(params: RunParams) -> dict:
     """{phase: steps} of the dynamic protocol (granjam.protocol._Run's step counts)."""
     dt = params.dt
-    phi_first, intervals = _grid_intervals(params)
-    compress = max(1, int(round((phi_first - params.phi_ini) / (params.rate_compress * dt))))
+    _, intervals = grid_intervals(params)
+    compress = compress_steps(params)
     relax_chunks = max(1, math.ceil(min(RELAX_TIME, params.relax_max_time) / (CHUNK_STEPS * dt)))
     load = _per_sample(params, params.rate_load)
     refine = params.refine
@@ -99,8 +110,55 @@ def dynamic_phase_steps(params: RunParams) -> dict:
             "unload": int(round(unload_steps))}
 
 
+#: quasi-static runs measured: (delta, x_s, n, mean FIRE steps per minimisation, mean
+#: bisection points per run, worker seconds per particle-step, runs), a copy of the
+#: "table" of benchmarks/results/qs_cost_table.json (`python benchmarks/qs_cost_table.py
+#: --base /work/stores`, from the issue 9 study's stores; tests/test_cost.py checks the
+#: copy). Seconds per particle-step are the runs' wall time over their particle-steps,
+#: analysis included, with both cores of the 2-core machine busy.
+QS_FIRE_STEPS: tuple[tuple, ...] = (
+    (0.15, 0.05, 3000, 2564, 0, 4.39e-08, 3),
+    (0.15, 0.1, 3000, 7430, 0, 5.71e-08, 3),
+    (0.15, 0.15, 3000, 30373, 36, 6.42e-08, 3),
+    (0.15, 0.2, 3000, 16266, 6, 6.7e-08, 2),
+    (0.73, 0.4, 2000, 4311, 4, 7.35e-08, 3),
+    (1.0, 0.0, 2000, 2948, 0, 1.54e-07, 3),
+)
+
+#: how far (in delta, and in x_s beyond the measured ends) a quasi-static estimate may
+#: reach from the rows of QS_FIRE_STEPS
+QS_REACH_DELTA = 0.05
+QS_REACH_X_S = 0.05
+
+
+def _quasistatic_row(params: RunParams) -> tuple[float, float, float]:
+    """(FIRE steps per minimisation, bisection points, seconds per particle-step) for params:
+    the rows of the nearest measured delta, linear in x_s between them."""
+    rows = [r for r in QS_FIRE_STEPS if abs(r[0] - params.delta) <= QS_REACH_DELTA]
+    if rows:
+        nearest = min(abs(r[0] - params.delta) for r in rows)
+        rows = sorted((r for r in rows if abs(r[0] - params.delta) == nearest), key=lambda r: r[1])
+    if not rows or not rows[0][1] - QS_REACH_X_S <= params.x_s <= rows[-1][1] + QS_REACH_X_S:
+        measured = ", ".join(f"({r[0]:g}, {r[1]:g})" for r in QS_FIRE_STEPS) or "none"
+        raise CostModelError(f"protocol: no quasi-static calibration near delta = {params.delta:g}, "
+                             f"x_s = {params.x_s:g} (measured (delta, x_s): {measured}; "
+                             "benchmarks/qs_cost_table.py adds rows)")
+    x = [r[1] for r in rows]
+    return tuple(float(np.interp(params.x_s, x, [r[k] for r in rows])) for k in (3, 4, 5))
+
+
+def quasistatic_phase_steps(params: RunParams) -> dict:
+    """{phase: steps} of the quasi-static protocol: the compression (exact), then one
+    minimisation at phi_0, one per grid point loading and unloading and one per bisection
+    point, each of the measured mean FIRE steps (QS_FIRE_STEPS)."""
+    _, intervals = grid_intervals(params)
+    fire_per_minimisation, bisections, _ = _quasistatic_row(params)
+    minimisations = 1 + 2 * intervals + bisections
+    return {"compress": compress_steps(params), "minimise": int(round(minimisations * fire_per_minimisation))}
+
+
 #: protocol name -> function(params) -> {phase: steps}
-PHASE_MODELS = {"dynamic": dynamic_phase_steps}
+PHASE_MODELS = {"dynamic": dynamic_phase_steps, "quasistatic": quasistatic_phase_steps}
 
 
 def seconds_per_particle_step(delta: float) -> float:
@@ -116,10 +174,14 @@ def estimate_run(params: RunParams) -> RunEstimate:
     if model is None:
         raise CostModelError(f"protocol: no cost model for {protocol!r} (known: {', '.join(PHASE_MODELS)})")
     steps = model(params)
-    _, intervals = _grid_intervals(params)
+    _, intervals = grid_intervals(params)
     samples = 2 * (intervals + 1)
     particle_steps = int(sum(steps.values())) * params.n
-    core_s = particle_steps * seconds_per_particle_step(params.delta) + samples * params.n * SAMPLE_S
+    if protocol == "quasistatic":
+        # the measured per-particle-step cost of these runs covers their analysis as well
+        core_s = particle_steps * _quasistatic_row(params)[2]
+    else:
+        core_s = particle_steps * seconds_per_particle_step(params.delta) + samples * params.n * SAMPLE_S
     return RunEstimate(steps=steps, samples=samples, particle_steps=particle_steps, core_s=core_s)
 
 
@@ -136,5 +198,6 @@ def makespan_s(costs, workers: int) -> float:
     return max(loads) if loads else 0.0
 
 
-__all__ = ["CALIBRATION", "SAMPLE_S", "RELAX_TIME", "NEAR_FRACTION", "CostModelError", "RunEstimate",
-           "PHASE_MODELS", "dynamic_phase_steps", "seconds_per_particle_step", "estimate_run", "makespan_s"]
+__all__ = ["CALIBRATION", "SAMPLE_S", "RELAX_TIME", "NEAR_FRACTION", "QS_FIRE_STEPS", "QS_REACH_DELTA", "QS_REACH_X_S",
+           "CostModelError", "RunEstimate", "PHASE_MODELS", "grid_intervals", "compress_steps", "dynamic_phase_steps",
+           "quasistatic_phase_steps", "seconds_per_particle_step", "estimate_run", "makespan_s"]

@@ -4,7 +4,11 @@ import time
 
 import pytest
 
-from granjam.cost import CostModelError, dynamic_phase_steps, estimate_run, makespan_s
+import json
+from pathlib import Path
+
+from granjam import cost
+from granjam.cost import CostModelError, compress_steps, dynamic_phase_steps, estimate_run, grid_intervals, makespan_s
 from granjam.params import RunParams
 from granjam.protocol import run_protocol
 from sweeps.run import main
@@ -52,11 +56,35 @@ def test_makespan_puts_the_longest_runs_first():
 
 
 def test_a_protocol_without_a_phase_model_is_named():
-    class Quasistatic:
-        protocol = "quasistatic"
+    class Overdamped:
+        protocol = "overdamped"
 
-    with pytest.raises(CostModelError, match="protocol: no cost model for 'quasistatic'"):
-        estimate_run(Quasistatic())
+    with pytest.raises(CostModelError, match="protocol: no cost model for 'overdamped' \\(known: dynamic, quasistatic\\)"):
+        estimate_run(Overdamped())
+
+
+def test_quasistatic_minimisation_count_is_the_protocols_own():
+    """1 + 2 x intervals + bisection points minimisations, and steps = compression + FIRE steps."""
+    params = RunParams(n=200, delta=1.0, x_s=0.0, seed=1, protocol="quasistatic", phi_0=0.60, phi_max=0.68,
+                       rate_compress=1e-2, phi_step=0.004)
+    stats = run_protocol(params).stats
+    _, intervals = grid_intervals(params)
+    assert stats["minimizations"] == 1 + 2 * intervals + stats["bisection_points"]
+    assert stats["steps"] == compress_steps(params) + stats["fire_steps"]
+
+
+def test_quasistatic_table_is_the_calibration_file_and_refuses_far_parameters():
+    measured = json.loads((Path(__file__).parents[1] / "benchmarks" / "results" / "qs_cost_table.json").read_text())
+    assert [list(row) for row in cost.QS_FIRE_STEPS] == measured["table"]
+    row = cost.QS_FIRE_STEPS[0]
+    at_row = RunParams(n=row[2], delta=row[0], x_s=row[1], protocol="quasistatic")
+    est = estimate_run(at_row)
+    _, intervals = grid_intervals(at_row)
+    assert est.steps["minimise"] == round((1 + 2 * intervals + row[4]) * row[3])
+    assert est.core_s == pytest.approx(est.particle_steps * row[5])
+    assert all(abs(r[0] - 0.45) > cost.QS_REACH_DELTA for r in cost.QS_FIRE_STEPS)
+    with pytest.raises(CostModelError, match="no quasi-static calibration near delta = 0.45"):
+        estimate_run(RunParams(n=2000, delta=0.45, x_s=0.3, protocol="quasistatic"))
 
 
 def test_dry_run_writes_nothing_and_its_estimate_is_within_2x_of_the_measured_cost(tmp_path, monkeypatch, capsys):
