@@ -10,6 +10,10 @@ results/second_line/, so one protocol and one parameter set per store):
   qs_n3000, dyn_r3e-4_n3000, dyn_r1e-4_n3000, dyn_r3e-5_n3000, dyn_r1e-5_n3000
       delta = 0.15, X_S in {0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4}, N = 3000, 3 seeds:
       quasi-static against the dynamic protocol at four unloading rates;
+  qsu_n3000, ref_mono_qsu_n2000, ref_d073_x04_qsu_n2000
+      protocol "quasistatic_unload" (dynamic loading at rate_load 3e-4, then the
+      quasi-static unloading) on the same scenes as qs_n3000 and the references: does
+      the quasi-static loading, three quarters of that protocol's FIRE steps, matter?
   qs_phimax086_n3000, dyn_r3e-5_phimax086_n3000
       phi_max = 0.86 at X_S <= 0.2 (the stores above use the default 0.92 there);
   final_qs_n6000
@@ -46,7 +50,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 SPECS = ROOT / "sweeps" / "specs"  # --specs DIR replaces it (e.g. a smoke study)
-ORDER = ("qs_n3000", "dyn_r3e-4_n3000", "dyn_r1e-4_n3000", "dyn_r3e-5_n3000", "dyn_r1e-5_n3000", "qs_phimax086_n3000",
+ORDER = ("qs_n3000", "qsu_n3000", "ref_mono_qsu_n2000", "ref_d073_x04_qsu_n2000", "dyn_r3e-4_n3000", "dyn_r1e-4_n3000", "dyn_r3e-5_n3000", "dyn_r1e-5_n3000", "qs_phimax086_n3000",
          "dyn_r3e-5_phimax086_n3000", "ref_mono_qs_n2000", "ref_mono_dyn_r3e-5_n2000", "ref_mono_dyn_r1e-5_n2000",
          "ref_d073_x04_qs_n2000", "ref_d073_x04_dyn_r3e-5_n2000", "ref_d073_x04_dyn_r1e-5_n2000", "final_qs_n6000")
 
@@ -173,7 +177,7 @@ def markdown(rows: list[dict]) -> str:
             "| two transitions | small in contact at φ_max | particle-steps / run | core-h / run |\n|" + "---|" * 15)
     lines = [head]
     for r in rows:
-        rate = "—" if r["protocol"] == "quasistatic" else f"{r['rate_unload']:g}"
+        rate = "—" if r["protocol"] != "dynamic" else f"{r['rate_unload']:g}"
         phi_max = "default" if r["phi_max"] is None else f"{r['phi_max']:g}"
         lines.append(f"| {r['piece']} | {r['protocol']} | {rate} | {phi_max} | {r['n']} | {r['x_s']:g} | "
                      f"{r['done']}/{r['runs']} | {_fmt(r, 'phi_j_L')} | {_fmt(r, 'phi_j_L_fine')} | {_fmt(r, 'phi_j_S')} | "
@@ -186,7 +190,7 @@ def markdown(rows: list[dict]) -> str:
 PAPER = {0.1: (0.717, 0.871), 0.2: (0.804, 0.820), 0.4: (0.769, 0.769)}
 
 #: the delta = 0.15, N = 3000, phi_max = 0.92 pieces side by side, slowest last
-COMPARED = ("dyn_r3e-4_n3000", "dyn_r1e-4_n3000", "dyn_r3e-5_n3000", "dyn_r1e-5_n3000", "qs_n3000")
+COMPARED = ("dyn_r3e-4_n3000", "dyn_r1e-4_n3000", "dyn_r3e-5_n3000", "dyn_r1e-5_n3000", "qs_n3000", "qsu_n3000")
 
 
 def comparison(rows: list[dict]) -> str:

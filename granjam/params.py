@@ -27,7 +27,7 @@ PHI_MONO = 0.64
 DT_FRACTION_LIMIT = 0.1
 
 #: the run protocols (RunParams.protocol): MD at finite rates, or FIRE minimisations
-PROTOCOLS = ("dynamic", "quasistatic")
+PROTOCOLS = ("dynamic", "quasistatic", "quasistatic_unload")
 
 #: Verlet skin (r_L) of each standard benchmark scene, (delta, x_s, skin): the fastest skin
 #: of the throughput-against-skin measurement `python benchmarks/skin_table.py`, whose
@@ -294,6 +294,10 @@ class RunParams:
     steps), and bisects every unloading interval where n_L or n_S changes by more than
     near_change down to phi_resolution. The rate and time-step fields then only drive the
     compression to phi_0 (dt is FIRE's starting step; its largest is 10 dt).
+    protocol = "quasistatic_unload" loads dynamically instead (at rate_load, from the
+    minimised state at phi_0), minimises at phi_max and unloads as "quasistatic" does: the
+    quasi-static loading's minimisations, through the loading's own jamming region, are
+    three quarters of that protocol's FIRE steps (docs/design.md "Quasi-static protocol").
 
     skin (Verlet skin, r_L) defaults to `default_skin(delta, x_s)`, the measured fastest
     skin of the nearest benchmark scene (benchmarks/results/skin.json); it changes the

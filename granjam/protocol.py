@@ -174,7 +174,10 @@ class _Run:
         relax_chunks = int(math.ceil(params.relax_max_time / (CHUNK_STEPS * params.dt)))
         n_samples = len(self.grid) - 1
         self.steps_estimate = n_compress + relax_chunks * CHUNK_STEPS // 4 + n_samples * (self.n_load + self.n_unload)
-        self.quasistatic = params.protocol == "quasistatic"
+        # quasi-static unloading (both quasi-static protocols); quasi-static loading too
+        self.quasistatic = params.protocol in ("quasistatic", "quasistatic_unload")
+        self.quasistatic_load = params.protocol == "quasistatic"
+        self.minimised = False  # is the current state a FIRE minimum? (contacts: overlaps above OVERLAP_TOL)
         self.fire = Fire(force_tol=params.fire_force_tol, max_steps=params.fire_max_steps)
         self.qs_counts = np.zeros(3, np.int64)  # minimisations, FIRE steps, bisection points
         self.fine_resolution = params.phi_step / params.refine
@@ -189,6 +192,7 @@ class _Run:
         raise SimulationError(PHASES[self.phase], self.state.steps, self.state.phi, reason)
 
     def advance(self, n_steps: int, phi_start: float, dphi: float, first: int) -> None:
+        self.minimised = False
         try:
             run(self.state, n_steps, phi_start=phi_start, dphi=dphi, first=first)
         except EngineError:
@@ -221,7 +225,7 @@ class _Run:
         """Contacts and scalar observables of the current state (engine slot order)."""
         state = self.state
         pair_i, pair_j, overlap = contacts(state)
-        if self.quasistatic:  # a minimised state: overlaps at round-off level are no contacts
+        if self.minimised:  # overlaps at round-off level are no contacts
             keep = overlap > OVERLAP_TOL
             pair_i, pair_j, overlap = pair_i[keep], pair_j[keep], overlap[keep]
         summary = contact_summary(pair_i, pair_j, overlap, state.species)
@@ -328,10 +332,12 @@ class _Run:
             elif name == "load":
                 k = self.k0 + self.segment
                 if k >= self.k1:
+                    if self.quasistatic and not self.quasistatic_load:
+                        self.minimise()  # quasistatic_unload: unload from the minimum at phi_max
                     self.next_phase()
                     self.boundary(1, self.k1)
                     continue
-                if self.quasistatic:
+                if self.quasistatic_load:
                     self.affine(self.grid[k + 1 - self.k0])
                     self.minimise()
                 else:
@@ -397,6 +403,7 @@ class _Run:
             self.fail(str(err))
         self.qs_counts[0] += 1
         self.qs_counts[1] += info.steps
+        self.minimised = True
 
     def affine(self, phi: float) -> None:
         """Scale positions and box affinely to packing fraction phi; rebuild the list."""
@@ -548,7 +555,7 @@ class _Run:
                  "slow_intervals": self.slow_intervals, "unload_intervals": self.k1 - self.k0,
                  "n_large": n_large, "n_small": n_small, "x_s_realised": realised_x_s(n_large, n_small, p.delta)}
         if self.quasistatic:  # FIRE steps are counted in steps and particle_steps as well
-            stats.update({"protocol": "quasistatic", "minimizations": int(self.qs_counts[0]),
+            stats.update({"protocol": p.protocol, "minimizations": int(self.qs_counts[0]),
                           "fire_steps": int(self.qs_counts[1]), "bisection_points": int(self.qs_counts[2])})
         ds = xr.Dataset(data, coords={"branch": list(BRANCHES), "phi": self.grid})
         ds.attrs.update({k: v for k, v in p.to_dict().items()})

@@ -236,6 +236,21 @@ def protocol_text(params: dict) -> str:
     """One readable sentence of the protocol with the store's shared parameters (paper section 2;
     RunParams.protocol "quasistatic": docs/design.md "Quasi-static protocol")."""
     g = lambda name: _fmt(params.get(name, "?"))  # noqa: E731
+    if params.get("protocol", "dynamic") == "quasistatic_unload":
+        return (
+            f"protocol = quasistatic_unload: {g('n')} spheres placed at random at phi_ini = {g('phi_ini')} (velocity "
+            f"components uniform in [-v_ini, v_ini], v_ini = {g('v_ini')}), compressed isotropically at rate_compress = "
+            f"{g('rate_compress')} to phi_0 = {g('phi_0')}, minimised (FIRE 2.0), loaded dynamically at rate_load = "
+            f"{g('rate_load')} to phi_max = {g('phi_max')} (linear spring-dashpot, gamma_n = {g('gamma_n')}, "
+            f"gamma_b = {g('gamma_b')}; the load branch's samples are these moving states), minimised again, then "
+            f"brought back to phi_0 through every grid point phi = k phi_step (phi_step = {g('phi_step')}) by affine "
+            f"steps, each followed by a FIRE 2.0 minimisation (converged at max |F_i| <= fire_force_tol = "
+            f"{g('fire_force_tol')} x the mean contact force, or no overlap above 1e-9 r_L; at most fire_max_steps = "
+            f"{g('fire_max_steps')} steps; contacts of minimised states: overlaps above 1e-9 r_L); unloading intervals "
+            f"where n_L or n_S changes by more than near_change = {g('near_change')} are bisected down to "
+            f"phi_resolution = {g('phi_resolution')}; kappa = {g('kappa')}; dt = {g('dt_fraction')} t_c,min; rates "
+            f"in phi per unit time {_TIME} (docs/design.md)."
+        )
     if params.get("protocol", "dynamic") == "quasistatic":
         return (
             f"protocol = quasistatic: {g('n')} spheres placed at random at phi_ini = {g('phi_ini')} (velocity "

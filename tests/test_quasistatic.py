@@ -128,3 +128,45 @@ def test_a_run_failed_at_its_step_cap_resumes_under_a_larger_cap_bit_for_bit(qs_
     resumed = run_protocol(RunParams(**TINY_QS), resume=checkpoints[-1])
     assert_same_result(qs_run[0], resumed)
     np.testing.assert_array_equal(qs_run[0].fine.n_L.values, resumed.fine.n_L.values)
+
+
+TINY_QSU = {**TINY_QS, "protocol": "quasistatic_unload", "rate_load": 1e-3}
+
+
+@pytest.fixture(scope="module")
+def qsu_run():
+    checkpoints = []
+    result = run_protocol(RunParams(**TINY_QSU), checkpoint=checkpoints.append, checkpoint_interval_s=0.0)
+    return result, checkpoints
+
+
+def test_quasistatic_unload_loads_dynamically_and_unloads_minimised_states(qsu_run, qs_run):
+    result, _ = qsu_run
+    ds = result.series
+    load, unload = ds.sel(branch="load"), ds.sel(branch="unload")
+    # the load branch after phi_0 holds moving states of the dynamic loading, the whole
+    # unload branch minimised ones (at rest), phi_max included
+    assert np.all(load.kinetic_energy.values[1:] > 0.0)
+    assert np.all(unload.kinetic_energy.values == 0.0)
+    jammed = unload.n_L.values > 0.5
+    assert jammed.any() and (~jammed).any()
+    assert np.all(unload.pressure.values[~jammed] < 1e-12) and np.all(np.diff(unload.pressure.values[jammed]) > 0.0)
+    stats = result.stats
+    assert stats["protocol"] == "quasistatic_unload"
+    intervals = len(phi_grid(result.params)) - 1
+    # one minimisation at phi_0, one at phi_max, one per unloading interval, and the bisections
+    assert stats["minimizations"] == 2 + intervals + stats["bisection_points"]
+    load_steps = intervals * stats["steps_per_sample_load"]
+    compress_steps = int(round((0.60 - 0.3) / (5e-3 * stats["dt"])))
+    assert stats["steps"] == pytest.approx(compress_steps + load_steps + stats["fire_steps"], abs=1)
+    assert stats["fire_steps"] < qs_run[0].stats["fire_steps"]  # no minimisation through the loading
+
+
+@pytest.mark.parametrize("phase", [2, 3])
+def test_quasistatic_unload_resume_is_bit_for_bit(qsu_run, phase):
+    result, checkpoints = qsu_run
+    candidates = [c for c in checkpoints if int(c["phase"]) == phase]
+    assert candidates
+    resumed = run_protocol(RunParams(**TINY_QSU), resume=candidates[len(candidates) // 2])
+    assert_same_result(result, resumed)
+    np.testing.assert_array_equal(result.fine.n_L.values, resumed.fine.n_L.values)

@@ -131,6 +131,11 @@ def _status_section(ds, records) -> tuple[str, dict]:
 
 def protocol_text(params: dict) -> str:
     """Which protocol made a store's runs, in words (stores without the field are dynamic)."""
+    if params.get("protocol", "dynamic") == "quasistatic_unload":
+        return (f"dynamic loading at rate_load {params.get('rate_load')}, then quasi-static unloading (FIRE 2.0 "
+                f"minimisation after every affine step of Δφ = {params.get('phi_step')}, max |F_i| ≤ "
+                f"{params.get('fire_force_tol')} × mean contact force; intervals where n_L or n_S changes bisected to "
+                f"{params.get('phi_resolution')})")
     if params.get("protocol", "dynamic") == "quasistatic":
         return (f"quasi-static protocol (FIRE 2.0 minimisation after every affine step of Δφ = {params.get('phi_step')}, "
                 f"max |F_i| ≤ {params.get('fire_force_tol')} × mean contact force; unloading intervals where n_L or n_S "
