@@ -1,0 +1,77 @@
+"""Where a quasi-static run's FIRE steps go: steps per minimisation by phase and phi.
+
+    python benchmarks/qs_fire_profile.py SPEC [--x-s X] [--seed S] [--n N] [--out FILE.json]
+
+Runs the (first, or the --x-s / --seed) point of a sweep spec in this process with the
+protocol's minimisations instrumented, and writes per minimisation (phase, phi, FIRE
+steps) and the totals per phase. FIRE step counts are deterministic (the same on any
+machine and load); wall time is recorded for orientation only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import granjam.protocol as protocol  # noqa: E402
+from sweeps.spec import load_spec  # noqa: E402
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("spec", type=Path)
+    parser.add_argument("--x-s", type=float, default=None)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--n", type=int, default=None, help="particles (default: the spec's)")
+    parser.add_argument("--out", type=Path, default=None)
+    args = parser.parse_args(argv)
+    spec = load_spec(args.spec)
+    point = next(p for p in spec.points()
+                 if (args.x_s is None or abs(p.x_s - args.x_s) < 1e-9) and p.seed == args.seed)
+    params = point.params if args.n is None else point.params.replace(n=args.n)
+    if not params.protocol.startswith("quasistatic"):
+        print(f"protocol: {params.protocol!r} has no minimisations", file=sys.stderr)
+        return 2
+    minimisations = []
+    original = protocol._Run.minimise
+
+    def minimise(run):
+        before = int(run.qs_counts[1])
+        original(run)
+        minimisations.append((protocol.PHASES[run.phase], round(float(run.state.phi), 6), int(run.qs_counts[1]) - before))
+
+    protocol._Run.minimise = minimise
+    t0 = time.perf_counter()
+    result = protocol.run_protocol(params)
+    wall = time.perf_counter() - t0
+    phases = {}
+    for phase, _, steps in minimisations:
+        entry = phases.setdefault(phase, {"minimisations": 0, "fire_steps": 0, "max": 0})
+        entry["minimisations"] += 1
+        entry["fire_steps"] += steps
+        entry["max"] = max(entry["max"], steps)
+    document = {"command": " ".join(["python", "benchmarks/qs_fire_profile.py", *(argv if argv is not None else sys.argv[1:])]),
+                "cores": os.cpu_count(), "params": params.to_dict(), "wall_s": wall,
+                "steps": result.stats["steps"], "fire_steps": result.stats["fire_steps"],
+                "minimizations": result.stats["minimizations"], "bisection_points": result.stats["bisection_points"],
+                "phases": phases, "per_minimisation": minimisations}
+    text = json.dumps(document, indent=1) + "\n"
+    if args.out:
+        args.out.write_text(text)
+    for phase, entry in phases.items():
+        share = entry["fire_steps"] / max(1, result.stats["fire_steps"])
+        print(f"{phase}: {entry['minimisations']} minimisations, {entry['fire_steps']} FIRE steps ({share:.0%}), "
+              f"largest {entry['max']}")
+    print(f"total: {result.stats['steps']} steps, {result.stats['fire_steps']} FIRE steps, wall {wall:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
