@@ -2,14 +2,15 @@
 
     python benchmarks/qs_cost_table.py --base /work/stores [--out benchmarks/results/qs_cost_table.json]
 
-Reads every done quasi-static run of the second-line study's stores (and any store named
-with --store), and per run: the minimisations, the FIRE steps, the bisection points and
-the worker's wall time. Runs finished before the records carried the FIRE counts
-(`minimizations`, `fire_steps`) are counted from their steps: total steps less the
-compression's (granjam.cost.compress_steps, exact), over 1 + 2 x grid intervals
-minimisations (their bisection points are unknown and left out, a few per cent of the
-minimisations). Per (delta, x_s, n) the mean FIRE steps per minimisation and bisection
-points per run are the table that granjam.cost.QS_FIRE_STEPS copies
+Reads every done run of the quasi-static protocols ("quasistatic", "quasistatic_unload")
+in the second-line study's stores (and any store named with --store), and per run: the
+minimisations, the FIRE steps, the bisection points and the worker's wall time. Runs
+finished before the records carried the FIRE counts (`minimizations`, `fire_steps`) are
+counted from their steps: total steps less the compression's (granjam.cost.compress_steps,
+exact), over granjam.cost.minimisations (their bisection points are unknown and left
+out, a few per cent of the minimisations). Per (protocol, delta, x_s, n) the mean FIRE
+steps per minimisation, bisection points per run and wall seconds per particle-step are
+the table that granjam.cost.QS_FIRE_STEPS copies
 (tests/test_cost.py checks the copy); each run's estimate against its measured wall
 time is in the file too (the estimate of a calibration run is not a test of the model;
 the spread over seeds is).
@@ -27,7 +28,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from granjam.cost import compress_steps, estimate_run, grid_intervals  # noqa: E402
+from granjam.cost import compress_steps, estimate_run, minimisations  # noqa: E402
 from granjam.params import RunParams  # noqa: E402
 from sweeps import store  # noqa: E402
 
@@ -38,20 +39,21 @@ def run_rows(path: Path) -> list[dict]:
     rows = []
     for rid, record in sorted(store.run_records(path).items()):
         params = record.get("params", {})
-        if record.get("status") != "done" or params.get("protocol") != "quasistatic":
+        if record.get("status") != "done" or params.get("protocol") not in ("quasistatic", "quasistatic_unload"):
             continue
         p = RunParams.from_dict(params)
-        _, intervals = grid_intervals(p)
         if record.get("minimizations") is not None:
-            minimisations, fire, bisection, counted = (record["minimizations"], record["fire_steps"],
-                                                       record["bisection_points"], "record")
-        else:
-            minimisations = 1 + 2 * intervals
+            count, fire, bisection, counted = (record["minimizations"], record["fire_steps"],
+                                               record["bisection_points"], "record")
+        elif p.protocol == "quasistatic":
+            count = minimisations(p)
             fire = record["steps"] - compress_steps(p)
             bisection, counted = None, "steps less compression"
-        rows.append({"store": path.name, "run_id": rid, "delta": p.delta, "x_s": p.x_s, "n": p.n, "seed": p.seed,
-                     "phi_0": p.phi_0, "phi_max": p.phi_max, "minimisations": minimisations, "fire_steps": fire,
-                     "fire_steps_per_minimisation": fire / minimisations, "bisection_points": bisection,
+        else:
+            continue  # every quasistatic_unload record carries its counts
+        rows.append({"store": path.name, "run_id": rid, "protocol": p.protocol, "delta": p.delta, "x_s": p.x_s,
+                     "n": p.n, "seed": p.seed, "phi_0": p.phi_0, "phi_max": p.phi_max, "minimisations": count,
+                     "fire_steps": fire, "fire_steps_per_minimisation": fire / count, "bisection_points": bisection,
                      "counted_from": counted, "wall_s": record["wall_s"], "particle_steps": record["particle_steps"],
                      "seconds_per_particle_step": record["wall_s"] / record["particle_steps"], "params": params})
     return rows
@@ -70,16 +72,16 @@ def main(argv=None) -> int:
         return 2
     groups: dict[tuple, list[dict]] = {}
     for row in runs:
-        groups.setdefault((row["delta"], row["x_s"], row["n"]), []).append(row)
+        groups.setdefault((row["protocol"], row["delta"], row["x_s"], row["n"]), []).append(row)
     table = []
-    for (delta, x_s, n), rows in sorted(groups.items()):
+    for (protocol, delta, x_s, n), rows in sorted(groups.items()):
         bisections = [r["bisection_points"] for r in rows if r["bisection_points"] is not None]
-        table.append([delta, x_s, n, round(statistics.mean(r["fire_steps_per_minimisation"] for r in rows)),
+        table.append([protocol, delta, x_s, n, round(statistics.mean(r["fire_steps_per_minimisation"] for r in rows)),
                       round(statistics.mean(bisections)) if bisections else 0,
                       float(f"{statistics.mean(r['seconds_per_particle_step'] for r in rows):.3g}"), len(rows)])
     document = {"command": " ".join(["python", "benchmarks/qs_cost_table.py", *(argv if argv is not None else sys.argv[1:])]),
                 "cores": os.cpu_count(),
-                "columns": ["delta", "x_s", "n", "fire_steps_per_minimisation", "bisection_points",
+                "columns": ["protocol", "delta", "x_s", "n", "fire_steps_per_minimisation", "bisection_points",
                             "seconds_per_particle_step", "runs"],
                 "table": table, "runs": runs}
     # each run's estimate from the table just made (granjam.cost reads its own copy)
@@ -92,7 +94,7 @@ def main(argv=None) -> int:
             row["estimated_core_s"], row["estimate_note"] = None, str(err)
     args.out.write_text(json.dumps(document, indent=1) + "\n")
     for row in table:
-        print(f"    ({row[0]}, {row[1]}, {row[2]}, {row[3]}, {row[4]}, {row[5]}, {row[6]}),")
+        print(f"    ({row[0]!r}, {row[1]}, {row[2]}, {row[3]}, {row[4]}, {row[5]}, {row[6]}, {row[7]}),")
     ratios = [r["estimate_over_wall"] for r in runs if r.get("estimate_over_wall")]
     if ratios:
         print(f"estimate / measured wall over {len(ratios)} runs: {min(ratios):.2f} ... {max(ratios):.2f}")

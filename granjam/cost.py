@@ -110,19 +110,22 @@ def dynamic_phase_steps(params: RunParams) -> dict:
             "unload": int(round(unload_steps))}
 
 
-#: quasi-static runs measured: (delta, x_s, n, mean FIRE steps per minimisation, mean
-#: bisection points per run, worker seconds per particle-step, runs), a copy of the
+#: quasi-static runs measured: (protocol, delta, x_s, n, mean FIRE steps per minimisation,
+#: mean bisection points per run, worker seconds per particle-step, runs), a copy of the
 #: "table" of benchmarks/results/qs_cost_table.json (`python benchmarks/qs_cost_table.py
 #: --base /work/stores`, from the issue 9 study's stores; tests/test_cost.py checks the
 #: copy). Seconds per particle-step are the runs' wall time over their particle-steps,
 #: analysis included, with both cores of the 2-core machine busy.
 QS_FIRE_STEPS: tuple[tuple, ...] = (
-    (0.15, 0.05, 3000, 2564, 0, 4.39e-08, 3),
-    (0.15, 0.1, 3000, 7430, 0, 5.71e-08, 3),
-    (0.15, 0.15, 3000, 30373, 36, 6.42e-08, 3),
-    (0.15, 0.2, 3000, 16266, 6, 6.7e-08, 2),
-    (0.73, 0.4, 2000, 4311, 4, 7.35e-08, 3),
-    (1.0, 0.0, 2000, 2948, 0, 1.54e-07, 3),
+    ("quasistatic", 0.15, 0.05, 3000, 2564, 0, 4.39e-08, 3),
+    ("quasistatic", 0.15, 0.1, 3000, 7430, 0, 5.71e-08, 3),
+    ("quasistatic", 0.15, 0.15, 3000, 30373, 36, 6.42e-08, 3),
+    ("quasistatic", 0.15, 0.2, 3000, 19101, 9, 7.38e-08, 3),
+    ("quasistatic", 0.73, 0.4, 2000, 4311, 4, 7.35e-08, 3),
+    ("quasistatic", 1.0, 0.0, 2000, 2948, 0, 1.54e-07, 3),
+    ("quasistatic_unload", 0.15, 0.05, 3000, 1822, 68, 6.03e-08, 2),
+    ("quasistatic_unload", 0.73, 0.4, 2000, 1807, 4, 1.05e-07, 3),
+    ("quasistatic_unload", 1.0, 0.0, 2000, 2414, 4, 7.98e-08, 3),
 )
 
 #: how far (in delta, and in x_s beyond the measured ends) a quasi-static estimate may
@@ -133,32 +136,45 @@ QS_REACH_X_S = 0.05
 
 def _quasistatic_row(params: RunParams) -> tuple[float, float, float]:
     """(FIRE steps per minimisation, bisection points, seconds per particle-step) for params:
-    the rows of the nearest measured delta, linear in x_s between them."""
-    rows = [r for r in QS_FIRE_STEPS if abs(r[0] - params.delta) <= QS_REACH_DELTA]
+    the rows of its protocol and the nearest measured delta, linear in x_s between them."""
+    rows = [r for r in QS_FIRE_STEPS if r[0] == params.protocol and abs(r[1] - params.delta) <= QS_REACH_DELTA]
     if rows:
-        nearest = min(abs(r[0] - params.delta) for r in rows)
-        rows = sorted((r for r in rows if abs(r[0] - params.delta) == nearest), key=lambda r: r[1])
-    if not rows or not rows[0][1] - QS_REACH_X_S <= params.x_s <= rows[-1][1] + QS_REACH_X_S:
-        measured = ", ".join(f"({r[0]:g}, {r[1]:g})" for r in QS_FIRE_STEPS) or "none"
-        raise CostModelError(f"protocol: no quasi-static calibration near delta = {params.delta:g}, "
+        nearest = min(abs(r[1] - params.delta) for r in rows)
+        rows = sorted((r for r in rows if abs(r[1] - params.delta) == nearest), key=lambda r: r[2])
+    if not rows or not rows[0][2] - QS_REACH_X_S <= params.x_s <= rows[-1][2] + QS_REACH_X_S:
+        measured = ", ".join(f"({r[1]:g}, {r[2]:g})" for r in QS_FIRE_STEPS if r[0] == params.protocol) or "none"
+        raise CostModelError(f"protocol: no {params.protocol} calibration near delta = {params.delta:g}, "
                              f"x_s = {params.x_s:g} (measured (delta, x_s): {measured}; "
                              "benchmarks/qs_cost_table.py adds rows)")
-    x = [r[1] for r in rows]
-    return tuple(float(np.interp(params.x_s, x, [r[k] for r in rows])) for k in (3, 4, 5))
+    x = [r[2] for r in rows]
+    return tuple(float(np.interp(params.x_s, x, [r[k] for r in rows])) for k in (4, 5, 6))
+
+
+def minimisations(params: RunParams, bisections: float = 0.0) -> float:
+    """Minimisations of a quasi-static run: one at phi_0, one per grid point unloading and
+    one per bisection point; "quasistatic" adds one per grid point loading,
+    "quasistatic_unload" one at phi_max (its loading is dynamic)."""
+    _, intervals = grid_intervals(params)
+    loading = intervals if params.protocol == "quasistatic" else 1
+    return 1 + loading + intervals + bisections
 
 
 def quasistatic_phase_steps(params: RunParams) -> dict:
-    """{phase: steps} of the quasi-static protocol: the compression (exact), then one
-    minimisation at phi_0, one per grid point loading and unloading and one per bisection
-    point, each of the measured mean FIRE steps (QS_FIRE_STEPS)."""
-    _, intervals = grid_intervals(params)
+    """{phase: steps} of the quasi-static protocols: the compression (exact), the dynamic
+    loading of "quasistatic_unload" (exact), then `minimisations` of the measured mean FIRE
+    steps each (QS_FIRE_STEPS)."""
     fire_per_minimisation, bisections, _ = _quasistatic_row(params)
-    minimisations = 1 + 2 * intervals + bisections
-    return {"compress": compress_steps(params), "minimise": int(round(minimisations * fire_per_minimisation))}
+    steps = {"compress": compress_steps(params)}
+    if params.protocol == "quasistatic_unload":
+        _, intervals = grid_intervals(params)
+        steps["load"] = intervals * _per_sample(params, params.rate_load)
+    steps["minimise"] = int(round(minimisations(params, bisections) * fire_per_minimisation))
+    return steps
 
 
 #: protocol name -> function(params) -> {phase: steps}
-PHASE_MODELS = {"dynamic": dynamic_phase_steps, "quasistatic": quasistatic_phase_steps}
+PHASE_MODELS = {"dynamic": dynamic_phase_steps, "quasistatic": quasistatic_phase_steps,
+                "quasistatic_unload": quasistatic_phase_steps}
 
 
 def seconds_per_particle_step(delta: float) -> float:
@@ -177,7 +193,7 @@ def estimate_run(params: RunParams) -> RunEstimate:
     _, intervals = grid_intervals(params)
     samples = 2 * (intervals + 1)
     particle_steps = int(sum(steps.values())) * params.n
-    if protocol == "quasistatic":
+    if protocol in ("quasistatic", "quasistatic_unload"):
         # the measured per-particle-step cost of these runs covers their analysis as well
         core_s = particle_steps * _quasistatic_row(params)[2]
     else:
@@ -199,5 +215,6 @@ def makespan_s(costs, workers: int) -> float:
 
 
 __all__ = ["CALIBRATION", "SAMPLE_S", "RELAX_TIME", "NEAR_FRACTION", "QS_FIRE_STEPS", "QS_REACH_DELTA", "QS_REACH_X_S",
-           "CostModelError", "RunEstimate", "PHASE_MODELS", "grid_intervals", "compress_steps", "dynamic_phase_steps",
+           "CostModelError", "RunEstimate", "PHASE_MODELS", "grid_intervals", "compress_steps", "minimisations",
+           "dynamic_phase_steps",
            "quasistatic_phase_steps", "seconds_per_particle_step", "estimate_run", "makespan_s"]

@@ -59,31 +59,38 @@ def test_a_protocol_without_a_phase_model_is_named():
     class Overdamped:
         protocol = "overdamped"
 
-    with pytest.raises(CostModelError, match="protocol: no cost model for 'overdamped' \\(known: dynamic, quasistatic\\)"):
+    known = r"\(known: dynamic, quasistatic, quasistatic_unload\)"
+    with pytest.raises(CostModelError, match="protocol: no cost model for 'overdamped' " + known):
         estimate_run(Overdamped())
 
 
-def test_quasistatic_minimisation_count_is_the_protocols_own():
-    """1 + 2 x intervals + bisection points minimisations, and steps = compression + FIRE steps."""
-    params = RunParams(n=200, delta=1.0, x_s=0.0, seed=1, protocol="quasistatic", phi_0=0.60, phi_max=0.68,
-                       rate_compress=1e-2, phi_step=0.004)
+@pytest.mark.parametrize("protocol", ["quasistatic", "quasistatic_unload"])
+def test_quasistatic_minimisation_count_is_the_protocols_own(protocol):
+    """The model's minimisations and step counts (but FIRE's) are those the protocol takes."""
+    params = RunParams(n=200, delta=1.0, x_s=0.0, seed=1, protocol=protocol, phi_0=0.60, phi_max=0.68,
+                       rate_compress=1e-2, rate_load=1e-3, phi_step=0.004)
     stats = run_protocol(params).stats
-    _, intervals = grid_intervals(params)
-    assert stats["minimizations"] == 1 + 2 * intervals + stats["bisection_points"]
-    assert stats["steps"] == compress_steps(params) + stats["fire_steps"]
+    assert stats["minimizations"] == cost.minimisations(params, stats["bisection_points"])
+    dynamic = {k: v for k, v in cost.PHASE_MODELS["dynamic"](params).items() if k == "load"}
+    load = dynamic["load"] if protocol == "quasistatic_unload" else 0
+    assert stats["steps"] == compress_steps(params) + load + stats["fire_steps"]
 
 
 def test_quasistatic_table_is_the_calibration_file_and_refuses_far_parameters():
     measured = json.loads((Path(__file__).parents[1] / "benchmarks" / "results" / "qs_cost_table.json").read_text())
     assert [list(row) for row in cost.QS_FIRE_STEPS] == measured["table"]
-    row = cost.QS_FIRE_STEPS[0]
-    at_row = RunParams(n=row[2], delta=row[0], x_s=row[1], protocol="quasistatic")
-    est = estimate_run(at_row)
-    _, intervals = grid_intervals(at_row)
-    assert est.steps["minimise"] == round((1 + 2 * intervals + row[4]) * row[3])
-    assert est.core_s == pytest.approx(est.particle_steps * row[5])
-    assert all(abs(r[0] - 0.45) > cost.QS_REACH_DELTA for r in cost.QS_FIRE_STEPS)
-    with pytest.raises(CostModelError, match="no quasi-static calibration near delta = 0.45"):
+    for protocol, loading in (("quasistatic", 1), ("quasistatic_unload", 0)):
+        row = next(r for r in cost.QS_FIRE_STEPS if r[0] == protocol)
+        at_row = RunParams(n=row[3], delta=row[1], x_s=row[2], protocol=protocol)
+        est = estimate_run(at_row)
+        _, intervals = grid_intervals(at_row)
+        # minimisations at phi_0 and phi_max (qsu) or on every loading grid point (qs), unloading, bisections
+        count = 1 + (intervals if loading else 1) + intervals + row[5]
+        assert est.steps["minimise"] == round(count * row[4])
+        assert ("load" in est.steps) == (not loading)
+        assert est.core_s == pytest.approx(est.particle_steps * row[6])
+    assert all(abs(r[1] - 0.45) > cost.QS_REACH_DELTA for r in cost.QS_FIRE_STEPS)
+    with pytest.raises(CostModelError, match="no quasistatic calibration near delta = 0.45"):
         estimate_run(RunParams(n=2000, delta=0.45, x_s=0.3, protocol="quasistatic"))
 
 
