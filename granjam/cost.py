@@ -13,8 +13,9 @@ analysis cost (contacts, statistics, Q~l) per particle from
 benchmarks/results/cost_breakdown.json.
 
 Phases are modelled per protocol (PHASE_MODELS): "dynamic" (compress, relax, load,
-unload) and "quasistatic" (compress; then 1 + 2 x grid intervals + bisection points
-minimisations, each of a measured mean number of FIRE steps). FIRE's steps depend on the
+unload), "quasistatic" (compress; then 1 + 2 x grid intervals + bisection points
+minimisations, each of a measured mean number of FIRE steps) and "quasistatic_unload"
+(compress, the dynamic load, then 2 + grid intervals + bisection points minimisations). FIRE's steps depend on the
 packing far more than a dynamic step does (30 000 per minimisation at delta = 0.15,
 X_S = 0.15, 4 000 at delta = 0.73), so the quasi-static model is a measured table,
 QS_FIRE_STEPS, per (delta, X_S) with its own cost per particle-step, and it refuses
@@ -121,9 +122,13 @@ QS_FIRE_STEPS: tuple[tuple, ...] = (
     ("quasistatic", 0.15, 0.1, 3000, 7430, 0, 5.71e-08, 3),
     ("quasistatic", 0.15, 0.15, 3000, 30373, 36, 6.42e-08, 3),
     ("quasistatic", 0.15, 0.2, 3000, 19101, 9, 7.38e-08, 3),
+    ("quasistatic", 0.15, 0.25, 3000, 15209, 4, 8.06e-08, 3),
+    ("quasistatic", 0.15, 0.3, 3000, 7095, 4, 8.06e-08, 1),
     ("quasistatic", 0.73, 0.4, 2000, 4311, 4, 7.35e-08, 3),
     ("quasistatic", 1.0, 0.0, 2000, 2948, 0, 1.54e-07, 3),
-    ("quasistatic_unload", 0.15, 0.05, 3000, 1822, 68, 6.03e-08, 2),
+    ("quasistatic_unload", 0.15, 0.05, 3000, 1768, 81, 5.82e-08, 3),
+    ("quasistatic_unload", 0.15, 0.1, 3000, 7254, 83, 7.64e-08, 3),
+    ("quasistatic_unload", 0.15, 0.15, 3000, 21863, 52, 6.24e-08, 1),
     ("quasistatic_unload", 0.73, 0.4, 2000, 1807, 4, 1.05e-07, 3),
     ("quasistatic_unload", 1.0, 0.0, 2000, 2414, 4, 7.98e-08, 3),
 )

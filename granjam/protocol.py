@@ -18,7 +18,9 @@ above engine.fire.OVERLAP_TOL). Where n_L or n_S changes by more than near_chang
 unloading interval, the interval is bisected per species (O'Hern et al., PRE 68, 011306
 (2003)) down to phi_resolution, always decompressing from the jammed side of the bracket;
 the bisection samples join the run's `fine` series, where the reductions' sub-grid phi_J
-(`jamming.sharpest_step`) finds them.
+(`jamming.sharpest_step`) finds them. protocol = "quasistatic_unload" loads dynamically
+instead (from the minimum at phi_0, at rate_load), minimises at phi_max and unloads as
+"quasistatic" does.
 """
 
 from __future__ import annotations
