@@ -26,7 +26,7 @@ import numba as nb
 import numpy as np
 
 from . import integrate as it
-from .forces import add_pair_forces
+from .forces import add_pair_forces, listed_slot
 from .neighbors import LIST_OK
 from .space import pair_displacement
 
@@ -126,10 +126,9 @@ def pair_statistics(pos, radius, box, owner, neighbors, n_direct, n_image, kappa
     energy = 0.0
     first_image = neighbors.shape[0] - n_image
     for k in range(n_direct + n_image):
-        if k >= n_direct:
-            k = first_image + (k - n_direct)
-        i = owner[k]
-        j = neighbors[k]
+        slot = listed_slot(k, n_direct, first_image)
+        i = owner[slot]
+        j = neighbors[slot]
         dx, dy, dz = pair_displacement(pos, i, j, box, inv_box)
         r = math.sqrt(dx * dx + dy * dy + dz * dz)
         xi = radius[i] + radius[j] - r

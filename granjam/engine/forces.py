@@ -31,6 +31,13 @@ def compute_forces(pos, vel, radius, box, owner, neighbors, n_direct, n_image, k
 
 
 @nb.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def listed_slot(k, n_direct, first_image):
+    """Array slot of the k-th listed pair: the direct pairs first, then the image pairs
+    (which fill the slots from first_image to the end; `neighbors.build_list`)."""
+    return k if k < n_direct else first_image + (k - n_direct)
+
+
+@nb.njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _add_pair(pos, vel, i, j, dx, dy, dz, contact, kappa, gamma_n, force):
     # the contact test is a select rather than a branch: with ~80 % of listed pairs in
     # contact, an unpredictable branch costs more than the arithmetic
@@ -102,10 +109,9 @@ def contact_pairs(pos, radius, box, owner, neighbors, n_direct, n_image, pair_i,
     capacity = pair_i.shape[0]
     first_image = neighbors.shape[0] - n_image
     for k in range(n_direct + n_image):
-        if k >= n_direct:
-            k = first_image + (k - n_direct)
-        i = owner[k]
-        j = neighbors[k]
+        slot = listed_slot(k, n_direct, first_image)
+        i = owner[slot]
+        j = neighbors[slot]
         dx, dy, dz = pair_displacement(pos, i, j, box, inv_box)
         r2 = dx * dx + dy * dy + dz * dz
         contact = radius[i] + radius[j]
