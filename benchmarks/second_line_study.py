@@ -14,11 +14,11 @@ results/second_line/, so one protocol and one parameter set per store):
       protocol "quasistatic_unload" (dynamic loading at rate_load 3e-4, then the
       quasi-static unloading) on the same scenes as qs_n3000 and the references: does
       the quasi-static loading, three quarters of that protocol's FIRE steps, matter?
-  qs_phimax086_n3000, dyn_r3e-5_phimax086_n3000
+  qsu_phimax086_n3000, dyn_r3e-5_phimax086_n3000
       phi_max = 0.86 at X_S <= 0.2 (the stores above use the default 0.92 there);
-  final_qs_n6000
-      the final table at the paper's N = 6000 (quasi-static; edit its protocol if the
-      study picks another);
+  final_qsu_n6000
+      the final table at the paper's N = 6000 with the protocol the study picked
+      (quasistatic_unload);
   ref_mono_*_n2000, ref_d073_x04_*_n2000
       monodisperse and delta = 0.73, X_S = 0.4 at N = 2000: quasi-static against the
       dynamic rates 3e-5 and 1e-5.
@@ -50,9 +50,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 SPECS = ROOT / "sweeps" / "specs"  # --specs DIR replaces it (e.g. a smoke study)
-ORDER = ("qs_n3000", "qsu_n3000", "ref_mono_qsu_n2000", "ref_d073_x04_qsu_n2000", "dyn_r3e-4_n3000", "dyn_r1e-4_n3000", "dyn_r3e-5_n3000", "dyn_r1e-5_n3000", "qs_phimax086_n3000",
+ORDER = ("qs_n3000", "qsu_n3000", "ref_mono_qsu_n2000", "ref_d073_x04_qsu_n2000", "dyn_r3e-4_n3000", "dyn_r1e-4_n3000", "dyn_r3e-5_n3000", "dyn_r1e-5_n3000", "qsu_phimax086_n3000",
          "dyn_r3e-5_phimax086_n3000", "ref_mono_qs_n2000", "ref_mono_dyn_r3e-5_n2000", "ref_mono_dyn_r1e-5_n2000",
-         "ref_d073_x04_qs_n2000", "ref_d073_x04_dyn_r3e-5_n2000", "ref_d073_x04_dyn_r1e-5_n2000", "final_qs_n6000")
+         "ref_d073_x04_qs_n2000", "ref_d073_x04_dyn_r3e-5_n2000", "ref_d073_x04_dyn_r1e-5_n2000", "final_qsu_n6000")
 
 
 def pieces() -> list[str]:

@@ -96,8 +96,11 @@ def _hms(seconds: float) -> str:
 def summary_line(est: SpecEstimate) -> str:
     """One line: runs to compute, core-hours, wall time on the workers (and the refinement's most)."""
     todo = est.todo
+    # runs without a cost model add nothing to core_s: say so in the figure itself, never a bare 0.00
+    modelled = sum(1 for _, e, _ in todo if e is not None)
+    scope = f" for the {modelled} with a cost model" if modelled < len(todo) else ""
     line = (f"estimate: {len(todo)} run(s) to compute ({len(est.rows) - len(todo)} already done), "
-            f"{est.core_s / 3600:.2f} core-hours, wall {_hms(est.wall_s)} on {est.workers} worker(s)")
+            f"{est.core_s / 3600:.2f} core-hours{scope}, wall {_hms(est.wall_s)} on {est.workers} worker(s)")
     if est.refine_runs:
         wall = (est.core_s + est.refine_core_s) / est.workers
         line += (f"; refinement: up to {est.refine_runs} more run(s), ~{est.refine_core_s / 3600:.2f} core-hours "

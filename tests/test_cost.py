@@ -115,3 +115,17 @@ def test_dry_run_writes_nothing_and_its_estimate_is_within_2x_of_the_measured_co
         measured += time.process_time() - t0
     print(f"tiny spec: estimated {estimated:.2f} core-s, measured {measured:.2f} CPU-s")
     assert 0.5 <= estimated / measured <= 2.0
+
+
+def test_dry_run_names_the_runs_its_core_hours_leave_out(tmp_path, monkeypatch, capsys):
+    """A spec whose quasi-static runs lie outside the calibration table: the core-hours are
+    those of the modelled runs only, and the line says so (never a bare total)."""
+    spec_file = tmp_path / "mixed.toml"
+    spec_file.write_text(TINY_SPEC.replace('name = "tiny-cost"', 'name = "mixed"').replace("n = 500", 'n = 500\nprotocol = "quasistatic_unload"')
+                         .replace("delta = [0.3, 0.73]", "delta = [0.45, 0.73]").replace("x_s = [0.3]", "x_s = [0.4]"))
+    monkeypatch.chdir(tmp_path)
+    assert main([str(spec_file), "--dry-run", "--workers", "1"]) == 0
+    out = " ".join(capsys.readouterr().out.split())
+    assert "estimate: 2 run(s) to compute (0 already done)" in out
+    assert "core-hours for the 1 with a cost model" in out and "1 run(s) without a cost model" in out
+    assert "no quasistatic_unload calibration near delta = 0.45" in out

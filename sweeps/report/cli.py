@@ -1,4 +1,7 @@
-"""`python -m sweeps.report STORE [--out DIR]`: the command line of the report."""
+"""`python -m sweeps.report STORE [--out DIR]`: the command line of the report.
+
+With several stores (`python -m sweeps.report STORE STORE ... --out DIR`) it writes the
+combined jamming diagram of sweeps/report/combined.py instead (each delta from one store)."""
 
 from __future__ import annotations
 
@@ -18,7 +21,8 @@ def main(argv=None) -> int:
         description="Tables and figures of the paper from a granjam study store: jamming lines, X*_S, partial Q~l at "
         "phi_J, n_L/n_S, S(q), P(Q~6), bulk modulus. Works on the store of an interrupted sweep.",
     )
-    parser.add_argument("store", help="the study store (a folder written by python -m sweeps.run)")
+    parser.add_argument("store", nargs="+", help="the study store (a folder written by python -m sweeps.run); with "
+                        "several, the combined jamming diagram across their delta (needs --out)")
     parser.add_argument("--out", help="output folder (default: <store name without .zarr>-report beside the store)")
     parser.add_argument("--sq-delta", type=float, action="append",
                         help="size ratio for the S(q) and P(Q~6) figures (repeatable; default: the store's nearest to 0.15 and 0.73)")
@@ -27,6 +31,9 @@ def main(argv=None) -> int:
     if args.max_x_s < 1:
         print("error: --max-x-s: must be >= 1", file=sys.stderr)
         return 2
+    if len(args.store) > 1:
+        return _combined(args.store, args.out)
+    args.store = args.store[0]
     try:
         index = write_report(args.store, args.out, sq_deltas=args.sq_delta, max_x_s=args.max_x_s)
     except StoreError as err:
@@ -46,3 +53,18 @@ def main(argv=None) -> int:
 
 
 
+
+
+def _combined(stores, out) -> int:
+    from sweeps.report.combined import combined_diagram
+
+    if not out:
+        print("error: --out: a combined diagram of several stores needs an output folder", file=sys.stderr)
+        return 2
+    try:
+        index = combined_diagram(stores, out)
+    except StoreError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(f"combined diagram of {len(stores)} stores: {index}")
+    return 0

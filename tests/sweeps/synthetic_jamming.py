@@ -2,8 +2,9 @@
 
 Workers import it by name ("synthetic_jamming:run_protocol"). n_L and n_S are smooth
 steps (width 0.002 in phi) at phi_J^L = 0.70 and phi_J^S = 0.70 + GAP for
-X_S_END < X_S < X_STAR (two transitions), 0.70 for both elsewhere: the gap closes
-exactly at X_STAR and the second line ends exactly at X_S_END.
+X_S_END < X_S < X_STAR and delta < DELTA_MIN (two transitions), 0.70 for both elsewhere:
+the gap closes exactly at X_STAR, the second line ends exactly at X_S_END and exists only
+below DELTA_MIN.
 """
 
 import numpy as np
@@ -11,18 +12,18 @@ import xarray as xr
 
 from granjam.protocol import BRANCHES, SERIES_VARS, RunResult, phi_grid
 
-X_S_END, X_STAR, GAP, PHI_J = 0.12, 0.33, 0.03, 0.70
+X_S_END, X_STAR, GAP, PHI_J, DELTA_MIN = 0.12, 0.33, 0.03, 0.70, 0.6
 
 
-def phi_j(x_s: float) -> tuple[float, float]:
-    return PHI_J, PHI_J + GAP if X_S_END < x_s < X_STAR else PHI_J
+def phi_j(x_s: float, delta: float = 0.5) -> tuple[float, float]:
+    return PHI_J, PHI_J + GAP if X_S_END < x_s < X_STAR and delta < DELTA_MIN else PHI_J
 
 
 def run_protocol(params, **kwargs):
     phi = phi_grid(params)
     n_large, n_small = params.counts
     share_l, share_s = n_large / params.n, n_small / params.n
-    phi_l, phi_s = phi_j(params.x_s)
+    phi_l, phi_s = phi_j(params.x_s, params.delta)
     step = lambda at: 0.5 * (1.0 + np.tanh((phi - at) / 0.002))  # noqa: E731
     data = {v: (("branch", "phi"), np.zeros((2, phi.size))) for v in SERIES_VARS}
     for name, share, at in (("n_L", share_l, phi_l), ("n_S", share_s, phi_s)):

@@ -19,8 +19,15 @@ def test_every_spec_is_valid_and_has_its_own_store():
     assert len(specs) >= 10
     stores = [s.store for name, s in specs.items() if not name.startswith("paper_diagram")]
     assert len(set(stores)) == len(stores)
-    # the pieces of the diagram study (issue 10) share one store on purpose: one Fig. 6 over every delta
-    assert {s.store for name, s in specs.items() if name.startswith("paper_diagram")} == {"results/paper_diagram.zarr"}
+    # the pieces of the diagram study (issue 10) share two stores on purpose, one per protocol:
+    # dynamic at delta >= 0.3, quasistatic_unload at delta <= 0.25 (one Fig. 6: sweeps.report.combined)
+    diagram = {name: s for name, s in specs.items() if name.startswith("paper_diagram")}
+    by_store = {}
+    for s in diagram.values():
+        by_store.setdefault(s.store, set()).add((s.run_defaults["protocol"], min(s.delta) >= 0.3, max(s.delta) <= 0.25))
+    assert by_store == {"results/paper_diagram.zarr": {("dynamic", True, False)},
+                        "results/paper_diagram_qs.zarr": {("quasistatic_unload", False, True)}}
+    assert sorted(d for s in diagram.values() for d in s.delta) == [0.15, 0.2, 0.22, 0.25, 0.3, 0.41, 0.5, 0.73, 1.0]
     for name, spec in specs.items():
         assert spec.name == name and spec.checkpoint_interval_s <= 600.0  # pieces resume from recent checkpoints
 
@@ -34,12 +41,15 @@ def test_second_line_study_design():
     for spec in main.values():
         assert spec.delta == (0.15,) and spec.x_s == X_S and len(spec.seeds) >= 3
         assert spec.run_defaults["n"] == 3000
-    for spec in (specs["qs_phimax086_n3000"], specs["dyn_r3e-5_phimax086_n3000"]):
+    for spec in (specs["qsu_phimax086_n3000"], specs["dyn_r3e-5_phimax086_n3000"]):
         assert spec.run_defaults["phi_max"] == 0.86 and max(spec.x_s) <= 0.2
+    # phi_max 0.86 against 0.92 under one protocol
+    assert specs["qsu_phimax086_n3000"].run_defaults["protocol"] == specs["qsu_n3000"].run_defaults["protocol"]
     # the default phi_max at X_S <= 0.2 is the other value of the comparison
     point = next(p for p in specs["qs_n3000"].points() if p.x_s == 0.2)
     assert point.params.phi_max == 0.92
-    assert specs["final_qs_n6000"].run_defaults["n"] == 6000
+    assert specs["final_qsu_n6000"].run_defaults["n"] == 6000
+    assert specs["final_qsu_n6000"].run_defaults["protocol"] == "quasistatic_unload"
 
 
 @pytest.mark.parametrize("scene", ["mono", "d073_x04"])

@@ -1,0 +1,203 @@
+"""One jamming diagram from several stores: `python -m sweeps.report STORE STORE ... --out DIR`.
+
+A store holds one protocol (its run parameters are its identity), but a diagram across
+delta may need two: the quasi-static protocol where the dynamic one misplaces the
+transitions (low delta; docs/design.md "Reductions and report") and the cheaper dynamic
+protocol elsewhere. `combined_diagram` reduces every store exactly as its own report does
+(sweeps.reductions.jamming_lines, fine samples included), joins the per-cell results over
+the union of (delta, X_S) (each cell from exactly one store: a cell in two stores is
+refused, never averaged), finds X*_S and X°_S on the joined cells and writes into OUT:
+
+    diagram.md                 Fig. 6 with every delta, the jamming table with the store,
+                               protocol and N of each cell, X*_S and X°_S per delta, and
+                               where the second line starts in delta
+    jamming_combined.csv       the table's numbers
+    figures/fig06_phi_j_vs_x_s.png
+
+The stores are read, never written (no reductions are stored back).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+from sweeps import reductions as R
+from sweeps import store as _store
+from sweeps.report.build import protocol_text
+from sweeps.report.data import load_fine
+from sweeps.report.figures import figure_phi_j
+from sweeps.report.tables import fmt_stat, md_table, x_star_table
+from sweeps.store import StoreError
+
+#: a delta "has a second line" when at least one of its X_S cells is a two-transition cell
+#: (more than half of its done seeds show two transitions: reductions.jamming_lines)
+COUNTS = ("n_runs", "n_done", "n_failed", "n_damaged")
+
+
+def store_jamming(path) -> tuple[dict, xr.Dataset]:
+    """(store info, jamming_lines Dataset with fine samples) of one store; StoreError if it is none."""
+    path = Path(path)
+    info = _store.read_store_info(path)
+    if info is None:
+        raise StoreError(f"{path} is not a granjam sweep store (no {path / 'zarr.json'})")
+    ds = _store.open_results(path)
+    n = info["run_params"]["n"]
+    jam = R.jamming_lines(ds, n=n)
+    fine = load_fine(path, jam)
+    if fine is not None:
+        jam = R.jamming_lines(ds, n=n, fine=fine)
+    return info, jam
+
+
+def _cell_part(jam: xr.Dataset) -> xr.Dataset:
+    keep = [v for v in jam.data_vars if set(jam[v].dims) == {"delta", "x_s"} and jam[v].dtype.kind in "fiub"]
+    return jam[keep].astype(np.float64)
+
+
+def _key(delta, x_s) -> tuple[float, float]:
+    return (round(float(delta), 10), round(float(x_s), 10))
+
+
+def join_stores(parts: list[tuple[str, dict, xr.Dataset]]) -> tuple[xr.Dataset, dict]:
+    """Join the per-cell jamming results of several stores over the union of (delta, X_S).
+
+    parts : (label, store info, jamming_lines Dataset) per store. Every (delta, x_s) cell
+    with runs in a store's spec is taken from that store; X*_S, X*_S (grid) and X°_S are
+    then found on the joined cells (reductions.meeting_points), so a delta may take its
+    low X_S from one store and its high X_S from another. Returns (joined Dataset,
+    {(delta, x_s): (label, run_params)}); cells no store has are NaN with zero runs.
+    Raises StoreError when one cell is in two stores.
+    """
+    owner: dict = {}
+    for label, info, jam in parts:
+        n_runs = jam.n_runs.transpose("delta", "x_s").values
+        for i, delta in enumerate(jam.delta.values):
+            for j, x_s in enumerate(jam.x_s.values):
+                if n_runs[i, j] == 0:
+                    continue
+                key = _key(delta, x_s)
+                if key in owner:
+                    raise StoreError(f"(delta = {delta:g}, x_s = {x_s:g}) is in two stores ({owner[key][0]} and {label}); "
+                                     "a combined diagram takes each cell from one store")
+                owner[key] = (label, info["run_params"])
+    if not owner:
+        raise StoreError("no store has a run in its spec")
+    deltas = sorted({d for d, _ in owner})
+    x_values = sorted({x for _, x in owner})
+    cells = [_cell_part(jam) for _, _, jam in parts]
+    names = sorted(set().union(*(c.data_vars for c in cells)))
+    data = {name: np.full((len(deltas), len(x_values)), np.nan) for name in names}
+    for (label, _, jam), part in zip(parts, cells):
+        for i, delta in enumerate(deltas):
+            for j, x_s in enumerate(x_values):
+                if owner.get((delta, x_s), (None,))[0] != label:
+                    continue
+                cell = part.sel(delta=delta, x_s=x_s, method="nearest")
+                for name in part.data_vars:
+                    data[name][i, j] = float(cell[name])
+    joined = xr.Dataset({name: (("delta", "x_s"), values) for name, values in data.items()},
+                        coords={"delta": deltas, "x_s": x_values})
+    for name in COUNTS:
+        if name in joined:
+            joined[name] = joined[name].fillna(0).astype(np.int64)
+    joined["two_transitions_cell"] = joined["two_fraction"] > 0.5
+    x_star, x_grid, x_end = R.meeting_points(joined)
+    for name, values in (("x_star", x_star), ("x_star_grid", x_grid), ("x_s_end", x_end)):
+        joined[name] = ("delta", values)
+    return joined, owner
+
+
+def second_line_onset(joined: xr.Dataset) -> dict:
+    """Where the second line starts in delta: the largest delta with a two-transition cell
+    and the smallest done delta above it without one (the paper's delta_min lies between)."""
+    with_line, without = [], []
+    for delta in joined.delta.values:
+        c = joined.sel(delta=delta)
+        if int(c.n_done.sum()) == 0:
+            continue
+        (with_line if bool((c.two_transitions_cell & (c.n_done > 0)).any()) else without).append(float(delta))
+    largest = max(with_line) if with_line else math.nan
+    above = [d for d in without if not with_line or d > largest]
+    return {"with_second_line": with_line, "without": without, "largest_with": largest,
+            "smallest_above_without": min(above) if above else math.nan}
+
+
+def _table(joined, owner) -> tuple[str, list[dict]]:
+    header = ["δ", "X_S", "store", "protocol", "N", "runs done", "φ_J^L", "φ_J^S", "two transitions (fraction)", "φ_J", "φ_J,2"]
+    rows, records = [], []
+    for delta in joined.delta.values:
+        for x_s in joined.x_s.values:
+            label, params = owner.get(_key(delta, x_s), ("—", {}))
+            c = joined.sel(delta=delta, x_s=x_s)
+            n_runs, n_done = int(c.n_runs), int(c.n_done)
+            if n_runs == 0:
+                continue
+            stat = lambda name: fmt_stat(float(c[f"{name}_mean"]), float(c[f"{name}_std"]), int(c[f"{name}_count"]), n_done)  # noqa: E731
+            two = "missing" if n_done == 0 else f"{float(c.two_fraction):.2f}"
+            rows.append([f"{delta:g}", f"{x_s:g}", label, params.get("protocol", "dynamic"), str(params.get("n", "")),
+                         f"{n_done}/{n_runs}", stat("phi_j_L"), stat("phi_j_S"), two, stat("phi_j"),
+                         stat("phi_j_2") if int(c.phi_j_2_count) else ("missing" if not n_done else "—")])
+            records.append({"delta": float(delta), "x_s": float(x_s), "store": label,
+                            "protocol": params.get("protocol", "dynamic"), "n": params.get("n"), "n_runs": n_runs,
+                            "n_done": n_done, **{f"{q}_{k}": float(c[f"{q}_{k}"]) for q in ("phi_j_L", "phi_j_S", "phi_j", "phi_j_2")
+                                                   for k in ("mean", "std", "count")},
+                            "two_fraction": float(c.two_fraction)})
+    return md_table(header, rows), records
+
+
+def _cells_text(keys) -> str:
+    """'δ = 0.15 (X_S 0.05–0.45), δ = 0.3 (X_S 0.05–0.9)' for a store's cells."""
+    by_delta: dict = {}
+    for d, x in keys:
+        by_delta.setdefault(d, []).append(x)
+    return ", ".join(f"δ = {d:g} (X_S {min(xs):g}–{max(xs):g})" for d, xs in sorted(by_delta.items())) or "no cells"
+
+
+def combined_diagram(stores, out_dir) -> Path:
+    """Write the combined diagram of `stores` (paths) into out_dir; returns OUT/diagram.md.
+
+    Raises StoreError when a path is not a store, a (delta, X_S) cell is in two stores,
+    or no store has runs.
+    """
+    if len(stores) < 2:
+        raise ValueError(f"stores: a combined diagram needs at least two stores, got {len(stores)}")
+    parts = []
+    for path in stores:
+        info, jam = store_jamming(path)
+        parts.append((str(path), info, jam))
+    joined, owner = join_stores(parts)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    figure = figure_phi_j(joined, out)
+    table, records = _table(joined, owner)
+    with open(out / "jamming_combined.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(records[0]) if records else ["delta"])
+        writer.writeheader()
+        writer.writerows(records)
+    onset = second_line_onset(joined)
+    if math.isfinite(onset["largest_with"]) and math.isfinite(onset["smallest_above_without"]):
+        where = (f"The second line is found at δ ≤ {onset['largest_with']:g} and not at δ = "
+                 f"{onset['smallest_above_without']:g}: it starts in ({onset['largest_with']:g}, "
+                 f"{onset['smallest_above_without']:g}] (paper: δ_min ≈ 0.225).")
+    elif math.isfinite(onset["largest_with"]):
+        where = f"The second line is found up to the largest δ with done runs, {onset['largest_with']:g} (paper: δ_min ≈ 0.225)."
+    else:
+        where = "No δ with done runs shows a second line (paper: δ_min ≈ 0.225)."
+    made_by = "\n".join(f"- {label}: {_cells_text([k for k, (lab, _) in owner.items() if lab == label])}; "
+                        f"{protocol_text(info['run_params'])}, N = {info['run_params']['n']}"
+                        for label, info, _ in parts)
+    text = [
+        "# The jamming diagram across δ", "", "Stores (each (δ, X_S) cell from one store):", "", made_by, "",
+        f"![{figure.title}]({figure.file})", "", figure.caption, "", "## Where the second line starts", "", where, "",
+        "## Jamming densities", "", table, "", "## X*_S and X°_S", "", x_star_table(joined), "",
+        "Rules: sweeps.reductions.jamming_lines (the same as each store's own report, "
+        "`python -m sweeps.report STORE`).", "",
+    ]
+    index = out / "diagram.md"
+    index.write_text("\n".join(text))
+    return index

@@ -1,0 +1,103 @@
+"""`python -m sweeps.report STORE STORE --out DIR`: one jamming diagram from stores of two protocols."""
+
+import numpy as np
+import pytest
+
+import sweeps
+from sweeps.report import main
+from sweeps.report.combined import combined_diagram, join_stores, second_line_onset, store_jamming
+from sweeps.run import run_sweep
+from sweeps.store import StoreError
+
+SPEC = """\
+[sweep]
+name = "{name}"
+
+[grid]
+delta = {delta}
+x_s = {x_s}
+seeds = 2
+
+[run]
+n = 400
+phi_0 = 0.6
+phi_max = 0.8
+phi_step = 0.002
+protocol = "{protocol}"
+"""
+
+
+def _store(tmp, name, delta, protocol, client, x_s="[0.05, 0.2, 0.4]"):
+    path = tmp / f"{name}.zarr"
+    spec = sweeps.parse_spec(SPEC.format(name=name, delta=delta, protocol=protocol, x_s=x_s), f"{name}.toml")
+    # synthetic runner (tests/sweeps/synthetic_jamming.py): second line at 0.12 < X_S < 0.33 for delta < 0.6
+    assert run_sweep(spec, store=path, client=client, runner="synthetic_jamming:run_protocol", progress=False).ok
+    return path
+
+
+@pytest.fixture(scope="module")
+def stores(tmp_path_factory, dask_client):
+    tmp = tmp_path_factory.mktemp("combined")
+    return (_store(tmp, "low", "[0.3, 0.5]", "quasistatic_unload", dask_client),
+            _store(tmp, "high", "[0.73]", "dynamic", dask_client),
+                    _store(tmp, "overlap", "[0.5]", "dynamic", dask_client),
+            _store(tmp, "high_x", "[0.3]", "dynamic", dask_client, x_s="[0.6]"))
+
+
+def test_combined_diagram_joins_the_deltas_of_two_stores_with_their_protocols(stores, tmp_path):
+    low, high, *_ = stores
+    before = [(p / "zarr.json").read_bytes() for p in (low, high)]
+    index = combined_diagram([low, high], tmp_path / "out")
+    text = index.read_text()
+    rows = {tuple(c.strip() for c in line.strip("|").split("|")[:4]) for line in text.splitlines() if line.startswith("| 0.")}
+    assert (("0.3", "0.2", str(low), "quasistatic_unload") in rows and ("0.73", "0.4", str(high), "dynamic") in rows)
+    assert len([r for r in rows if len(r) == 4 and r[1] in ("0.05", "0.2", "0.4")]) == 9
+    assert "it starts in (0.5, 0.73]" in text
+    assert (tmp_path / "out" / "figures" / "fig06_phi_j_vs_x_s.png").stat().st_size > 0
+    assert (tmp_path / "out" / "jamming_combined.csv").read_text().count("\n") == 10  # header + 9 cells
+    assert [(p / "zarr.json").read_bytes() for p in (low, high)] == before
+
+
+def test_joined_cells_equal_each_stores_own_reduction(stores):
+    low, high, *_ = stores
+    parts = [(str(p), *store_jamming(p)) for p in (low, high)]
+    joined, owner = join_stores(parts)
+    for _, _, jam in parts:
+        for name in ("phi_j_mean", "phi_j_2_mean", "two_fraction", "x_star", "x_s_end"):
+            mine = joined[name].sel(delta=jam.delta.values)
+            if "x_s" in jam[name].dims:
+                mine = mine.sel(x_s=jam.x_s.values)
+            np.testing.assert_array_equal(mine.values, jam[name].values.astype(float))
+    onset = second_line_onset(joined)
+    assert onset["with_second_line"] == [0.3, 0.5] and onset["without"] == [0.73]
+    assert abs(float(joined.x_star.sel(delta=0.5)) - 0.33) < 0.2  # grid 0.2 / 0.4 only: interpolated
+    assert owner[(0.73, 0.05)][1]["protocol"] == "dynamic"
+
+
+def test_a_delta_in_two_stores_is_refused_with_its_name(stores, tmp_path, capsys):
+    low, _, overlap, _ = stores
+    with pytest.raises(StoreError, match=r"\(delta = 0.5, x_s = 0.05\) is in two stores"):
+        combined_diagram([low, overlap], tmp_path / "out")
+    assert main([str(low), str(overlap), "--out", str(tmp_path / "cli")]) == 2
+    assert "(delta = 0.5, x_s = 0.05) is in two stores" in capsys.readouterr().err
+    assert not (tmp_path / "cli" / "diagram.md").exists()
+
+
+def test_cli_with_several_stores_needs_out(stores, capsys):
+    low, high, *_ = stores
+    assert main([str(low), str(high)]) == 2
+    assert "--out" in capsys.readouterr().err
+
+
+def test_one_delta_from_two_stores_at_different_x_s(stores, tmp_path):
+    """delta = 0.3 takes X_S <= 0.4 from the quasi-static store and X_S = 0.6 from a dynamic one:
+    the meeting points are found on the joined cells."""
+    low, _, _, high_x = stores
+    parts = [(str(p), *store_jamming(p)) for p in (low, high_x)]
+    joined, owner = join_stores(parts)
+    assert list(joined.x_s.values) == [0.05, 0.2, 0.4, 0.6]
+    assert owner[(0.3, 0.6)][0] == str(high_x) and owner[(0.3, 0.2)][0] == str(low)
+    assert int(joined.n_runs.sel(delta=0.5, x_s=0.6)) == 0 and np.isnan(float(joined.phi_j_mean.sel(delta=0.5, x_s=0.6)))
+    assert float(joined.x_s_end.sel(delta=0.3)) == 0.2 and float(joined.x_star_grid.sel(delta=0.3)) == 0.4
+    text = combined_diagram([low, high_x], tmp_path / "out").read_text()
+    assert f"| 0.3 | 0.6 | {high_x} | dynamic |" in text and "δ = 0.3 (X_S 0.05–0.4), δ = 0.5 (X_S 0.05–0.4)" in text
