@@ -56,8 +56,12 @@ ORDER = ("qs_n3000", "qsu_n3000", "ref_mono_qsu_n2000", "ref_d073_x04_qsu_n2000"
 
 
 def pieces() -> list[str]:
-    """Spec names of the study, in the order they are worth running."""
+    """Spec names of the study, in the order they are worth running: ORDER's under the
+    project's sweeps/specs/ (which holds other studies' specs too), every spec of another
+    --specs folder (a smoke study)."""
     found = sorted(p.stem for p in SPECS.glob("*.toml"))
+    if SPECS.resolve() == (ROOT / "sweeps" / "specs").resolve():
+        return [name for name in ORDER if name in found]
     return [name for name in ORDER if name in found] + [name for name in found if name not in ORDER]
 
 

@@ -114,7 +114,8 @@ def dynamic_phase_steps(params: RunParams) -> dict:
 #: quasi-static runs measured: (protocol, delta, x_s, n, mean FIRE steps per minimisation,
 #: mean bisection points per run, worker seconds per particle-step, runs), a copy of the
 #: "table" of benchmarks/results/qs_cost_table.json (`python benchmarks/qs_cost_table.py
-#: --base /work/stores`, from the issue 9 study's stores; tests/test_cost.py checks the
+#: --base /work/stores --store /work/stores/results/qs_cost_calibration.zarr`, from the issue 9
+#: study's stores and the calibration spec sweeps/specs/qs_cost_calibration.toml; tests/test_cost.py checks the
 #: copy). Seconds per particle-step are the runs' wall time over their particle-steps,
 #: analysis included, with both cores of the 2-core machine busy.
 QS_FIRE_STEPS: tuple[tuple, ...] = (
@@ -129,6 +130,14 @@ QS_FIRE_STEPS: tuple[tuple, ...] = (
     ("quasistatic_unload", 0.15, 0.05, 3000, 1768, 81, 5.82e-08, 3),
     ("quasistatic_unload", 0.15, 0.1, 3000, 7254, 83, 7.64e-08, 3),
     ("quasistatic_unload", 0.15, 0.15, 3000, 21863, 52, 6.24e-08, 1),
+    ("quasistatic_unload", 0.2, 0.1, 1000, 1099, 12, 1.03e-07, 1),
+    ("quasistatic_unload", 0.2, 0.2, 1000, 19251, 20, 9.92e-08, 1),
+    ("quasistatic_unload", 0.2, 0.3, 1000, 5049, 4, 1.17e-07, 1),
+    ("quasistatic_unload", 0.2, 0.5, 1000, 1634, 4, 1.13e-07, 1),
+    ("quasistatic_unload", 0.25, 0.1, 1000, 1177, 24, 1.11e-07, 1),
+    ("quasistatic_unload", 0.25, 0.2, 1000, 10662, 40, 1.46e-07, 1),
+    ("quasistatic_unload", 0.25, 0.3, 1000, 3329, 4, 1.63e-07, 1),
+    ("quasistatic_unload", 0.25, 0.5, 1000, 2435, 4, 1.33e-07, 1),
     ("quasistatic_unload", 0.73, 0.4, 2000, 1807, 4, 1.05e-07, 3),
     ("quasistatic_unload", 1.0, 0.0, 2000, 2414, 4, 7.98e-08, 3),
 )

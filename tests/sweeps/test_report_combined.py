@@ -83,10 +83,13 @@ def test_a_delta_in_two_stores_is_refused_with_its_name(stores, tmp_path, capsys
     assert not (tmp_path / "cli" / "diagram.md").exists()
 
 
-def test_cli_with_several_stores_needs_out(stores, capsys):
+def test_cli_with_several_stores_needs_out(stores, tmp_path, capsys):
     low, high, *_ = stores
     assert main([str(low), str(high)]) == 2
     assert "--out" in capsys.readouterr().err
+    assert main([str(low), str(high), "--out", str(tmp_path / "diagram")]) == 0
+    out = capsys.readouterr().out.strip().splitlines()
+    assert out == [f"combined diagram of 2 stores: {tmp_path / 'diagram' / 'diagram.md'}"]
 
 
 def test_one_delta_from_two_stores_at_different_x_s(stores, tmp_path):

@@ -20,11 +20,11 @@ def test_every_spec_is_valid_and_has_its_own_store():
     stores = [s.store for name, s in specs.items() if not name.startswith("paper_diagram")]
     assert len(set(stores)) == len(stores)
     # the pieces of the diagram study (issue 10) share two stores on purpose, one per protocol:
-    # dynamic at delta >= 0.3, quasistatic_unload at delta <= 0.25 (one Fig. 6: sweeps.report.combined)
+    # dynamic at delta >= 0.41, quasistatic_unload at delta <= 0.3 (one Fig. 6: sweeps.report.combined)
     diagram = {name: s for name, s in specs.items() if name.startswith("paper_diagram")}
     by_store = {}
     for s in diagram.values():
-        by_store.setdefault(s.store, set()).add((s.run_defaults["protocol"], min(s.delta) >= 0.3, max(s.delta) <= 0.25))
+        by_store.setdefault(s.store, set()).add((s.run_defaults["protocol"], min(s.delta) >= 0.41, max(s.delta) <= 0.3))
     assert by_store == {"results/paper_diagram.zarr": {("dynamic", True, False)},
                         "results/paper_diagram_qs.zarr": {("quasistatic_unload", False, True)}}
     assert sorted(d for s in diagram.values() for d in s.delta) == [0.15, 0.2, 0.22, 0.25, 0.3, 0.41, 0.5, 0.73, 1.0]
