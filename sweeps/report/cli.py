@@ -1,7 +1,8 @@
 """`python -m sweeps.report STORE [--out DIR]`: the command line of the report.
 
 With several stores (`python -m sweeps.report STORE STORE ... --out DIR`) it writes the
-combined jamming diagram of sweeps/report/combined.py instead (each delta from one store)."""
+combined jamming diagram of sweeps/report/combined.py instead (each (delta, X_S) cell from one
+store)."""
 
 from __future__ import annotations
 
@@ -50,9 +51,6 @@ def main(argv=None) -> int:
         print(f"delta = {delta:g}: phi_J in {found} of {int((c.n_runs > 0).sum())} (delta, x_s) cells, "
               f"X*_S = {fmt_num(float(c.x_star), 3)}")
     return 0
-
-
-
 
 
 def _combined(stores, out) -> int:

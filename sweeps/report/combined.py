@@ -9,8 +9,9 @@ the union of (delta, X_S) (each cell from exactly one store: a cell in two store
 refused, never averaged), finds X*_S and X°_S on the joined cells and writes into OUT:
 
     diagram.md                 Fig. 6 with every delta, the jamming table with the store,
-                               protocol and N of each cell, X*_S and X°_S per delta, and
-                               where the second line starts in delta
+                               protocol and N of each cell (and its store's notes: range
+                               does not bracket, refined point), X*_S and X°_S per delta,
+                               and where the second line starts in delta
     jamming_combined.csv       the table's numbers
     figures/fig06_phi_j_vs_x_s.png
 
@@ -29,13 +30,14 @@ import xarray as xr
 from sweeps import reductions as R
 from sweeps import store as _store
 from sweeps.report.build import protocol_text
+from sweeps.refine import read_refinement
 from sweeps.report.data import load_fine
+from sweeps.report.diagram import cell_notes
 from sweeps.report.figures import figure_phi_j
 from sweeps.report.tables import fmt_stat, md_table, x_star_table
 from sweeps.store import StoreError
 
-#: a delta "has a second line" when at least one of its X_S cells is a two-transition cell
-#: (more than half of its done seeds show two transitions: reductions.jamming_lines)
+#: per-cell counts, 0 (not NaN) where a store has no runs
 COUNTS = ("n_runs", "n_done", "n_failed", "n_damaged")
 
 
@@ -114,7 +116,9 @@ def join_stores(parts: list[tuple[str, dict, xr.Dataset]]) -> tuple[xr.Dataset, 
 
 def second_line_onset(joined: xr.Dataset) -> dict:
     """Where the second line starts in delta: the largest delta with a two-transition cell
-    and the smallest done delta above it without one (the paper's delta_min lies between)."""
+    (one where more than half of the done seeds show two transitions, reductions.jamming_lines)
+    and the smallest delta above it that has done runs and no such cell (the paper's
+    delta_min lies between)."""
     with_line, without = [], []
     for delta in joined.delta.values:
         c = joined.sel(delta=delta)
@@ -127,8 +131,9 @@ def second_line_onset(joined: xr.Dataset) -> dict:
             "smallest_above_without": min(above) if above else math.nan}
 
 
-def _table(joined, owner) -> tuple[str, list[dict]]:
-    header = ["δ", "X_S", "store", "protocol", "N", "runs done", "φ_J^L", "φ_J^S", "two transitions (fraction)", "φ_J", "φ_J,2"]
+def _table(joined, owner, notes: dict) -> tuple[str, list[dict]]:
+    header = ["δ", "X_S", "store", "protocol", "N", "runs done", "φ_J^L", "φ_J^S", "two transitions (fraction)", "φ_J", "φ_J,2",
+              "notes"]
     rows, records = [], []
     for delta in joined.delta.values:
         for x_s in joined.x_s.values:
@@ -141,7 +146,8 @@ def _table(joined, owner) -> tuple[str, list[dict]]:
             two = "missing" if n_done == 0 else f"{float(c.two_fraction):.2f}"
             rows.append([f"{delta:g}", f"{x_s:g}", label, params.get("protocol", "dynamic"), str(params.get("n", "")),
                          f"{n_done}/{n_runs}", stat("phi_j_L"), stat("phi_j_S"), two, stat("phi_j"),
-                         stat("phi_j_2") if int(c.phi_j_2_count) else ("missing" if not n_done else "—")])
+                         stat("phi_j_2") if int(c.phi_j_2_count) else ("missing" if not n_done else "—"),
+                         "; ".join(notes.get((label, _key(delta, x_s)), []))])
             records.append({"delta": float(delta), "x_s": float(x_s), "store": label,
                             "protocol": params.get("protocol", "dynamic"), "n": params.get("n"), "n_runs": n_runs,
                             "n_done": n_done, **{f"{q}_{k}": float(c[f"{q}_{k}"]) for q in ("phi_j_L", "phi_j_S", "phi_j", "phi_j_2")
@@ -174,16 +180,20 @@ def combined_diagram(stores, out_dir) -> Path:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     figure = figure_phi_j(joined, out)
-    table, records = _table(joined, owner)
+    # each store's own cell notes (range does not bracket, refined point: sweeps/report/diagram.py)
+    notes = {(str(path), _key(*key)): text for path in stores
+             for key, text in cell_notes(_store.run_records(Path(path)), read_refinement(Path(path))).items()}
+    table, records = _table(joined, owner, notes)
     with open(out / "jamming_combined.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(records[0]) if records else ["delta"])
         writer.writeheader()
         writer.writerows(records)
     onset = second_line_onset(joined)
     if math.isfinite(onset["largest_with"]) and math.isfinite(onset["smallest_above_without"]):
-        where = (f"The second line is found at δ ≤ {onset['largest_with']:g} and not at δ = "
-                 f"{onset['smallest_above_without']:g}: it starts in ({onset['largest_with']:g}, "
-                 f"{onset['smallest_above_without']:g}] (paper: δ_min ≈ 0.225).")
+        where = (f"The largest δ with a second line is {onset['largest_with']:g}; the next δ with done runs, "
+                 f"{onset['smallest_above_without']:g}, has none: it starts in ({onset['largest_with']:g}, "
+                 f"{onset['smallest_above_without']:g}] (paper: δ_min ≈ 0.225). δ with a second line: "
+                 f"{', '.join(f'{d:g}' for d in onset['with_second_line'])}.")
     elif math.isfinite(onset["largest_with"]):
         where = f"The second line is found up to the largest δ with done runs, {onset['largest_with']:g} (paper: δ_min ≈ 0.225)."
     else:

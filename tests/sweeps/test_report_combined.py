@@ -104,3 +104,21 @@ def test_one_delta_from_two_stores_at_different_x_s(stores, tmp_path):
     assert float(joined.x_s_end.sel(delta=0.3)) == 0.2 and float(joined.x_star_grid.sel(delta=0.3)) == 0.4
     text = combined_diagram([low, high_x], tmp_path / "out").read_text()
     assert f"| 0.3 | 0.6 | {high_x} | dynamic |" in text and "δ = 0.3 (X_S 0.05–0.4), δ = 0.5 (X_S 0.05–0.4)" in text
+
+
+def test_each_stores_cell_notes_reach_the_combined_table(stores, tmp_path, dask_client):
+    """A refined point of one store is marked in the combined table as in that store's own report."""
+    from sweeps.refine import run_refined
+
+    _, high, *_ = stores
+    path = tmp_path / "refined.zarr"
+    text = SPEC.format(name="refined", delta="[0.5]", protocol="quasistatic_unload", x_s="[0.05, 0.2, 0.4]")
+    text = text.replace("seeds = 2\n", "seeds = 2\nx_s_refine = {levels = 1}\n")
+    _, report = run_refined(sweeps.parse_spec(text, "refined.toml"), run_sweep, store=path, client=dask_client,
+                            runner="synthetic_jamming:run_protocol", progress=False)
+    assert report.ok
+    diagram = combined_diagram([path, high], tmp_path / "out").read_text()
+    row = next(line for line in diagram.splitlines() if line.startswith("| 0.5 | 0.3 |"))
+    assert row.rstrip(" |").endswith("refined (x_star, level 1)")
+    assert "| 0.73 | 0.2 |" in diagram and "refined" not in next(
+        line for line in diagram.splitlines() if line.startswith("| 0.73 | 0.2 |"))
