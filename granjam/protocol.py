@@ -34,7 +34,7 @@ import numpy as np
 from .analysis.contacts import contact_summary
 from .analysis.order import CONFIGS, ELLS, q_tilde
 from .engine import EngineError, Model, initial_forces, make_state, rebuild_now, run
-from .engine.fire import OVERLAP_TOL, Fire, MinimizationError, minimize
+from .engine.fire import OVERLAP_TOL, Fire, MinimizationError, MinimizationInterrupted, minimize
 from .engine.state import contacts, energies_and_pressure
 from .params import RunParams, box_length, radii_and_species, realised_x_s
 from .provenance import code_version
@@ -55,6 +55,8 @@ UNJAMMED_FRACTION = 0.1
 
 #: steps of one compression or relaxation chunk (a checkpoint boundary)
 CHUNK_STEPS = 2000
+#: FIRE steps between stop() calls inside a minimisation (~2-10 s at N = 2000-6000)
+STOP_CHECK_FIRE_STEPS = 20_000
 
 
 class SimulationError(RuntimeError):
@@ -66,11 +68,13 @@ class SimulationError(RuntimeError):
 
 
 class RunInterrupted(RuntimeError):
-    """The caller asked the run to stop (run_protocol's `stop`); a checkpoint was written first."""
+    """The caller asked the run to stop (run_protocol's `stop`). At a boundary a checkpoint
+    was written first; inside a minimisation none is (`where` says so), and the run resumes
+    from its last checkpoint."""
 
-    def __init__(self, phase: str, step: int, phi: float):
-        self.phase, self.step, self.phi = phase, step, phi
-        super().__init__(f"stopped on request in phase {phase!r} at step {step}, phi = {phi:.6f}")
+    def __init__(self, phase: str, step: int, phi: float, where: str = "at a boundary; checkpoint written"):
+        self.phase, self.step, self.phi, self.where = phase, step, phi, where
+        super().__init__(f"stopped on request in phase {phase!r} at step {step}, phi = {phi:.6f}, {where}")
 
 
 @dataclass(frozen=True)
@@ -180,7 +184,8 @@ class _Run:
         self.quasistatic = params.protocol in ("quasistatic", "quasistatic_unload")
         self.quasistatic_load = params.protocol == "quasistatic"
         self.minimised = False  # is the current state a FIRE minimum? (contacts: overlaps above OVERLAP_TOL)
-        self.fire = Fire(force_tol=params.fire_force_tol, max_steps=params.fire_max_steps)
+        self.fire = Fire(force_tol=params.fire_force_tol, max_steps=params.fire_max_steps,
+                         stop_check_every=STOP_CHECK_FIRE_STEPS)
         self.qs_counts = np.zeros(3, np.int64)  # minimisations, FIRE steps, bisection points
         self.fine_resolution = params.phi_step / params.refine
         if self.quasistatic:
@@ -399,10 +404,15 @@ class _Run:
     # ---------------------------------------------------------------- quasi-static
 
     def minimise(self) -> None:
+        # stop() is asked inside long minimisations too, so that a stop request does not wait
+        # for one (some take 10^6 FIRE steps); the run then resumes from its last checkpoint
         try:
-            info = minimize(self.state, self.fire)
+            info = minimize(self.state, self.fire, should_stop=self.stop)
         except MinimizationError as err:
             self.fail(str(err))
+        except MinimizationInterrupted as err:
+            raise RunInterrupted(PHASES[self.phase], self.state.steps, self.state.phi,
+                                 f"inside a minimisation ({err}); no checkpoint written, the run resumes from its last one") from None
         self.qs_counts[0] += 1
         self.qs_counts[1] += info.steps
         self.minimised = True
@@ -599,8 +609,10 @@ def run_protocol(params: RunParams, progress=None, checkpoint=None, checkpoint_i
     called with a dict of numpy arrays at a boundary once checkpoint_interval_s of wall
     time has passed since the last one; `run_protocol(params, resume=state)` continues
     from it and returns bit for bit what the uninterrupted run returns (stats aside).
-    stop() is asked at every boundary; when it returns True the run writes a checkpoint
-    (if checkpoint is given) and raises RunInterrupted. Raises SimulationError when the
+    stop() is asked at every boundary, where True makes the run write a checkpoint (if
+    checkpoint is given) and raise RunInterrupted, and every STOP_CHECK_FIRE_STEPS steps of
+    a minimisation, where True raises RunInterrupted without a checkpoint (resume from the
+    last one gives the same result). Raises SimulationError when the
     run becomes unstable.
     """
     if not isinstance(params, RunParams):

@@ -136,7 +136,7 @@ def execute_run(task: RunTask) -> dict:
         with install_listener("numba:compiler_lock", compiling):
             result = run_protocol(params, progress=progress, checkpoint=checkpoint, checkpoint_interval_s=task.checkpoint_interval_s,
                                   resume=resume, stop=stop)
-    except RunInterrupted as err:  # the coordinator was interrupted: the checkpoint is written, no status
+    except RunInterrupted as err:  # the coordinator was interrupted: its last checkpoint stays, no status
         _store.running_path(task.store, task.run_id).unlink(missing_ok=True)
         _log_event({"run_id": task.run_id, "event": "end", "status": "interrupted"})
         return {**base, "status": "interrupted", "reason": str(err), "checkpoints_written": checkpoints["n"]}

@@ -170,3 +170,24 @@ def test_quasistatic_unload_resume_is_bit_for_bit(qsu_run, phase):
     resumed = run_protocol(RunParams(**TINY_QSU), resume=candidates[len(candidates) // 2])
     assert_same_result(result, resumed)
     np.testing.assert_array_equal(result.fine.n_L.values, resumed.fine.n_L.values)
+
+
+def test_a_stop_inside_a_minimisation_is_prompt_and_the_run_resumes_bit_for_bit(qs_run, monkeypatch):
+    """stop() is asked inside minimisations (every STOP_CHECK_FIRE_STEPS FIRE steps); a True
+    there raises RunInterrupted at once, writes no checkpoint, and the last checkpoint
+    resumes to the uninterrupted result."""
+    import granjam.protocol as protocol
+
+    monkeypatch.setattr(protocol, "STOP_CHECK_FIRE_STEPS", 50)
+    asked, checkpoints = [], []
+
+    def stop():
+        asked.append(1)
+        return len(asked) == 40  # far into the run, past boundaries and minimisations
+
+    with pytest.raises(protocol.RunInterrupted, match="inside a minimisation") as err:
+        run_protocol(RunParams(**TINY_QS), checkpoint=checkpoints.append, checkpoint_interval_s=0.0, stop=stop)
+    assert err.value.phase in ("load", "unload") and checkpoints
+    resumed = run_protocol(RunParams(**TINY_QS), resume=checkpoints[-1])
+    assert_same_result(qs_run[0], resumed)
+    assert resumed.stats["fire_steps"] == qs_run[0].stats["fire_steps"]

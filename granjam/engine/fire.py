@@ -58,19 +58,25 @@ C_N_DELAY = 3
 C_CHECK_EVERY = 4
 C_MAX_STEPS = 5
 C_CRITERION = 6  # 1 force balance, 2 no overlap
-N_COUNT = 7
+C_PAUSE_AT = 7  # return FIRE_PAUSED once C_STEPS reaches it (the caller may stop, then calls again)
+N_COUNT = 8
 
 #: return codes of fire_steps
 FIRE_CONVERGED = 0
 FIRE_LIST_OVERFLOW = 1
 FIRE_NOT_FINITE = 2
 FIRE_STEP_CAP = 3
+FIRE_PAUSED = 4
 
 CRITERIA = {1: "force balance", 2: "no overlap"}
 
 
 class MinimizationError(RuntimeError):
     """FIRE did not converge within its step cap (or the state became non-finite)."""
+
+
+class MinimizationInterrupted(RuntimeError):
+    """`minimize`'s should_stop() returned True: the state is part-way to its minimum."""
 
 
 @dataclass(frozen=True)
@@ -88,12 +94,13 @@ class Fire:
     dt_max: float = 10.0  # x dt
     dt_min: float = 0.02  # x dt
     check_every: int = 10
+    stop_check_every: int = 20_000  # FIRE steps between calls of minimize's should_stop
 
     def __post_init__(self):
         for name in ("force_tol", "overlap_tol", "alpha0", "f_inc", "f_dec", "f_alpha", "dt_max", "dt_min"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"{name}: must be > 0, got {getattr(self, name)}")
-        for name in ("max_steps", "n_delay", "check_every"):
+        for name in ("max_steps", "n_delay", "check_every", "stop_check_every"):
             if not getattr(self, name) >= 1:
                 raise ValueError(f"{name}: must be >= 1, got {getattr(self, name)}")
         if not (self.f_dec < 1.0 < self.f_inc and self.f_alpha < 1.0 and self.alpha0 < 1.0):
@@ -161,7 +168,9 @@ def fire_steps(particles, nlist, work, sim, box_state, counters, fire, fire_coun
     particles, nlist, work, sim, box_state, counters : as `integrate.run_steps`
     fire : (N_FIRE,) float64 settings and state (slots F_*); fire_count : (N_COUNT,) int64
     (slots C_*). Every FIRE step adds one to counters[STEPS]. Returns FIRE_CONVERGED,
-    FIRE_STEP_CAP, FIRE_NOT_FINITE or FIRE_LIST_OVERFLOW (enlarge the list, call again).
+    FIRE_STEP_CAP, FIRE_NOT_FINITE, FIRE_LIST_OVERFLOW (enlarge the list, call again) or
+    FIRE_PAUSED (C_STEPS reached C_PAUSE_AT: raise it and call again; the steps continue
+    exactly as without the pause).
     """
     pos, vel, force, radius, inv_mass, species, ids = particles
     owner, neighbors, ref = nlist
@@ -172,6 +181,8 @@ def fire_steps(particles, nlist, work, sim, box_state, counters, fire, fire_coun
     n_delay = fire_count[C_N_DELAY]
     check_every = fire_count[C_CHECK_EVERY]
     while True:
+        if fire_count[C_STEPS] >= fire_count[C_PAUSE_AT]:
+            return FIRE_PAUSED
         if fire_count[C_NEED_FORCE] == 1:
             if counters[it.NEED_REBUILD] == 1:
                 if it.rebuild(particles, nlist, work, sim, box_state, counters) != LIST_OK:
@@ -279,12 +290,15 @@ def fire_steps(particles, nlist, work, sim, box_state, counters, fire, fire_coun
         counters[it.STEPS] += 1
 
 
-def minimize(state, fire: Fire = Fire()) -> Minimized:
+def minimize(state, fire: Fire = Fire(), should_stop=None) -> Minimized:
     """Minimise the elastic energy of `state` (an engine.EngineState) in place at fixed box.
 
     Starts from rest (velocities zeroed) with dt = state.model.dt and returns with zero
     velocities and state.force the elastic force of the minimum. Convergence rule: module
     docstring. Raises MinimizationError at the step cap or on non-finite values.
+    should_stop() is asked every fire.stop_check_every FIRE steps (the steps are the same
+    with or without it); when it returns True, MinimizationInterrupted is raised and the
+    state is left part-way.
     """
     from .state import rebuild_now
 
@@ -307,6 +321,7 @@ def minimize(state, fire: Fire = Fire()) -> Minimized:
     count[C_N_DELAY] = fire.n_delay
     count[C_CHECK_EVERY] = fire.check_every
     count[C_MAX_STEPS] = fire.max_steps
+    count[C_PAUSE_AT] = fire.stop_check_every if should_stop is not None else fire.max_steps + 1
     state.vel[:] = 0.0
     while True:
         particles = (state.pos, state.vel, state.force, state.radius, state.inv_mass, state.species, state.ids)
@@ -314,6 +329,11 @@ def minimize(state, fire: Fire = Fire()) -> Minimized:
         status = fire_steps(particles, nlist, state.work, state.sim, state.box_state, state.counters, params, count)
         if status == FIRE_LIST_OVERFLOW:
             rebuild_now(state)  # grows the list until the build fits; the forces follow in fire_steps
+            continue
+        if status == FIRE_PAUSED:
+            if should_stop():
+                raise MinimizationInterrupted(f"stopped on request after {int(count[C_STEPS])} FIRE steps")
+            count[C_PAUSE_AT] += fire.stop_check_every
             continue
         break
     state.vel[:] = 0.0
@@ -353,5 +373,5 @@ def minimize_packing(pos, radius, box: float, dt: float, *, species=None, kappa:
                             force=state.in_caller_order(state.force), box=state.box, info=info)
 
 
-__all__ = ["OVERLAP_TOL", "Fire", "Minimized", "MinimizationError", "MinimizedPacking", "fire_steps", "minimize",
+__all__ = ["OVERLAP_TOL", "Fire", "Minimized", "MinimizationError", "MinimizationInterrupted", "MinimizedPacking", "fire_steps", "minimize",
            "minimize_packing", "pair_statistics"]

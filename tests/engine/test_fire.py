@@ -125,3 +125,34 @@ def test_list_overflow_during_minimisation_changes_nothing(packing_factory):
         results.append((info, state.in_caller_order(state.pos)))
     assert results[0][0] == results[1][0]
     np.testing.assert_array_equal(results[0][1], results[1][1])
+
+
+def test_stop_checks_change_no_step_and_a_stop_interrupts(packing_factory):
+    """should_stop() every 7 FIRE steps: the same minimum bit for bit as without it; True raises."""
+    from granjam.engine.fire import MinimizationInterrupted, minimize
+    from granjam.engine.state import Model, make_state
+
+    pos, _, radius, species, box = packing_factory(300, 0.5, 0.3, 0.72, 7)
+    dt = 0.02 * math.pi / math.sqrt(1.0 / (4.0 / 3.0 * math.pi * 0.5**3 / 2.0))
+    model = Model(dt=dt, kappa=1.0, gamma_n=0.0, gamma_b=0.0, skin=0.1)
+
+    def state():
+        return make_state(pos, np.zeros_like(pos), radius, box, model, species=species, box_max=box)
+
+    plain, checked = state(), state()
+    calls = []
+    info_plain = minimize(plain)
+    info_checked = minimize(checked, Fire(stop_check_every=7), should_stop=lambda: calls.append(1) or False)
+    assert info_plain.steps > 100 and len(calls) == info_plain.steps // 7
+    assert info_checked == info_plain
+    np.testing.assert_array_equal(checked.pos, plain.pos)
+    asked = []
+
+    def third_call():
+        asked.append(1)
+        return len(asked) == 3
+
+    with pytest.raises(MinimizationInterrupted, match="after 21 FIRE steps"):
+        minimize(state(), Fire(stop_check_every=7), should_stop=third_call)
+    with pytest.raises(ValueError, match="stop_check_every"):
+        Fire(stop_check_every=0)
