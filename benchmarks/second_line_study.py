@@ -96,14 +96,22 @@ def run_piece(name: str, hours: float, workers: int | None, base: Path) -> int:
     try:
         return process.wait(timeout=hours * 3600.0)
     except subprocess.TimeoutExpired:
-        process.send_signal(signal.SIGINT)
-        try:
-            process.wait(timeout=120.0)
+        why = f"stopped after {hours} h"
+    except KeyboardInterrupt:  # Ctrl-C / SIGINT to this runner: stop the sweep the same way
+        why = "interrupted"
+        try:  # Ctrl-C in a terminal reaches the sweep too, and a second SIGINT would cut its checkpointing short
+            process.wait(timeout=5.0)
         except subprocess.TimeoutExpired:
-            process.terminate()
-            process.wait()
-        print(f"{name}: stopped after {hours} h; run the same command again to continue", flush=True)
-        return 130
+            pass
+    if process.poll() is None:
+        process.send_signal(signal.SIGINT)
+    try:
+        process.wait(timeout=120.0)
+    except subprocess.TimeoutExpired:
+        process.terminate()
+        process.wait()
+    print(f"{name}: {why}; run the same command again to continue", flush=True)
+    return 130
 
 
 def _mean_sem(values) -> tuple[float, float, int]:
