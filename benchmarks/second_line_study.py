@@ -86,19 +86,21 @@ def status(name: str, base: Path) -> dict:
     return {"piece": name, "runs": len(spec), "done": done, "store": str(path)}
 
 
-def run_piece(name: str, hours: float, workers: int | None, base: Path) -> int:
-    """Run one spec for at most `hours`, then interrupt it (the store resumes)."""
+def run_piece(name: str, hours: float, workers: int | None, base: Path) -> tuple[int, bool]:
+    """Run one spec for at most `hours`, then interrupt it (the store resumes). Returns the
+    sweep's exit code and whether the user interrupted (Ctrl-C) rather than the time box."""
     command = [sys.executable, "-m", "sweeps.run", str(SPECS / f"{name}.toml")]
     if workers:
         command += ["--workers", str(workers)]
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT)] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p])}
     process = subprocess.Popen(command, cwd=base, env=env)
+    user = False
     try:
-        return process.wait(timeout=hours * 3600.0)
+        return process.wait(timeout=hours * 3600.0), False
     except subprocess.TimeoutExpired:
         why = f"stopped after {hours} h"
     except KeyboardInterrupt:  # Ctrl-C / SIGINT to this runner: stop the sweep the same way
-        why = "interrupted"
+        why, user = "interrupted", True
         try:  # Ctrl-C in a terminal reaches the sweep too, and a second SIGINT would cut its checkpointing short
             process.wait(timeout=5.0)
         except subprocess.TimeoutExpired:
@@ -111,7 +113,7 @@ def run_piece(name: str, hours: float, workers: int | None, base: Path) -> int:
         process.terminate()
         process.wait()
     print(f"{name}: {why}; run the same command again to continue", flush=True)
-    return 130
+    return 130, user
 
 
 def _mean_sem(values) -> tuple[float, float, int]:
@@ -254,9 +256,11 @@ def main(argv=None) -> int:
             print(f"piece: expected one of {', '.join(pieces())}, got {args.piece!r}", file=sys.stderr)
             return 2
         t0 = time.time()
-        code = run_piece(args.piece, args.hours, args.workers, base)
+        code, user = run_piece(args.piece, args.hours, args.workers, base)
         print(f"{args.piece}: exit {code} after {(time.time() - t0) / 3600:.2f} h", flush=True)
-        return 0 if code in (0, 130) else code
+        if user:
+            return 130  # interrupted by the user
+        return 0 if code in (0, 130) else code  # the time box ending a piece is the plan, not a failure
     rows = [row for name in pieces() for row in reduce_piece(name, base)]
     command = "python benchmarks/second_line_study.py " + " ".join(argv if argv is not None else sys.argv[1:])
     results = Path(args.results)
