@@ -72,7 +72,7 @@ class RunInterrupted(RuntimeError):
     was written first; inside a minimisation none is (`where` says so), and the run resumes
     from its last checkpoint."""
 
-    def __init__(self, phase: str, step: int, phi: float, where: str = "at a boundary; checkpoint written"):
+    def __init__(self, phase: str, step: int, phi: float, where: str = "at a boundary"):
         self.phase, self.step, self.phi, self.where = phase, step, phi, where
         super().__init__(f"stopped on request in phase {phase!r} at step {step}, phi = {phi:.6f}, {where}")
 
@@ -226,7 +226,8 @@ class _Run:
             self.checkpoint(self.to_checkpoint())
             self.last_checkpoint = time.perf_counter()
         if stopping:
-            raise RunInterrupted(PHASES[self.phase], self.state.steps, self.state.phi)
+            raise RunInterrupted(PHASES[self.phase], self.state.steps, self.state.phi,
+                                 "at a boundary" + ("; checkpoint written" if self.checkpoint is not None else ""))
 
     def measure(self):
         """Contacts and scalar observables of the current state (engine slot order)."""
