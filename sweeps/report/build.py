@@ -13,7 +13,7 @@ import numpy as np
 from sweeps import reductions as R
 from sweeps import store as _store
 from sweeps.refine import read_refinement
-from sweeps.report.data import KeptConfigurations, load_fine
+from sweeps.report.data import KeptConfigurations, jamming_with_fine
 from sweeps.report.diagram import bracket_section, cell_notes, refinement_section
 from sweeps.report.figures import (MAX_X_S, chosen_deltas, figure_bulk_modulus, figure_derivatives, figure_n_contact,
                                    figure_phi_j, figures_q6_distribution, figures_q_tilde_vs_phi, figures_structure_factor)
@@ -52,11 +52,7 @@ def write_report(store_path, out_dir=None, sq_deltas=None, max_x_s: int = MAX_X_
         raise StoreError(f"{path} is not a granjam sweep store (no {path / 'zarr.json'}); run `python -m sweeps.run` to make one")
     ds = _store.open_results(path)
     records = _store.run_records(path)
-    # reductions on the first pass without fine data, then with it (load_fine_series needs done runs only)
-    jam = R.jamming_lines(ds, n=info["run_params"]["n"])
-    fine = load_fine(path, jam)
-    if fine is not None:
-        jam = R.jamming_lines(ds, n=info["run_params"]["n"], fine=fine)
+    jam = jamming_with_fine(path, ds, info["run_params"]["n"])
     q = R.q_tilde_at_jamming(ds, jam)
     reduction_paths = R.write_reductions(path, {"jamming": jam, "q_tilde": q})
 

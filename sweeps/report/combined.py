@@ -31,7 +31,7 @@ from sweeps import reductions as R
 from sweeps import store as _store
 from sweeps.report.build import protocol_text
 from sweeps.refine import read_refinement
-from sweeps.report.data import load_fine
+from sweeps.report.data import jamming_with_fine
 from sweeps.report.diagram import cell_notes
 from sweeps.report.figures import figure_phi_j
 from sweeps.report.tables import fmt_stat, md_table, x_star_table
@@ -47,13 +47,7 @@ def store_jamming(path) -> tuple[dict, xr.Dataset]:
     info = _store.read_store_info(path)
     if info is None:
         raise StoreError(f"{path} is not a granjam sweep store (no {path / 'zarr.json'})")
-    ds = _store.open_results(path)
-    n = info["run_params"]["n"]
-    jam = R.jamming_lines(ds, n=n)
-    fine = load_fine(path, jam)
-    if fine is not None:
-        jam = R.jamming_lines(ds, n=n, fine=fine)
-    return info, jam
+    return info, jamming_with_fine(path, _store.open_results(path), info["run_params"]["n"])
 
 
 def _cell_part(jam: xr.Dataset) -> xr.Dataset:

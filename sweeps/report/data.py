@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from sweeps import reductions as R
 from sweeps import store as _store
 
 
@@ -42,3 +43,11 @@ def load_fine(path, jam) -> dict | None:
                 if sample is not None:
                     fine[(float(delta), float(x_s), int(seed))] = sample
     return fine or None
+
+
+def jamming_with_fine(path, ds, n: int):
+    """The store's jamming lines (reductions.jamming_lines), with its fine series where there are any:
+    a first pass finds the done runs, whose fine series the second pass uses."""
+    jam = R.jamming_lines(ds, n=n)
+    fine = load_fine(path, jam)
+    return jam if fine is None else R.jamming_lines(ds, n=n, fine=fine)
