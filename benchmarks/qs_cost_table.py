@@ -10,8 +10,9 @@ counted from their steps: total steps less the compression's (granjam.cost.compr
 exact), over granjam.cost.minimisations (their bisection points are unknown and left
 out, a few per cent of the minimisations). Per (protocol, delta, x_s, n) the mean FIRE
 steps per minimisation, bisection points per run and wall seconds per particle-step are
-the table that granjam.cost.QS_FIRE_STEPS copies
-(tests/test_cost.py checks the copy); each run's estimate against its measured wall
+the table that granjam.cost.QS_FIRE_STEPS copies, and from every pair of rows at one
+(protocol, delta, x_s) and two N the exponent of FIRE steps per minimisation against N,
+whose mean granjam.cost.QS_N_EXPONENT copies (tests/test_cost.py checks both copies); each run's estimate against its measured wall
 time is in the file too (the estimate of a calibration run is not a test of the model;
 the spread over seeds is).
 """
@@ -20,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import statistics
 import sys
@@ -79,11 +81,19 @@ def main(argv=None) -> int:
         table.append([protocol, delta, x_s, n, round(statistics.mean(r["fire_steps_per_minimisation"] for r in rows)),
                       round(statistics.mean(bisections)) if bisections else 0,
                       float(f"{statistics.mean(r['seconds_per_particle_step'] for r in rows):.3g}"), len(rows)])
+    # FIRE steps per minimisation against N: every pair of rows at one (protocol, delta, x_s)
+    by_point: dict[tuple, list] = {}
+    for row in table:
+        by_point.setdefault(tuple(row[:3]), []).append(row)
+    pairs = [{"protocol": a[0], "delta": a[1], "x_s": a[2], "n": [a[3], b[3]], "runs": [a[7], b[7]],
+              "exponent": round(math.log(b[4] / a[4]) / math.log(b[3] / a[3]), 3)}
+             for rows in by_point.values() for i, a in enumerate(rows) for b in rows[i + 1:]]
+    n_exponent = round(statistics.mean(p["exponent"] for p in pairs), 2) if pairs else 0.0
     document = {"command": " ".join(["python", "benchmarks/qs_cost_table.py", *(argv if argv is not None else sys.argv[1:])]),
                 "cores": os.cpu_count(),
                 "columns": ["protocol", "delta", "x_s", "n", "fire_steps_per_minimisation", "bisection_points",
                             "seconds_per_particle_step", "runs"],
-                "table": table, "runs": runs}
+                "table": table, "n_exponent": n_exponent, "n_exponent_pairs": pairs, "runs": runs}
     # each run's estimate from the table just made (granjam.cost reads its own copy)
     for row in runs:
         params = RunParams.from_dict(row.pop("params"))
@@ -95,6 +105,8 @@ def main(argv=None) -> int:
     args.out.write_text(json.dumps(document, indent=1) + "\n")
     for row in table:
         print(f"    ({row[0]!r}, {row[1]}, {row[2]}, {row[3]}, {row[4]}, {row[5]}, {row[6]}, {row[7]}),")
+    print(f"QS_N_EXPONENT = {n_exponent}  (mean of {len(pairs)} pair(s) of rows at two N: "
+          f"{', '.join(str(p['exponent']) for p in pairs) or 'none'})")
     ratios = [r["estimate_over_wall"] for r in runs if r.get("estimate_over_wall")]
     if ratios:
         print(f"estimate / measured wall over {len(ratios)} runs: {min(ratios):.2f} ... {max(ratios):.2f}")

@@ -1,10 +1,11 @@
 """Where a quasi-static run's FIRE steps go: steps per minimisation by phase and phi.
 
-    python benchmarks/qs_fire_profile.py SPEC [--x-s X] [--seed S] [--n N] [--out FILE.json]
+    python benchmarks/qs_fire_profile.py SPEC [--delta D] [--x-s X] [--seed S] [--n N] [--out FILE.json]
 
-Runs the (first, or the --x-s / --seed) point of a sweep spec in this process with the
-protocol's minimisations instrumented, and writes per minimisation (phase, phi, FIRE
-steps) and the totals per phase. FIRE step counts are deterministic (the same on any
+Runs the (first, or the --delta / --x-s / --seed) point of a sweep spec in this process
+with the protocol's minimisations instrumented, and writes per minimisation (phase, phi,
+FIRE steps), the totals per phase, the run's phi_J by the store's rule and the share of
+the FIRE steps spent within `--window` (default 0.01) of a phi_J. FIRE step counts are deterministic (the same on any
 machine and load); wall time is recorded for orientation only.
 """
 
@@ -19,22 +20,27 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
 
 import granjam.protocol as protocol  # noqa: E402
+from qs_force_tol import phi_j_of  # noqa: E402
 from sweeps.spec import load_spec  # noqa: E402
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("spec", type=Path)
+    parser.add_argument("--delta", type=float, default=None)
     parser.add_argument("--x-s", type=float, default=None)
+    parser.add_argument("--window", type=float, default=0.01, help="phi distance from a phi_J counted as near it")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--n", type=int, default=None, help="particles (default: the spec's)")
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args(argv)
     spec = load_spec(args.spec)
     point = next(p for p in spec.points()
-                 if (args.x_s is None or abs(p.x_s - args.x_s) < 1e-9) and p.seed == args.seed)
+                 if (args.x_s is None or abs(p.x_s - args.x_s) < 1e-9) and p.seed == args.seed
+                 and (args.delta is None or abs(p.delta - args.delta) < 1e-9))
     params = point.params if args.n is None else point.params.replace(n=args.n)
     if not params.protocol.startswith("quasistatic"):
         print(f"protocol: {params.protocol!r} has no minimisations", file=sys.stderr)
@@ -57,11 +63,17 @@ def main(argv=None) -> int:
         entry["minimisations"] += 1
         entry["fire_steps"] += steps
         entry["max"] = max(entry["max"], steps)
+    phi_j = phi_j_of(result)
+    found = [v for k, v in phi_j.items() if k in ("phi_j_L_fine", "phi_j_S_fine") and v is not None]
+    near = sum(steps for _, phi, steps in minimisations if any(abs(phi - v) <= args.window for v in found))
+    near_share = near / max(1, result.stats["fire_steps"])
     document = {"command": " ".join(["python", "benchmarks/qs_fire_profile.py", *(argv if argv is not None else sys.argv[1:])]),
                 "cores": os.cpu_count(), "params": params.to_dict(), "wall_s": wall,
                 "steps": result.stats["steps"], "fire_steps": result.stats["fire_steps"],
                 "minimizations": result.stats["minimizations"], "bisection_points": result.stats["bisection_points"],
-                "phases": phases, "per_minimisation": minimisations}
+                "phases": phases, "phi_j": phi_j, "window": args.window, "near_phi_j_fire_steps": near,
+                "near_phi_j_minimisations": sum(1 for _, phi, _ in minimisations if any(abs(phi - v) <= args.window for v in found)),
+                "per_minimisation": minimisations}
     text = json.dumps(document, indent=1) + "\n"
     if args.out:
         args.out.write_text(text)
@@ -69,6 +81,8 @@ def main(argv=None) -> int:
         share = entry["fire_steps"] / max(1, result.stats["fire_steps"])
         print(f"{phase}: {entry['minimisations']} minimisations, {entry['fire_steps']} FIRE steps ({share:.0%}), "
               f"largest {entry['max']}")
+    print(f"phi_J (fine): {', '.join(f'{v:.4f}' for v in found) or 'none'}; {near_share:.0%} of the FIRE steps "
+          f"within {args.window:g} of a phi_J")
     print(f"total: {result.stats['steps']} steps, {result.stats['fire_steps']} FIRE steps, wall {wall:.0f} s")
     return 0
 

@@ -119,28 +119,36 @@ def dynamic_phase_steps(params: RunParams) -> dict:
 #: copy). Seconds per particle-step are the runs' wall time over their particle-steps,
 #: analysis included, with both cores of the 2-core machine busy.
 QS_FIRE_STEPS: tuple[tuple, ...] = (
-    ("quasistatic", 0.15, 0.05, 3000, 2564, 0, 4.39e-08, 3),
-    ("quasistatic", 0.15, 0.1, 3000, 7430, 0, 5.71e-08, 3),
-    ("quasistatic", 0.15, 0.15, 3000, 30373, 36, 6.42e-08, 3),
-    ("quasistatic", 0.15, 0.2, 3000, 19101, 9, 7.38e-08, 3),
-    ("quasistatic", 0.15, 0.25, 3000, 15209, 4, 8.06e-08, 3),
-    ("quasistatic", 0.15, 0.3, 3000, 7095, 4, 8.06e-08, 1),
-    ("quasistatic", 0.73, 0.4, 2000, 4311, 4, 7.35e-08, 3),
-    ("quasistatic", 1.0, 0.0, 2000, 2948, 0, 1.54e-07, 3),
-    ("quasistatic_unload", 0.15, 0.05, 3000, 1768, 81, 5.82e-08, 3),
-    ("quasistatic_unload", 0.15, 0.1, 3000, 7254, 83, 7.64e-08, 3),
-    ("quasistatic_unload", 0.15, 0.15, 3000, 21863, 52, 6.24e-08, 1),
-    ("quasistatic_unload", 0.2, 0.1, 1000, 1099, 12, 1.03e-07, 1),
-    ("quasistatic_unload", 0.2, 0.2, 1000, 19251, 20, 9.92e-08, 1),
-    ("quasistatic_unload", 0.2, 0.3, 1000, 5049, 4, 1.17e-07, 1),
-    ("quasistatic_unload", 0.2, 0.5, 1000, 1634, 4, 1.13e-07, 1),
-    ("quasistatic_unload", 0.25, 0.1, 1000, 1177, 24, 1.11e-07, 1),
-    ("quasistatic_unload", 0.25, 0.2, 1000, 10662, 40, 1.46e-07, 1),
-    ("quasistatic_unload", 0.25, 0.3, 1000, 3329, 4, 1.63e-07, 1),
-    ("quasistatic_unload", 0.25, 0.5, 1000, 2435, 4, 1.33e-07, 1),
-    ("quasistatic_unload", 0.73, 0.4, 2000, 1807, 4, 1.05e-07, 3),
-    ("quasistatic_unload", 1.0, 0.0, 2000, 2414, 4, 7.98e-08, 3),
+    ('quasistatic', 0.15, 0.05, 3000, 2564, 0, 4.39e-08, 3),
+    ('quasistatic', 0.15, 0.1, 3000, 7430, 0, 5.71e-08, 3),
+    ('quasistatic', 0.15, 0.15, 3000, 30373, 36, 6.42e-08, 3),
+    ('quasistatic', 0.15, 0.2, 3000, 19101, 9, 7.38e-08, 3),
+    ('quasistatic', 0.15, 0.25, 3000, 15209, 4, 8.06e-08, 3),
+    ('quasistatic', 0.15, 0.3, 3000, 7095, 4, 8.06e-08, 1),
+    ('quasistatic', 0.73, 0.4, 2000, 4311, 4, 7.35e-08, 3),
+    ('quasistatic', 1.0, 0.0, 2000, 2948, 0, 1.54e-07, 3),
+    ('quasistatic_unload', 0.15, 0.05, 3000, 1879, 71, 5.54e-08, 4),
+    ('quasistatic_unload', 0.15, 0.05, 6000, 2819, 37, 7.21e-08, 3),
+    ('quasistatic_unload', 0.15, 0.1, 3000, 7254, 83, 7.64e-08, 3),
+    ('quasistatic_unload', 0.15, 0.1, 6000, 12694, 68, 8.17e-08, 1),
+    ('quasistatic_unload', 0.15, 0.15, 3000, 37976, 57, 8.2e-08, 3),
+    ('quasistatic_unload', 0.2, 0.1, 1000, 1099, 12, 1.03e-07, 1),
+    ('quasistatic_unload', 0.2, 0.2, 1000, 19251, 20, 9.92e-08, 1),
+    ('quasistatic_unload', 0.2, 0.3, 1000, 5049, 4, 1.17e-07, 1),
+    ('quasistatic_unload', 0.2, 0.5, 1000, 1634, 4, 1.13e-07, 1),
+    ('quasistatic_unload', 0.25, 0.1, 1000, 1177, 24, 1.11e-07, 1),
+    ('quasistatic_unload', 0.25, 0.2, 1000, 10662, 40, 1.46e-07, 1),
+    ('quasistatic_unload', 0.25, 0.3, 1000, 3329, 4, 1.63e-07, 1),
+    ('quasistatic_unload', 0.25, 0.5, 1000, 2435, 4, 1.33e-07, 1),
+    ('quasistatic_unload', 0.73, 0.4, 2000, 1807, 4, 1.05e-07, 3),
+    ('quasistatic_unload', 1.0, 0.0, 2000, 2414, 4, 7.98e-08, 3),
 )
+
+#: FIRE steps per minimisation grow with N as N ** QS_N_EXPONENT: the mean over the pairs of
+#: rows of QS_FIRE_STEPS at one (protocol, delta, x_s) and two N ("n_exponent" of
+#: benchmarks/results/qs_cost_table.json; the slowest relaxation modes of a larger packing
+#: are slower)
+QS_N_EXPONENT = 0.7
 
 #: how far (in delta, and in x_s beyond the measured ends) a quasi-static estimate may
 #: reach from the rows of QS_FIRE_STEPS
@@ -150,7 +158,9 @@ QS_REACH_X_S = 0.05
 
 def _quasistatic_row(params: RunParams) -> tuple[float, float, float]:
     """(FIRE steps per minimisation, bisection points, seconds per particle-step) for params:
-    the rows of its protocol and the nearest measured delta, linear in x_s between them."""
+    the rows of its protocol and the nearest measured delta, each row's FIRE steps scaled to
+    params.n by (n / n_row) ** QS_N_EXPONENT, rows at one x_s averaged over their runs,
+    linear in x_s between them."""
     rows = [r for r in QS_FIRE_STEPS if r[0] == params.protocol and abs(r[1] - params.delta) <= QS_REACH_DELTA]
     if rows:
         nearest = min(abs(r[1] - params.delta) for r in rows)
@@ -160,8 +170,17 @@ def _quasistatic_row(params: RunParams) -> tuple[float, float, float]:
         raise CostModelError(f"protocol: no {params.protocol} calibration near delta = {params.delta:g}, "
                              f"x_s = {params.x_s:g} (measured (delta, x_s): {measured}; "
                              "benchmarks/qs_cost_table.py adds rows)")
-    x = [r[2] for r in rows]
-    return tuple(float(np.interp(params.x_s, x, [r[k] for r in rows])) for k in (4, 5, 6))
+    by_x_s: dict[float, list] = {}
+    for r in rows:
+        by_x_s.setdefault(r[2], []).append(r)
+    x, columns = [], ([], [], [])
+    for x_s, group in sorted(by_x_s.items()):
+        runs = sum(r[7] for r in group)
+        x.append(x_s)
+        columns[0].append(sum(r[7] * r[4] * (params.n / r[3]) ** QS_N_EXPONENT for r in group) / runs)
+        columns[1].append(sum(r[7] * r[5] for r in group) / runs)
+        columns[2].append(sum(r[7] * r[6] for r in group) / runs)
+    return tuple(float(np.interp(params.x_s, x, column)) for column in columns)
 
 
 def minimisations(params: RunParams, bisections: float = 0.0) -> float:
@@ -228,7 +247,7 @@ def makespan_s(costs, workers: int) -> float:
     return max(loads) if loads else 0.0
 
 
-__all__ = ["CALIBRATION", "SAMPLE_S", "RELAX_TIME", "NEAR_FRACTION", "QS_FIRE_STEPS", "QS_REACH_DELTA", "QS_REACH_X_S",
+__all__ = ["CALIBRATION", "SAMPLE_S", "RELAX_TIME", "NEAR_FRACTION", "QS_FIRE_STEPS", "QS_N_EXPONENT", "QS_REACH_DELTA", "QS_REACH_X_S",
            "CostModelError", "RunEstimate", "PHASE_MODELS", "grid_intervals", "compress_steps", "minimisations",
            "dynamic_phase_steps",
            "quasistatic_phase_steps", "seconds_per_particle_step", "estimate_run", "makespan_s"]

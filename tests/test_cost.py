@@ -79,8 +79,9 @@ def test_quasistatic_minimisation_count_is_the_protocols_own(protocol):
 def test_quasistatic_table_is_the_calibration_file_and_refuses_far_parameters():
     measured = json.loads((Path(__file__).parents[1] / "benchmarks" / "results" / "qs_cost_table.json").read_text())
     assert [list(row) for row in cost.QS_FIRE_STEPS] == measured["table"]
+    assert cost.QS_N_EXPONENT == measured["n_exponent"]
     for protocol, loading in (("quasistatic", 1), ("quasistatic_unload", 0)):
-        row = next(r for r in cost.QS_FIRE_STEPS if r[0] == protocol)
+        row = next(r for r in cost.QS_FIRE_STEPS if r[0] == protocol and _only_n(r))
         at_row = RunParams(n=row[3], delta=row[1], x_s=row[2], protocol=protocol)
         est = estimate_run(at_row)
         _, intervals = grid_intervals(at_row)
@@ -92,6 +93,32 @@ def test_quasistatic_table_is_the_calibration_file_and_refuses_far_parameters():
     assert all(abs(r[1] - 0.45) > cost.QS_REACH_DELTA for r in cost.QS_FIRE_STEPS)
     with pytest.raises(CostModelError, match="no quasistatic calibration near delta = 0.45"):
         estimate_run(RunParams(n=2000, delta=0.45, x_s=0.3, protocol="quasistatic"))
+
+
+def _only_n(row) -> bool:
+    """Whether row is the table's only row at its (protocol, delta, x_s)."""
+    return sum(r[:3] == row[:3] for r in cost.QS_FIRE_STEPS) == 1
+
+
+def test_quasistatic_fire_steps_scale_with_n_as_the_measured_exponent(monkeypatch):
+    """FIRE steps per minimisation go as N ** QS_N_EXPONENT from each row's own N; rows at
+    one (protocol, delta, x_s) and two N are averaged over their runs once scaled."""
+    row = next(r for r in cost.QS_FIRE_STEPS if r[0] == "quasistatic_unload" and _only_n(r))
+    base = RunParams(n=row[3], delta=row[1], x_s=row[2], protocol=row[0])
+    double = RunParams(n=2 * row[3], delta=row[1], x_s=row[2], protocol=row[0])
+    count = cost.minimisations(base, row[5])
+    assert cost.minimisations(double, row[5]) == count  # the grid does not depend on N
+    assert estimate_run(double).steps["minimise"] == round(count * row[4] * 2 ** cost.QS_N_EXPONENT)
+    # a synthetic table: one point measured at N = 1000 (1 run) and N = 4000 (3 runs)
+    table = (("quasistatic_unload", 0.3, 0.2, 1000, 1000, 10, 1e-7, 1),
+             ("quasistatic_unload", 0.3, 0.2, 4000, 4000, 20, 3e-7, 3))
+    monkeypatch.setattr(cost, "QS_FIRE_STEPS", table)
+    monkeypatch.setattr(cost, "QS_N_EXPONENT", 0.5)
+    params = RunParams(n=2000, delta=0.3, x_s=0.2, protocol="quasistatic_unload")
+    per_minimisation = (1 * 1000 * 2 ** 0.5 + 3 * 4000 * 0.5 ** 0.5) / 4
+    est = estimate_run(params)
+    assert est.steps["minimise"] == round(cost.minimisations(params, (10 + 3 * 20) / 4) * per_minimisation)
+    assert est.core_s == pytest.approx(est.particle_steps * (1e-7 + 3 * 3e-7) / 4)
 
 
 def test_dry_run_writes_nothing_and_its_estimate_is_within_2x_of_the_measured_cost(tmp_path, monkeypatch, capsys):
