@@ -24,9 +24,11 @@ results/second_line/, so one protocol and one parameter set per store):
       dynamic rates 3e-5 and 1e-5.
 
 `run SPEC --hours H` runs `python -m sweeps.run sweeps/specs/SPEC.toml` for at most H hours
-and then interrupts it: finished runs are in the store, running ones resume from their
-last checkpoint (every 300 s) when the same command runs again, so a study of any size is
-paid in pieces of H hours. `reduce` writes benchmarks/results/second_line_study.{md,json}:
+and then stops it (SIGTERM, which the sweep takes as a first Ctrl-C): finished runs are in
+the store, running ones resume from their last checkpoint (every 300 s) when the same
+command runs again, so a study of any size is paid in pieces of H hours. Ctrl-C, or `kill
+PID` of this runner (SIGTERM; a runner started in the background by a script ignores
+SIGINT), stops the piece the same way and exits 130. `reduce` writes benchmarks/results/second_line_study.{md,json}:
 per store and X_S, phi_J^L and phi_J^S (grid rule and sub-grid value, mean +- standard
 error over the seeds where found), the two-transition fraction and the cost per run
 (particle-steps, core-hours), with the command that made it.
@@ -39,6 +41,7 @@ import json
 import math
 import os
 import signal
+import threading
 import subprocess
 import sys
 import time
@@ -99,18 +102,21 @@ def run_piece(name: str, hours: float, workers: int | None, base: Path) -> tuple
         return process.wait(timeout=hours * 3600.0), False
     except subprocess.TimeoutExpired:
         why = f"stopped after {hours} h"
-    except KeyboardInterrupt:  # Ctrl-C / SIGINT to this runner: stop the sweep the same way
+    except KeyboardInterrupt:  # Ctrl-C, or SIGINT / SIGTERM to this runner: stop the sweep the same way
         why, user = "interrupted", True
-        try:  # Ctrl-C in a terminal reaches the sweep too, and a second SIGINT would cut its checkpointing short
+        try:  # Ctrl-C in a terminal reaches the sweep too: let it start its own stop first
             process.wait(timeout=5.0)
         except subprocess.TimeoutExpired:
             pass
+    # SIGTERM, not SIGINT: a runner started in the background by a script passes SIGINT on
+    # ignored, and the sweep stops on SIGTERM as on a first Ctrl-C (a SIGTERM during its stop
+    # is ignored); past 120 s, SIGKILL (runs resume from their last checkpoint)
     if process.poll() is None:
-        process.send_signal(signal.SIGINT)
+        process.send_signal(signal.SIGTERM)
     try:
         process.wait(timeout=120.0)
     except subprocess.TimeoutExpired:
-        process.terminate()
+        process.kill()
         process.wait()
     print(f"{name}: {why}; run the same command again to continue", flush=True)
     return 130, user
@@ -233,6 +239,11 @@ def comparison(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _interrupt(signum, frame):
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)  # once: the stop is under way
+    raise KeyboardInterrupt
+
+
 def main(argv=None) -> int:
     global SPECS
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -245,6 +256,8 @@ def main(argv=None) -> int:
     parser.add_argument("--specs", default=str(SPECS), help="folder of the study's spec files")
     args = parser.parse_args(argv)
     SPECS = Path(args.specs)
+    if threading.current_thread() is threading.main_thread():  # `kill PID` stops a piece as Ctrl-C does
+        signal.signal(signal.SIGTERM, _interrupt)
     base = Path(args.base)
     if args.action == "list":
         for name in pieces():

@@ -321,6 +321,34 @@ def _client_of(cluster):
     return Client(cluster)
 
 
+#: set once a stop was requested (Ctrl-C or SIGTERM): a later SIGTERM does not cut the checkpointing short
+_STOPPING = threading.Event()
+
+
+class _sigterm_stops:
+    """SIGTERM stops the CLI's sweep as a first Ctrl-C does (running runs checkpoint, exit
+    130), main thread only. Why: a sweep started in the background by a script inherits
+    SIGINT ignored, and batch schedulers send SIGTERM before they kill. A SIGTERM that
+    arrives while a stop is under way is ignored (a second Ctrl-C still stops the wait)."""
+
+    def __enter__(self):
+        self.saved = None
+        _STOPPING.clear()
+        if threading.current_thread() is threading.main_thread():
+            self.saved = signal.signal(signal.SIGTERM, self._handle)
+        return self
+
+    @staticmethod
+    def _handle(signum, frame):
+        if not _STOPPING.is_set():
+            _STOPPING.set()
+            raise KeyboardInterrupt
+
+    def __exit__(self, *exc):
+        if self.saved is not None:
+            signal.signal(signal.SIGTERM, self.saved)
+
+
 class _sigint_ignored:
     """SIGINT ignored inside (main thread only): processes started here inherit it, so a
     Ctrl-C to the whole process group reaches the coordinator alone, which stops them."""
@@ -378,6 +406,7 @@ def _compute(spec, path, todo, cells, client, runner, report, progress, console)
                     _record_coordinates(path, cells[p.key], p.run_id)
                     display.finished(p.run_id, record.get("status", "failed"))
             except KeyboardInterrupt:
+                _STOPPING.set()
                 stop_file.touch()
                 checkpointed, unsettled = _settle(pending, futures, path, report, client)
                 raise SweepInterrupted(report, checkpointed, unsettled) from None
@@ -498,7 +527,8 @@ def main(argv=None) -> int:
 
     console = Console(stderr=True)
     try:
-        return _main(args, console)
+        with _sigterm_stops():
+            return _main(args, console)
     except KeyboardInterrupt:  # before or after the compute loop (the loop itself raises SweepInterrupted)
         _say(console, "interrupted", "bold yellow", "finished runs are kept in the store and the lock is released; "
              "run the same command again to resume")

@@ -193,20 +193,34 @@ def _env():
     return {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
 
 
+def _ignore_sigint():
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 @pytest.mark.slow
-def test_sigint_to_the_whole_process_group_checkpoints_running_runs_and_exits_130(tmp_path, dask_client):
-    """Ctrl-C as a terminal sends it (to every process of the group, LocalCluster workers included)."""
+@pytest.mark.parametrize("how", ["sigint_to_group", "sigterm_twice_to_coordinator"])
+def test_a_stop_signal_checkpoints_running_runs_and_exits_130(tmp_path, dask_client, how):
+    """Ctrl-C as a terminal sends it (SIGINT to every process of the group, LocalCluster
+    workers included), or `kill PID` to a sweep started in the background by a script
+    (SIGTERM to the coordinator alone, which the shell started with SIGINT ignored); the
+    second SIGTERM, while the running runs checkpoint, does not cut that short."""
     path = tmp_path / "s.zarr"
     spec = spec_file(tmp_path, seeds=3, n=200, rate_load="5e-4")
     cli = subprocess.Popen([sys.executable, "-m", "sweeps.run", str(spec), "--store", str(path), "--workers", "2", "--no-progress",
                             "--no-report"], env=_env(), cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                           start_new_session=True)
+                           start_new_session=True, preexec_fn=_ignore_sigint if how.startswith("sigterm") else None)
     try:
         t0 = time.monotonic()
         while not glob.glob(str(path / "checkpoints" / "*.npz")):
             assert cli.poll() is None and time.monotonic() - t0 < 240, "no run checkpointed"
             time.sleep(0.05)
-        os.killpg(cli.pid, signal.SIGINT)
+        if how == "sigint_to_group":
+            os.killpg(cli.pid, signal.SIGINT)
+        else:
+            cli.send_signal(signal.SIGTERM)
+            time.sleep(0.3)
+            if cli.poll() is None:
+                cli.send_signal(signal.SIGTERM)
         out, err = cli.communicate(timeout=120)
     finally:
         if cli.poll() is None:
