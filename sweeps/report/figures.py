@@ -93,7 +93,7 @@ def figure_phi_j(jam, out: Path) -> Figure:
     ax.axhline(PHI_MONO, ls="--", color="0.5", lw=1.0, label=r"$\phi_J^\mathrm{mono}$")
     markers = "osD^v<>ph*"
     colors = palette(jam.sizes["delta"])
-    drawn = False
+    drawn = minority_drawn = False
     for i, delta in enumerate(jam.delta.values):
         c = jam.sel(delta=delta)
         xs = c.x_s.values
@@ -104,9 +104,17 @@ def figure_phi_j(jam, out: Path) -> Figure:
             ax.errorbar(xs[ok], m[ok], yerr=np.nan_to_num(s[ok]), fmt=markers[i % len(markers)], mfc="none",
                         color=colors[i], capsize=2, label=f"δ = {delta:g}")
         m2, s2 = c.phi_j_2_mean.values, c.phi_j_2_std.values
-        ok2 = np.isfinite(m2)
+        # solid: cells that show two transitions (in more than half their seeds, the
+        # tables' and X*_S's rule); a second step in fewer seeds is drawn apart, as a cross
+        majority = c.two_transitions_cell.values.astype(bool)
+        ok2 = np.isfinite(m2) & majority
         if ok2.any():
             ax.errorbar(xs[ok2], m2[ok2], yerr=np.nan_to_num(s2[ok2]), fmt=markers[i % len(markers)], color=colors[i], capsize=2)
+        minority = np.isfinite(m2) & ~majority
+        if minority.any():
+            ax.plot(xs[minority], m2[minority], "x", color=colors[i], ms=5,
+                    label=None if minority_drawn else "second step in a minority of seeds")
+            minority_drawn = True
     ax.set_xlim(0.0, 1.0)
     ax.set_xlabel(r"$X_\mathrm{S}$")
     ax.set_ylabel(r"$\phi_J$")
@@ -117,7 +125,8 @@ def figure_phi_j(jam, out: Path) -> Figure:
     save_figure(fig, out / name)
     return Figure("phi_j", "Fig. 6: φ_J versus X_S", name,
                   "Mean ± std over seeds. Open symbols: first (or only) transition; solid: second transition "
-                  "(two-transition runs). Solid line: Furnas model, dash-dotted: its additional line, dashed: φ_J^mono = 0.64.")
+                  "(cells with two transitions in more than half their seeds; the mean over those runs); crosses: a "
+                  "second step in fewer than half the seeds. Solid line: Furnas model, dash-dotted: its additional line, dashed: φ_J^mono = 0.64.")
 
 
 def jump_configs(configs, target: float):
