@@ -4,7 +4,8 @@
 
 Reads every done run of the quasi-static protocols ("quasistatic", "quasistatic_unload")
 in the second-line study's stores (and any store named with --store), and per run: the
-minimisations, the FIRE steps, the bisection points and the worker's wall time. Runs
+minimisations, the FIRE steps, the bisection points and the worker's wall time (runs at a
+phi_max other than the default bounds' are left out: the model is for the default range). Runs
 finished before the records carried the FIRE counts (`minimizations`, `fire_steps`) are
 counted from their steps: total steps less the compression's (granjam.cost.compress_steps,
 exact), over granjam.cost.minimisations (their bisection points are unknown and left
@@ -31,7 +32,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from granjam.cost import compress_steps, estimate_run, minimisations  # noqa: E402
-from granjam.params import RunParams  # noqa: E402
+from granjam.params import RunParams, default_phi_bounds  # noqa: E402
 from sweeps import store  # noqa: E402
 
 STUDY = "results/second_line"
@@ -44,6 +45,8 @@ def run_rows(path: Path) -> list[dict]:
         if record.get("status") != "done" or params.get("protocol") not in ("quasistatic", "quasistatic_unload"):
             continue
         p = RunParams.from_dict(params)
+        if abs(p.phi_max - default_phi_bounds(p.delta, p.x_s)[1]) > 1e-9:
+            continue  # the model is for the default range; a lower phi_max skips the dearest minimisations
         if record.get("minimizations") is not None:
             count, fire, bisection, counted = (record["minimizations"], record["fire_steps"],
                                                record["bisection_points"], "record")

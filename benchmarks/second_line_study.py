@@ -41,9 +41,9 @@ import json
 import math
 import os
 import signal
-import threading
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 

@@ -119,36 +119,38 @@ def dynamic_phase_steps(params: RunParams) -> dict:
 #: copy). Seconds per particle-step are the runs' wall time over their particle-steps,
 #: analysis included, with both cores of the 2-core machine busy.
 QS_FIRE_STEPS: tuple[tuple, ...] = (
-    ('quasistatic', 0.15, 0.05, 3000, 2564, 0, 4.39e-08, 3),
-    ('quasistatic', 0.15, 0.1, 3000, 7430, 0, 5.71e-08, 3),
-    ('quasistatic', 0.15, 0.15, 3000, 30373, 36, 6.42e-08, 3),
-    ('quasistatic', 0.15, 0.2, 3000, 19101, 9, 7.38e-08, 3),
-    ('quasistatic', 0.15, 0.25, 3000, 15209, 4, 8.06e-08, 3),
-    ('quasistatic', 0.15, 0.3, 3000, 7095, 4, 8.06e-08, 1),
-    ('quasistatic', 0.73, 0.4, 2000, 4311, 4, 7.35e-08, 3),
-    ('quasistatic', 1.0, 0.0, 2000, 2948, 0, 1.54e-07, 3),
-    ('quasistatic_unload', 0.15, 0.05, 3000, 1879, 71, 5.54e-08, 4),
-    ('quasistatic_unload', 0.15, 0.05, 6000, 2819, 37, 7.21e-08, 3),
-    ('quasistatic_unload', 0.15, 0.1, 3000, 7254, 83, 7.64e-08, 3),
-    ('quasistatic_unload', 0.15, 0.1, 6000, 12694, 68, 8.17e-08, 1),
-    ('quasistatic_unload', 0.15, 0.15, 3000, 37976, 57, 8.2e-08, 3),
-    ('quasistatic_unload', 0.2, 0.1, 1000, 1099, 12, 1.03e-07, 1),
-    ('quasistatic_unload', 0.2, 0.2, 1000, 19251, 20, 9.92e-08, 1),
-    ('quasistatic_unload', 0.2, 0.3, 1000, 5049, 4, 1.17e-07, 1),
-    ('quasistatic_unload', 0.2, 0.5, 1000, 1634, 4, 1.13e-07, 1),
-    ('quasistatic_unload', 0.25, 0.1, 1000, 1177, 24, 1.11e-07, 1),
-    ('quasistatic_unload', 0.25, 0.2, 1000, 10662, 40, 1.46e-07, 1),
-    ('quasistatic_unload', 0.25, 0.3, 1000, 3329, 4, 1.63e-07, 1),
-    ('quasistatic_unload', 0.25, 0.5, 1000, 2435, 4, 1.33e-07, 1),
-    ('quasistatic_unload', 0.73, 0.4, 2000, 1807, 4, 1.05e-07, 3),
-    ('quasistatic_unload', 1.0, 0.0, 2000, 2414, 4, 7.98e-08, 3),
+    ("quasistatic", 0.15, 0.05, 3000, 2564, 0, 4.39e-08, 3),
+    ("quasistatic", 0.15, 0.1, 3000, 7430, 0, 5.71e-08, 3),
+    ("quasistatic", 0.15, 0.15, 3000, 30373, 36, 6.42e-08, 3),
+    ("quasistatic", 0.15, 0.2, 3000, 19101, 9, 7.38e-08, 3),
+    ("quasistatic", 0.15, 0.25, 3000, 15209, 4, 8.06e-08, 3),
+    ("quasistatic", 0.15, 0.3, 3000, 5288, 4, 8.13e-08, 3),
+    ("quasistatic", 0.15, 0.4, 3000, 9440, 4, 7.72e-08, 3),
+    ("quasistatic", 0.73, 0.4, 2000, 4311, 4, 7.35e-08, 3),
+    ("quasistatic", 1.0, 0.0, 2000, 2948, 0, 1.54e-07, 3),
+    ("quasistatic_unload", 0.15, 0.05, 3000, 1768, 81, 5.82e-08, 3),
+    ("quasistatic_unload", 0.15, 0.05, 6000, 2819, 37, 7.21e-08, 3),
+    ("quasistatic_unload", 0.15, 0.1, 3000, 7254, 83, 7.64e-08, 3),
+    ("quasistatic_unload", 0.15, 0.1, 6000, 12694, 68, 8.17e-08, 1),
+    ("quasistatic_unload", 0.15, 0.15, 3000, 37976, 57, 8.2e-08, 3),
+    ("quasistatic_unload", 0.15, 0.2, 3000, 17161, 20, 6.89e-08, 1),
+    ("quasistatic_unload", 0.2, 0.1, 1000, 1099, 12, 1.03e-07, 1),
+    ("quasistatic_unload", 0.2, 0.2, 1000, 19251, 20, 9.92e-08, 1),
+    ("quasistatic_unload", 0.2, 0.3, 1000, 5049, 4, 1.17e-07, 1),
+    ("quasistatic_unload", 0.2, 0.5, 1000, 1634, 4, 1.13e-07, 1),
+    ("quasistatic_unload", 0.25, 0.1, 1000, 1177, 24, 1.11e-07, 1),
+    ("quasistatic_unload", 0.25, 0.2, 1000, 10662, 40, 1.46e-07, 1),
+    ("quasistatic_unload", 0.25, 0.3, 1000, 3329, 4, 1.63e-07, 1),
+    ("quasistatic_unload", 0.25, 0.5, 1000, 2435, 4, 1.33e-07, 1),
+    ("quasistatic_unload", 0.73, 0.4, 2000, 1807, 4, 1.05e-07, 3),
+    ("quasistatic_unload", 1.0, 0.0, 2000, 2414, 4, 7.98e-08, 3),
 )
 
 #: FIRE steps per minimisation grow with N as N ** QS_N_EXPONENT: the mean over the pairs of
 #: rows of QS_FIRE_STEPS at one (protocol, delta, x_s) and two N ("n_exponent" of
 #: benchmarks/results/qs_cost_table.json; the slowest relaxation modes of a larger packing
 #: are slower)
-QS_N_EXPONENT = 0.7
+QS_N_EXPONENT = 0.74
 
 #: how far (in delta, and in x_s beyond the measured ends) a quasi-static estimate may
 #: reach from the rows of QS_FIRE_STEPS
