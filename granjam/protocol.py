@@ -55,8 +55,8 @@ UNJAMMED_FRACTION = 0.1
 
 #: steps of one compression or relaxation chunk (a checkpoint boundary)
 CHUNK_STEPS = 2000
-#: FIRE steps between stop() calls inside a minimisation (~2-10 s at N = 2000-6000)
-STOP_CHECK_FIRE_STEPS = 20_000
+#: FIRE steps between stop() calls inside a minimisation (~2-10 s at N = 2000-6000): FIRE's default
+STOP_CHECK_FIRE_STEPS = Fire.stop_check_every
 
 
 class SimulationError(RuntimeError):
