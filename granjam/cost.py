@@ -59,7 +59,13 @@ NEAR_FRACTION = 0.2
 
 
 class CostModelError(ValueError):
-    """No cost model for these parameters (e.g. a protocol without a phase model)."""
+    """No cost model for these parameters (e.g. a protocol without a phase model).
+    `uncalibrated` is (protocol, delta, x_s) when the reason is a missing row of
+    QS_FIRE_STEPS, so that a spec's many such runs can be named on one line."""
+
+    def __init__(self, message: str, uncalibrated: tuple | None = None):
+        super().__init__(message)
+        self.uncalibrated = uncalibrated
 
 
 @dataclass(frozen=True)
@@ -158,6 +164,21 @@ QS_REACH_DELTA = 0.05
 QS_REACH_X_S = 0.05
 
 
+def points_text(points) -> str:
+    """(delta, x_s) pairs as one group per delta: "delta 0.15 at x_s 0.05, 0.1; delta 1 at x_s 0"
+    ("none" when empty; a pair given twice is named once)."""
+    by_delta: dict[float, set] = {}
+    for delta, x_s in points:
+        by_delta.setdefault(delta, set()).add(x_s)
+    return "; ".join(f"delta {d:g} at x_s {', '.join(f'{x:g}' for x in sorted(xs))}"
+                     for d, xs in sorted(by_delta.items())) or "none"
+
+
+def measured_points(protocol: str) -> str:
+    """The (delta, x_s) points of QS_FIRE_STEPS for `protocol` (points_text)."""
+    return points_text((r[1], r[2]) for r in QS_FIRE_STEPS if r[0] == protocol)
+
+
 def _quasistatic_row(params: RunParams) -> tuple[float, float, float]:
     """(FIRE steps per minimisation, bisection points, seconds per particle-step) for params:
     the rows of its protocol and the nearest measured delta, each row's FIRE steps scaled to
@@ -168,10 +189,10 @@ def _quasistatic_row(params: RunParams) -> tuple[float, float, float]:
         nearest = min(abs(r[1] - params.delta) for r in rows)
         rows = sorted((r for r in rows if abs(r[1] - params.delta) == nearest), key=lambda r: r[2])
     if not rows or not rows[0][2] - QS_REACH_X_S <= params.x_s <= rows[-1][2] + QS_REACH_X_S:
-        measured = ", ".join(f"({r[1]:g}, {r[2]:g})" for r in QS_FIRE_STEPS if r[0] == params.protocol) or "none"
         raise CostModelError(f"protocol: no {params.protocol} calibration near delta = {params.delta:g}, "
-                             f"x_s = {params.x_s:g} (measured (delta, x_s): {measured}; "
-                             "benchmarks/qs_cost_table.py adds rows)")
+                             f"x_s = {params.x_s:g} (measured: {measured_points(params.protocol)}; "
+                             "benchmarks/qs_cost_table.py adds rows)",
+                             uncalibrated=(params.protocol, params.delta, params.x_s))
     by_x_s: dict[float, list] = {}
     for r in rows:
         by_x_s.setdefault(r[2], []).append(r)
@@ -250,6 +271,6 @@ def makespan_s(costs, workers: int) -> float:
 
 
 __all__ = ["CALIBRATION", "SAMPLE_S", "RELAX_TIME", "NEAR_FRACTION", "QS_FIRE_STEPS", "QS_N_EXPONENT", "QS_REACH_DELTA", "QS_REACH_X_S",
-           "CostModelError", "RunEstimate", "PHASE_MODELS", "grid_intervals", "compress_steps", "minimisations",
+           "CostModelError", "RunEstimate", "measured_points", "points_text", "PHASE_MODELS", "grid_intervals", "compress_steps", "minimisations",
            "dynamic_phase_steps",
            "quasistatic_phase_steps", "seconds_per_particle_step", "estimate_run", "makespan_s"]

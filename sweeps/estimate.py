@@ -12,7 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from granjam.cost import CostModelError, estimate_run, makespan_s
+from granjam.cost import CostModelError, estimate_run, makespan_s, measured_points, points_text
 
 
 @dataclass
@@ -65,15 +65,24 @@ def estimate_spec(spec, workers: int, store=None) -> SpecEstimate:
             record = read_refinement(path)
             if record:
                 spec = with_added(spec, record.get("added", []))
-    rows, notes = [], []
+    rows, notes, uncalibrated = [], [], {}
     for p in spec.points():
         try:
             est = estimate_run(p.params)
         except CostModelError as err:
             est = None
-            if str(err) not in notes:
+            if err.uncalibrated is not None:
+                protocol, delta, x_s = err.uncalibrated
+                points = uncalibrated.setdefault(protocol, [])
+                if (delta, x_s) not in points:
+                    points.append((delta, x_s))
+            elif str(err) not in notes:
                 notes.append(str(err))
         rows.append((p, est, p.run_id in done))
+    # one note per protocol, not per run: a spec's uncalibrated runs often number dozens
+    for protocol, points in uncalibrated.items():
+        notes.append(f"no {protocol} calibration near {points_text(points)} "
+                     f"(measured: {measured_points(protocol)}; benchmarks/qs_cost_table.py adds rows)")
     out = SpecEstimate(rows=rows, workers=workers, notes=notes)
     if spec.x_s_refine is not None:
         per_delta = {}

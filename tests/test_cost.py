@@ -8,7 +8,7 @@ import json
 from pathlib import Path
 
 from granjam import cost
-from granjam.cost import CostModelError, compress_steps, dynamic_phase_steps, estimate_run, grid_intervals, makespan_s
+from granjam.cost import CostModelError, compress_steps, measured_points, dynamic_phase_steps, estimate_run, grid_intervals, makespan_s
 from granjam.params import RunParams
 from granjam.protocol import run_protocol
 from sweeps.run import main
@@ -149,10 +149,25 @@ def test_dry_run_names_the_runs_its_core_hours_leave_out(tmp_path, monkeypatch, 
     those of the modelled runs only, and the line says so (never a bare total)."""
     spec_file = tmp_path / "mixed.toml"
     spec_file.write_text(TINY_SPEC.replace('name = "tiny-cost"', 'name = "mixed"').replace("n = 500", 'n = 500\nprotocol = "quasistatic_unload"')
-                         .replace("delta = [0.3, 0.73]", "delta = [0.45, 0.73]").replace("x_s = [0.3]", "x_s = [0.4]"))
+                         .replace("delta = [0.3, 0.73]", "delta = [0.45, 0.73]").replace("x_s = [0.3]", "x_s = [0.4]")
+                         .replace("seeds = 1", "seeds = 2"))
     monkeypatch.chdir(tmp_path)
     assert main([str(spec_file), "--dry-run", "--workers", "1"]) == 0
     out = " ".join(capsys.readouterr().out.split())
-    assert "estimate: 2 run(s) to compute (0 already done)" in out
-    assert "core-hours for the 1 with a cost model" in out and "1 run(s) without a cost model" in out
-    assert "no quasistatic_unload calibration near delta = 0.45" in out
+    assert "estimate: 4 run(s) to compute (0 already done)" in out
+    assert "core-hours for the 2 with a cost model" in out and "2 run(s) without a cost model" in out
+    # two seeds at one uncalibrated point: the point and the table are named once
+    assert out.count("calibration near") == 1 and out.count("measured:") == 1
+    assert f"no quasistatic_unload calibration near delta 0.45 at x_s 0.4 (measured: {measured_points('quasistatic_unload')};" in out
+
+
+def test_measured_points_name_each_calibrated_point_once_grouped_by_delta(monkeypatch):
+    row = (5000, 4, 1e-7, 1)
+    monkeypatch.setattr(cost, "QS_FIRE_STEPS", (("quasistatic", 0.2, 0.3, 1000, *row), ("quasistatic", 0.15, 0.2, 1000, *row),
+                                                ("quasistatic", 0.15, 0.1, 3000, *row), ("quasistatic", 0.15, 0.1, 6000, *row),
+                                                ("quasistatic_unload", 1.0, 0.0, 2000, *row)))
+    assert measured_points("quasistatic") == "delta 0.15 at x_s 0.1, 0.2; delta 0.2 at x_s 0.3"
+    assert measured_points("quasistatic_unload") == "delta 1 at x_s 0"
+    with pytest.raises(CostModelError, match=r"x_s = 0.6 \(measured: delta 0.15 at x_s 0.1, 0.2; delta 0.2") as err:
+        estimate_run(RunParams(n=1000, delta=0.2, x_s=0.6, protocol="quasistatic"))
+    assert err.value.uncalibrated == ("quasistatic", 0.2, 0.6)

@@ -5,8 +5,9 @@ integrator, the mixing v <- (1 - alpha) v + alpha |v| F/|F| after the velocity u
 a half step back x <- x - dt v / 2 on every uphill step (P = F . v <= 0), a delay of
 `n_delay` downhill steps before dt grows, and no dt decrease during the first
 `n_delay` steps. The forces are the elastic part of the pair kernel of the dynamics
-(`forces.add_pair_forces` with gamma_n = 0, no background damping: neither plays a part
-in a minimum) on the same Verlet list, rebuilt by the same rule.
+(`forces.add_elastic_forces`: `add_pair_forces` at gamma_n = 0 bit for bit, without the
+velocity loads; no background damping: neither plays a part in a minimum) on the same
+Verlet list, rebuilt by the same rule.
 
 Convergence (checked every `check_every` steps and whenever no particle carries a force):
   - *force balance*: max_i |F_i| <= force_tol * <kappa xi> over the overlapping pairs
@@ -26,7 +27,7 @@ import numba as nb
 import numpy as np
 
 from . import integrate as it
-from .forces import add_pair_forces, listed_slot
+from .forces import add_elastic_forces, listed_slot
 from .neighbors import LIST_OK
 from .space import pair_displacement
 
@@ -156,9 +157,8 @@ def _elastic_forces(particles, nlist, sim, box_state, counters):
         force[i, 0] = 0.0
         force[i, 1] = 0.0
         force[i, 2] = 0.0
-    # gamma_n = 0: the spring part only (the velocity enters multiplied by zero)
-    add_pair_forces(pos, vel, radius, box_state[it.BOX], owner, neighbors, counters[it.PAIRS] - counters[it.IMAGE_PAIRS],
-                    counters[it.IMAGE_PAIRS], sim[it.KAPPA], 0.0, sim[it.UNIFORM_CONTACT], force)
+    add_elastic_forces(pos, radius, box_state[it.BOX], owner, neighbors, counters[it.PAIRS] - counters[it.IMAGE_PAIRS],
+                       counters[it.IMAGE_PAIRS], sim[it.KAPPA], sim[it.UNIFORM_CONTACT], force)
 
 
 @nb.njit(cache=True, nogil=True, error_model="numpy")
@@ -189,12 +189,17 @@ def fire_steps(particles, nlist, work, sim, box_state, counters, fire, fire_coun
                     return FIRE_LIST_OVERFLOW
             _elastic_forces(particles, nlist, sim, box_state, counters)
             fire_count[C_NEED_FORCE] = 0
-        # convergence
+        # one pass over the forces: max |F_i|^2 (convergence), the power P = F . v and
+        # sum |F_i|^2 (the mixing), each summed in particle order as in separate passes
         max_f_sq = 0.0
+        p = 0.0
+        f_sq_sum = 0.0
         for i in range(n):
             f_sq = force[i, 0] ** 2 + force[i, 1] ** 2 + force[i, 2] ** 2
             if f_sq > max_f_sq:
                 max_f_sq = f_sq
+            p += force[i, 0] * vel[i, 0] + force[i, 1] * vel[i, 1] + force[i, 2] * vel[i, 2]
+            f_sq_sum += f_sq
         if not math.isfinite(max_f_sq):
             return FIRE_NOT_FINITE
         if max_f_sq == 0.0 or fire_count[C_STEPS] % check_every == 0:
@@ -215,9 +220,6 @@ def fire_steps(particles, nlist, work, sim, box_state, counters, fire, fire_coun
         if fire_count[C_STEPS] >= fire_count[C_MAX_STEPS]:
             return FIRE_STEP_CAP
         # FIRE 2.0 step
-        p = 0.0
-        for i in range(n):
-            p += force[i, 0] * vel[i, 0] + force[i, 1] * vel[i, 1] + force[i, 2] * vel[i, 2]
         dt = fire[F_DT]
         if p > 0.0:
             fire_count[C_SINCE_UPHILL] += 1
@@ -242,27 +244,29 @@ def fire_steps(particles, nlist, work, sim, box_state, counters, fire, fire_coun
         fire[F_DT] = dt
         # semi-implicit Euler: v += dt F / m, mix, x += dt v
         v_sq = 0.0
-        f_sq_sum = 0.0
         for i in range(n):
             w = dt * inv_mass[i]
             vel[i, 0] += w * force[i, 0]
             vel[i, 1] += w * force[i, 1]
             vel[i, 2] += w * force[i, 2]
             v_sq += vel[i, 0] ** 2 + vel[i, 1] ** 2 + vel[i, 2] ** 2
-            f_sq_sum += force[i, 0] ** 2 + force[i, 1] ** 2 + force[i, 2] ** 2
-        if p > 0.0 and f_sq_sum > 0.0:
+        mix = p > 0.0 and f_sq_sum > 0.0
+        a = 1.0
+        b = 0.0
+        if mix:
             alpha = fire[F_ALPHA]
             a = 1.0 - alpha
             b = alpha * math.sqrt(v_sq / f_sq_sum)
-            for i in range(n):
-                vel[i, 0] = a * vel[i, 0] + b * force[i, 0]
-                vel[i, 1] = a * vel[i, 1] + b * force[i, 1]
-                vel[i, 2] = a * vel[i, 2] + b * force[i, 2]
         box = box_state[it.BOX]
         inv_box = 1.0 / box
         disp_sq = 0.0
         disp_sq_2 = 0.0
+        # the mixing and the move in one pass (both per particle)
         for i in range(n):
+            if mix:
+                vel[i, 0] = a * vel[i, 0] + b * force[i, 0]
+                vel[i, 1] = a * vel[i, 1] + b * force[i, 1]
+                vel[i, 2] = a * vel[i, 2] + b * force[i, 2]
             x = pos[i, 0] + dt * vel[i, 0]
             y = pos[i, 1] + dt * vel[i, 1]
             z = pos[i, 2] + dt * vel[i, 2]

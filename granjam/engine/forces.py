@@ -38,13 +38,17 @@ def listed_slot(k, n_direct, first_image):
 
 
 @nb.njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def _add_pair(pos, vel, i, j, dx, dy, dz, contact, kappa, gamma_n, force):
+def _add_pair(pos, vel, i, j, dx, dy, dz, contact, kappa, gamma_n, force, elastic):
     # the contact test is a select rather than a branch: with ~80 % of listed pairs in
     # contact, an unpredictable branch costs more than the arithmetic
     r = math.sqrt(dx * dx + dy * dy + dz * dz)
     inv_r = 1.0 / r
-    v_n = ((vel[i, 0] - vel[j, 0]) * dx + (vel[i, 1] - vel[j, 1]) * dy + (vel[i, 2] - vel[j, 2]) * dz) * inv_r
-    f_n = (kappa * (contact - r) - gamma_n * v_n) * inv_r  # F_ij / |r_ij|
+    if elastic:
+        # gamma_n = 0 (FIRE): no velocity loads; kappa xi - 0 * v_n is kappa xi exactly
+        f_n = kappa * (contact - r) * inv_r
+    else:
+        v_n = ((vel[i, 0] - vel[j, 0]) * dx + (vel[i, 1] - vel[j, 1]) * dy + (vel[i, 2] - vel[j, 2]) * dz) * inv_r
+        f_n = (kappa * (contact - r) - gamma_n * v_n) * inv_r  # F_ij / |r_ij|
     f_n = f_n if r < contact else 0.0
     fx = f_n * dx
     fy = f_n * dy
@@ -59,21 +63,21 @@ def _add_pair(pos, vel, i, j, dx, dy, dz, contact, kappa, gamma_n, force):
 
 @nb.njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _pair_loops(pos, vel, radius, box, owner, neighbors, n_direct, n_image, kappa, gamma_n, force, uniform,
-                uniform_contact):
-    # inlined with `uniform` a constant at each call site, so each copy is specialised
+                uniform_contact, elastic):
+    # inlined with `uniform` and `elastic` constants at each call site, so each copy is specialised
     for k in range(n_direct):
         i = owner[k]
         j = neighbors[k]
         contact = uniform_contact if uniform else radius[i] + radius[j]
         _add_pair(pos, vel, i, j, pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1], pos[i, 2] - pos[j, 2],
-                  contact, kappa, gamma_n, force)
+                  contact, kappa, gamma_n, force, elastic)
     inv_box = 1.0 / box
     for k in range(neighbors.shape[0] - n_image, neighbors.shape[0]):
         i = owner[k]
         j = neighbors[k]
         dx, dy, dz = pair_displacement(pos, i, j, box, inv_box)
         contact = uniform_contact if uniform else radius[i] + radius[j]
-        _add_pair(pos, vel, i, j, dx, dy, dz, contact, kappa, gamma_n, force)
+        _add_pair(pos, vel, i, j, dx, dy, dz, contact, kappa, gamma_n, force, elastic)
 
 
 @nb.njit(cache=True, nogil=True, error_model="numpy")
@@ -91,9 +95,23 @@ def add_pair_forces(pos, vel, radius, box, owner, neighbors, n_direct, n_image, 
     """
     if uniform_contact > 0.0:
         _pair_loops(pos, vel, radius, box, owner, neighbors, n_direct, n_image, kappa, gamma_n, force, True,
-                    uniform_contact)
+                    uniform_contact, False)
     else:
-        _pair_loops(pos, vel, radius, box, owner, neighbors, n_direct, n_image, kappa, gamma_n, force, False, 0.0)
+        _pair_loops(pos, vel, radius, box, owner, neighbors, n_direct, n_image, kappa, gamma_n, force, False, 0.0,
+                    False)
+
+
+@nb.njit(cache=True, nogil=True, error_model="numpy")
+def add_elastic_forces(pos, radius, box, owner, neighbors, n_direct, n_image, kappa, uniform_contact, force):
+    """Add the spring forces kappa xi n_hat of the overlapping listed pairs to `force`:
+    `add_pair_forces` with gamma_n = 0, the same numbers bit for bit, without reading the
+    velocities (a minimiser's forces; 1/5 fewer loads per pair)."""
+    if uniform_contact > 0.0:
+        _pair_loops(pos, pos, radius, box, owner, neighbors, n_direct, n_image, kappa, 0.0, force, True,
+                    uniform_contact, True)
+    else:
+        _pair_loops(pos, pos, radius, box, owner, neighbors, n_direct, n_image, kappa, 0.0, force, False, 0.0,
+                    True)
 
 
 @nb.njit(cache=True, nogil=True, error_model="numpy")

@@ -6,7 +6,11 @@ import numpy as np
 import pytest
 
 from granjam.analysis.lattices import fcc
+from granjam.engine import integrate as it
+from granjam.engine import make_state, rebuild_now
 from granjam.engine.fire import OVERLAP_TOL, Fire, MinimizationError, minimize_packing
+from granjam.engine.forces import add_elastic_forces, add_pair_forces
+from granjam.engine.state import Model
 from naive import contacts_brute_force, min_image
 
 DT_MONO = 0.0909  # RunParams(delta=1).dt, t_c(LL) / 50
@@ -92,6 +96,29 @@ def test_minimisation_is_deterministic_bit_for_bit(packing_factory):
     np.testing.assert_array_equal(a.pos, b.pos)
     np.testing.assert_array_equal(a.force, b.force)
     assert a.info == b.info
+
+
+@pytest.mark.parametrize("delta, x_s", [(0.15, 0.15), (1.0, 0.0)])
+def test_elastic_kernel_is_the_pair_kernel_at_zero_damping_bit_for_bit(packing_factory, delta, x_s):
+    """FIRE's forces (add_elastic_forces, which never reads the velocities) are those of
+    the dynamics' kernel with gamma_n = 0, on moving particles, polydisperse and with the
+    monodisperse shortcut; and they equal the brute-force spring forces."""
+    pos, vel, radius, species, box = packing_factory(1000 if delta < 1 else 300, delta, x_s, 0.75, 3, v_scale=0.3)
+    state = make_state(pos, vel, radius, box, Model(dt=0.01, gamma_n=0.0, gamma_b=0.0, skin=0.1), species=species,
+                       box_max=box)
+    rebuild_now(state)
+    n_direct = state.pairs - state.image_pairs
+    uniform = state.sim[it.UNIFORM_CONTACT]
+    assert (uniform > 0.0) == (delta == 1.0)
+    dashpot, elastic = np.zeros_like(state.pos), np.zeros_like(state.pos)
+    add_pair_forces(state.pos, state.vel, state.radius, state.box, state.owner, state.neighbors, n_direct,
+                    state.image_pairs, 1.0, 0.0, uniform, dashpot)
+    add_elastic_forces(state.pos, state.radius, state.box, state.owner, state.neighbors, n_direct, state.image_pairs,
+                       1.0, uniform, elastic)
+    assert np.count_nonzero(elastic) > len(pos)
+    np.testing.assert_array_equal(elastic, dashpot)
+    brute, _, _ = naive_forces_and_energy(np.mod(state.pos, box), state.radius, box)
+    np.testing.assert_allclose(elastic, brute, atol=1e-12)
 
 
 def test_step_cap_raises(packing_factory):
