@@ -31,7 +31,8 @@ PID` of this runner (SIGTERM; a runner started in the background by a script ign
 SIGINT), stops the piece the same way and exits 130. `reduce` writes benchmarks/results/second_line_study.{md,json}:
 per store and X_S, phi_J^L and phi_J^S (grid rule and sub-grid value, mean +- standard
 error over the seeds where found), the two-transition fraction and the cost per run
-(particle-steps, core-hours), with the command that made it.
+(particle-steps, core-hours), with the command that made it; the N = 3000 protocols side
+by side; and the final table (final_qsu_n6000) with X*_S and X_S° read from it.
 """
 
 from __future__ import annotations
@@ -239,6 +240,42 @@ def comparison(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+#: the piece whose table is the study's answer, at the paper's N
+FINAL = "final_qsu_n6000"
+
+
+def read_ends(rows: list[dict], piece: str) -> tuple[str, dict]:
+    """X*_S and X_S° of one piece (sentence, {"x_star": (lo, hi), "x_s_end": (lo, hi)} where
+    bracketed), read from the X_S whose seeds are all done by the diagram's rule (two
+    transitions in more than half of the seeds; sweeps.refine.feature_intervals)."""
+    from sweeps.refine import feature_intervals
+
+    mine = sorted((r for r in rows if r["piece"] == piece), key=lambda r: r["x_s"])
+    complete = [r["done"] == r["runs"] for r in mine]
+    ends = feature_intervals([r["x_s"] for r in mine], complete, [r["two_fraction"] > 0.5 for r in mine])
+    whole = [f"{r['x_s']:g}" for r, c in zip(mine, complete) if c]
+    words = {"x_star": "X*_S (the lines meet) in ({lo:g}, {hi:g})", "x_s_end": "X_S° (the second line ends) in ({lo:g}, {hi:g}]"}
+    found = [words[k].format(lo=lo, hi=hi) for k, (lo, hi) in ends.items()]
+    return (f"{piece}: " + ("; ".join(found) if found else "X*_S and X_S° not bracketed")
+            + f" (from the X_S whose seeds are all done: {', '.join(whole) or 'none'})"), ends
+
+
+def final_table(rows: list[dict], piece: str = FINAL) -> tuple[str, dict]:
+    """The final table (markdown) and its ends (`read_ends`): per X_S of `piece`, sub-grid
+    phi_J^L / phi_J^S (mean +- sem), the two-transition fraction and the runs done, beside
+    the paper's values."""
+    mine = sorted((r for r in rows if r["piece"] == piece), key=lambda r: r["x_s"])
+    if not mine:
+        return f"{piece}: no run done yet\n", {}
+    lines = ["| X_S | φ_J^L | φ_J^S | two transitions | runs done | paper φ_J^L / φ_J^S |", "|---|---|---|---|---|---|"]
+    for r in mine:
+        paper = PAPER.get(round(r["x_s"], 6))
+        lines.append(f"| {r['x_s']:g} | {_fmt(r, 'phi_j_L_fine')} | {_fmt(r, 'phi_j_S_fine')} | {r['two_fraction']:.2f} | "
+                     f"{r['done']}/{r['runs']} | {'—' if paper is None else f'{paper[0]} / {paper[1]}'} |")
+    sentence, ends = read_ends(rows, piece)
+    return "\n".join(lines) + f"\n\n{sentence}; paper X*_S ≈ 0.21, X_S° ≈ 0.1\n", ends
+
+
 def _interrupt(signum, frame):
     signal.signal(signal.SIGTERM, signal.SIG_IGN)  # once: the stop is under way
     raise KeyboardInterrupt
@@ -278,11 +315,17 @@ def main(argv=None) -> int:
     command = "python benchmarks/second_line_study.py " + " ".join(argv if argv is not None else sys.argv[1:])
     results = Path(args.results)
     results.mkdir(parents=True, exist_ok=True)
+    final, ends = final_table(rows)
     (results / "second_line_study.json").write_text(json.dumps({"command": command, "cores": os.cpu_count(),
-                                                                "rows": rows}, indent=1))
+                                                                "rows": rows, "final_piece": FINAL,
+                                                                "final_ends": ends}, indent=1))
     (results / "second_line_study.md").write_text(f"Command: `{command}` ({os.cpu_count()} cores)\n\n" + markdown(rows)
                                                   + "\n\nδ = 0.15, N = 3000, φ_max = 0.92, sub-grid values:\n\n"
-                                                  + comparison(rows))
+                                                  + comparison(rows) + "\n"
+                                                  + "\n".join(f"- {read_ends(rows, p)[0]}" for p in COMPARED
+                                                              if any(r["piece"] == p for r in rows))
+                                                  + f"\n\nFinal table ({FINAL}: δ = 0.15, N = 6000, sub-grid values):\n\n"
+                                                  + final)
     print(markdown(rows))
     return 0
 
