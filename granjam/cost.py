@@ -139,16 +139,23 @@ QS_FIRE_STEPS: tuple[tuple, ...] = (
     ("quasistatic_unload", 0.15, 0.1, 3000, 7254, 83, 7.64e-08, 3),
     ("quasistatic_unload", 0.15, 0.1, 6000, 12694, 68, 8.17e-08, 1),
     ("quasistatic_unload", 0.15, 0.15, 3000, 37976, 57, 8.2e-08, 3),
-    ("quasistatic_unload", 0.15, 0.2, 3000, 17161, 20, 6.89e-08, 1),
+    ("quasistatic_unload", 0.15, 0.2, 3000, 27990, 15, 7.72e-08, 3),
+    ("quasistatic_unload", 0.15, 0.25, 3000, 25453, 4, 5.94e-08, 3),
     ("quasistatic_unload", 0.2, 0.1, 1000, 1099, 12, 1.03e-07, 1),
     ("quasistatic_unload", 0.2, 0.2, 1000, 19251, 20, 9.92e-08, 1),
     ("quasistatic_unload", 0.2, 0.3, 1000, 5049, 4, 1.17e-07, 1),
     ("quasistatic_unload", 0.2, 0.5, 1000, 1634, 4, 1.13e-07, 1),
+    ("quasistatic_unload", 0.2, 0.7, 1500, 1713, 4, 9.26e-08, 1),
+    ("quasistatic_unload", 0.2, 0.9, 1500, 2443, 4, 9.26e-08, 1),
     ("quasistatic_unload", 0.25, 0.1, 1000, 1177, 24, 1.11e-07, 1),
     ("quasistatic_unload", 0.25, 0.2, 1000, 10662, 40, 1.46e-07, 1),
     ("quasistatic_unload", 0.25, 0.3, 1000, 3329, 4, 1.63e-07, 1),
     ("quasistatic_unload", 0.25, 0.5, 1000, 2435, 4, 1.33e-07, 1),
+    ("quasistatic_unload", 0.25, 0.7, 1500, 3363, 4, 9.3e-08, 1),
+    ("quasistatic_unload", 0.25, 0.9, 1500, 1659, 4, 9.74e-08, 1),
+    ("quasistatic_unload", 0.73, 0.4, 1000, 1211, 4, 1.08e-07, 3),
     ("quasistatic_unload", 0.73, 0.4, 2000, 1807, 4, 1.05e-07, 3),
+    ("quasistatic_unload", 1.0, 0.0, 1000, 1261, 4, 9.03e-08, 3),
     ("quasistatic_unload", 1.0, 0.0, 2000, 2414, 4, 7.98e-08, 3),
 )
 
@@ -156,7 +163,7 @@ QS_FIRE_STEPS: tuple[tuple, ...] = (
 #: rows of QS_FIRE_STEPS at one (protocol, delta, x_s) and two N ("n_exponent" of
 #: benchmarks/results/qs_cost_table.json; the slowest relaxation modes of a larger packing
 #: are slower)
-QS_N_EXPONENT = 0.74
+QS_N_EXPONENT = 0.75
 
 #: how far (in delta, and in x_s beyond the measured ends) a quasi-static estimate may
 #: reach from the rows of QS_FIRE_STEPS
