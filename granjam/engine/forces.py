@@ -105,7 +105,7 @@ def add_pair_forces(pos, vel, radius, box, owner, neighbors, n_direct, n_image, 
 def add_elastic_forces(pos, radius, box, owner, neighbors, n_direct, n_image, kappa, uniform_contact, force):
     """Add the spring forces kappa xi n_hat of the overlapping listed pairs to `force`:
     `add_pair_forces` with gamma_n = 0, the same numbers bit for bit, without reading the
-    velocities (a minimiser's forces; 1/5 fewer loads per pair)."""
+    velocities (a minimiser's forces: six loads per pair fewer)."""
     if uniform_contact > 0.0:
         _pair_loops(pos, pos, radius, box, owner, neighbors, n_direct, n_image, kappa, 0.0, force, True,
                     uniform_contact, True)
