@@ -26,11 +26,13 @@ import math
 import os
 import statistics
 import sys
+from unittest import mock
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from granjam import cost  # noqa: E402
 from granjam.cost import compress_steps, estimate_run, minimisations  # noqa: E402
 from granjam.params import RunParams, default_phi_bounds  # noqa: E402
 from sweeps import store  # noqa: E402
@@ -97,14 +99,17 @@ def main(argv=None) -> int:
                 "columns": ["protocol", "delta", "x_s", "n", "fire_steps_per_minimisation", "bisection_points",
                             "seconds_per_particle_step", "runs"],
                 "table": table, "n_exponent": n_exponent, "n_exponent_pairs": pairs, "runs": runs}
-    # each run's estimate from the table just made (granjam.cost reads its own copy)
-    for row in runs:
-        params = RunParams.from_dict(row.pop("params"))
-        try:
-            row["estimated_core_s"] = estimate_run(params).core_s
-            row["estimate_over_wall"] = row["estimated_core_s"] / row["wall_s"]
-        except ValueError as err:  # no table yet (first calibration) or another protocol's model
-            row["estimated_core_s"], row["estimate_note"] = None, str(err)
+    # each run's estimate from the table just made, not from granjam.cost's copy (which may
+    # predate it, e.g. lack the row of the run's own X_S)
+    with mock.patch.object(cost, "QS_FIRE_STEPS", tuple(tuple(r) for r in table)), \
+            mock.patch.object(cost, "QS_N_EXPONENT", n_exponent):
+        for row in runs:
+            params = RunParams.from_dict(row.pop("params"))
+            try:
+                row["estimated_core_s"] = estimate_run(params).core_s
+                row["estimate_over_wall"] = row["estimated_core_s"] / row["wall_s"]
+            except ValueError as err:  # no table yet (first calibration) or another protocol's model
+                row["estimated_core_s"], row["estimate_note"] = None, str(err)
     args.out.write_text(json.dumps(document, indent=1) + "\n")
     for row in table:
         print(f"    ({row[0]!r}, {row[1]}, {row[2]}, {row[3]}, {row[4]}, {row[5]}, {row[6]}, {row[7]}),")

@@ -141,6 +141,8 @@ QS_FIRE_STEPS: tuple[tuple, ...] = (
     ("quasistatic_unload", 0.15, 0.15, 3000, 37976, 57, 8.2e-08, 3),
     ("quasistatic_unload", 0.15, 0.2, 3000, 27990, 15, 7.72e-08, 3),
     ("quasistatic_unload", 0.15, 0.25, 3000, 25453, 4, 5.94e-08, 3),
+    ("quasistatic_unload", 0.15, 0.3, 3000, 5864, 4, 5.42e-08, 3),
+    ("quasistatic_unload", 0.15, 0.4, 3000, 11571, 4, 5e-08, 3),
     ("quasistatic_unload", 0.2, 0.1, 1000, 1099, 12, 1.03e-07, 1),
     ("quasistatic_unload", 0.2, 0.2, 1000, 19251, 20, 9.92e-08, 1),
     ("quasistatic_unload", 0.2, 0.3, 1000, 5049, 4, 1.17e-07, 1),
