@@ -137,12 +137,15 @@ QS_FIRE_STEPS: tuple[tuple, ...] = (
     ("quasistatic_unload", 0.15, 0.05, 3000, 1768, 81, 5.82e-08, 3),
     ("quasistatic_unload", 0.15, 0.05, 6000, 2819, 37, 7.21e-08, 3),
     ("quasistatic_unload", 0.15, 0.1, 3000, 7254, 83, 7.64e-08, 3),
-    ("quasistatic_unload", 0.15, 0.1, 6000, 12694, 68, 8.17e-08, 1),
+    ("quasistatic_unload", 0.15, 0.1, 6000, 10539, 67, 6.55e-08, 3),
     ("quasistatic_unload", 0.15, 0.15, 3000, 37976, 57, 8.2e-08, 3),
     ("quasistatic_unload", 0.15, 0.2, 3000, 27990, 15, 7.72e-08, 3),
     ("quasistatic_unload", 0.15, 0.25, 3000, 25453, 4, 5.94e-08, 3),
+    ("quasistatic_unload", 0.15, 0.25, 6000, 29348, 4, 7.42e-08, 1),
     ("quasistatic_unload", 0.15, 0.3, 3000, 5864, 4, 5.42e-08, 3),
+    ("quasistatic_unload", 0.15, 0.3, 6000, 21803, 4, 6.89e-08, 3),
     ("quasistatic_unload", 0.15, 0.4, 3000, 11571, 4, 5e-08, 3),
+    ("quasistatic_unload", 0.15, 0.4, 6000, 13694, 4, 7.19e-08, 3),
     ("quasistatic_unload", 0.2, 0.1, 1000, 1099, 12, 1.03e-07, 1),
     ("quasistatic_unload", 0.2, 0.2, 1000, 19251, 20, 9.92e-08, 1),
     ("quasistatic_unload", 0.2, 0.3, 1000, 5049, 4, 1.17e-07, 1),
@@ -161,11 +164,11 @@ QS_FIRE_STEPS: tuple[tuple, ...] = (
     ("quasistatic_unload", 1.0, 0.0, 2000, 2414, 4, 7.98e-08, 3),
 )
 
-#: FIRE steps per minimisation grow with N as N ** QS_N_EXPONENT: the mean over the pairs of
-#: rows of QS_FIRE_STEPS at one (protocol, delta, x_s) and two N ("n_exponent" of
-#: benchmarks/results/qs_cost_table.json; the slowest relaxation modes of a larger packing
-#: are slower)
-QS_N_EXPONENT = 0.75
+#: beyond the N a point was measured at, FIRE steps per minimisation grow with N as
+#: N ** QS_N_EXPONENT: the mean over the pairs of rows of QS_FIRE_STEPS at one
+#: (protocol, delta, x_s) and two N ("n_exponent" of benchmarks/results/qs_cost_table.json;
+#: the slowest relaxation modes of a larger packing are slower)
+QS_N_EXPONENT = 0.72
 
 #: how far (in delta, and in x_s beyond the measured ends) a quasi-static estimate may
 #: reach from the rows of QS_FIRE_STEPS
@@ -188,11 +191,26 @@ def measured_points(protocol: str) -> str:
     return points_text((r[1], r[2]) for r in QS_FIRE_STEPS if r[0] == protocol)
 
 
+def _row_at_n(group, n: int) -> tuple[float, float, float]:
+    """(FIRE steps per minimisation, bisection points, seconds per particle-step) at N = n
+    from the rows of one (protocol, delta, x_s), one row per measured N: between two
+    measured N a power law through both (log-log interpolation, so each pair of N keeps its
+    own exponent); beyond the measured N the nearest row, its FIRE steps scaled by
+    (n / n_row) ** QS_N_EXPONENT."""
+    group = sorted(group, key=lambda r: r[3])
+    if n <= group[0][3] or n >= group[-1][3]:
+        r = group[0] if n <= group[0][3] else group[-1]
+        return r[4] * (n / r[3]) ** QS_N_EXPONENT, float(r[5]), float(r[6])
+    upper = next(i for i, r in enumerate(group) if r[3] >= n)
+    a, b = group[upper - 1], group[upper]
+    t = np.log(n / a[3]) / np.log(b[3] / a[3])
+    return (float(a[4] * (b[4] / a[4]) ** t), float(a[5] + t * (b[5] - a[5])), float(a[6] + t * (b[6] - a[6])))
+
+
 def _quasistatic_row(params: RunParams) -> tuple[float, float, float]:
     """(FIRE steps per minimisation, bisection points, seconds per particle-step) for params:
-    the rows of its protocol and the nearest measured delta, each row's FIRE steps scaled to
-    params.n by (n / n_row) ** QS_N_EXPONENT, rows at one x_s averaged over their runs,
-    linear in x_s between them."""
+    the rows of its protocol and the nearest measured delta, at each measured x_s taken to
+    params.n by `_row_at_n`, linear in x_s between them."""
     rows = [r for r in QS_FIRE_STEPS if r[0] == params.protocol and abs(r[1] - params.delta) <= QS_REACH_DELTA]
     if rows:
         nearest = min(abs(r[1] - params.delta) for r in rows)
@@ -207,11 +225,9 @@ def _quasistatic_row(params: RunParams) -> tuple[float, float, float]:
         by_x_s.setdefault(r[2], []).append(r)
     x, columns = [], ([], [], [])
     for x_s, group in sorted(by_x_s.items()):
-        runs = sum(r[7] for r in group)
         x.append(x_s)
-        columns[0].append(sum(r[7] * r[4] * (params.n / r[3]) ** QS_N_EXPONENT for r in group) / runs)
-        columns[1].append(sum(r[7] * r[5] for r in group) / runs)
-        columns[2].append(sum(r[7] * r[6] for r in group) / runs)
+        for column, value in zip(columns, _row_at_n(group, params.n)):
+            column.append(value)
     return tuple(float(np.interp(params.x_s, x, column)) for column in columns)
 
 

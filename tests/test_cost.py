@@ -101,24 +101,31 @@ def _only_n(row) -> bool:
 
 
 def test_quasistatic_fire_steps_scale_with_n_as_the_measured_exponent(monkeypatch):
-    """FIRE steps per minimisation go as N ** QS_N_EXPONENT from each row's own N; rows at
-    one (protocol, delta, x_s) and two N are averaged over their runs once scaled."""
+    """FIRE steps per minimisation go as N ** QS_N_EXPONENT from a point's only row; at a
+    point measured at two N, as the power law through both between them (each measured N
+    gives back its own row) and from the nearest row beyond them."""
     row = next(r for r in cost.QS_FIRE_STEPS if r[0] == "quasistatic_unload" and _only_n(r))
     base = RunParams(n=row[3], delta=row[1], x_s=row[2], protocol=row[0])
     double = RunParams(n=2 * row[3], delta=row[1], x_s=row[2], protocol=row[0])
     count = cost.minimisations(base, row[5])
     assert cost.minimisations(double, row[5]) == count  # the grid does not depend on N
     assert estimate_run(double).steps["minimise"] == round(count * row[4] * 2 ** cost.QS_N_EXPONENT)
-    # a synthetic table: one point measured at N = 1000 (1 run) and N = 4000 (3 runs)
+    # a synthetic table: one point measured at N = 1000 and N = 4000, a local exponent of 1
     table = (("quasistatic_unload", 0.3, 0.2, 1000, 1000, 10, 1e-7, 1),
              ("quasistatic_unload", 0.3, 0.2, 4000, 4000, 20, 3e-7, 3))
     monkeypatch.setattr(cost, "QS_FIRE_STEPS", table)
     monkeypatch.setattr(cost, "QS_N_EXPONENT", 0.5)
-    params = RunParams(n=2000, delta=0.3, x_s=0.2, protocol="quasistatic_unload")
-    per_minimisation = (1 * 1000 * 2 ** 0.5 + 3 * 4000 * 0.5 ** 0.5) / 4
-    est = estimate_run(params)
-    assert est.steps["minimise"] == round(cost.minimisations(params, (10 + 3 * 20) / 4) * per_minimisation)
-    assert est.core_s == pytest.approx(est.particle_steps * (1e-7 + 3 * 3e-7) / 4)
+    expected = {  # n: (FIRE steps per minimisation, bisection points, seconds per particle-step)
+        1000: (1000, 10, 1e-7), 4000: (4000, 20, 3e-7),
+        2000: (2000, 15, 2e-7),  # halfway in log N
+        500: (1000 * 0.5 ** 0.5, 10, 1e-7), 8000: (4000 * 2 ** 0.5, 20, 3e-7),  # QS_N_EXPONENT beyond
+    }
+    for n, (per_minimisation, bisections, seconds) in expected.items():
+        params = RunParams(n=n, delta=0.3, x_s=0.2, protocol="quasistatic_unload")
+        assert cost._quasistatic_row(params) == pytest.approx((per_minimisation, bisections, seconds))
+        est = estimate_run(params)
+        assert est.steps["minimise"] == round(cost.minimisations(params, bisections) * per_minimisation)
+        assert est.core_s == pytest.approx(est.particle_steps * seconds)
 
 
 def test_dry_run_writes_nothing_and_its_estimate_is_within_2x_of_the_measured_cost(tmp_path, monkeypatch, capsys):
