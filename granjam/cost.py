@@ -201,10 +201,10 @@ def _row_at_n(group, n: int) -> tuple[float, float, float]:
     if n <= group[0][3] or n >= group[-1][3]:
         r = group[0] if n <= group[0][3] else group[-1]
         return r[4] * (n / r[3]) ** QS_N_EXPONENT, float(r[5]), float(r[6])
-    upper = next(i for i, r in enumerate(group) if r[3] >= n)
-    a, b = group[upper - 1], group[upper]
-    t = np.log(n / a[3]) / np.log(b[3] / a[3])
-    return (float(a[4] * (b[4] / a[4]) ** t), float(a[5] + t * (b[5] - a[5])), float(a[6] + t * (b[6] - a[6])))
+    log_n = np.log([r[3] for r in group])
+    return (float(np.exp(np.interp(np.log(n), log_n, np.log([r[4] for r in group])))),
+            float(np.interp(np.log(n), log_n, [r[5] for r in group])),
+            float(np.interp(np.log(n), log_n, [r[6] for r in group])))
 
 
 def _quasistatic_row(params: RunParams) -> tuple[float, float, float]:
