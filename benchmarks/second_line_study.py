@@ -23,7 +23,8 @@ results/second_line/, so one protocol and one parameter set per store):
       monodisperse and delta = 0.73, X_S = 0.4 at N = 2000: quasi-static against the
       dynamic rates 3e-5 and 1e-5.
 
-`run SPEC --hours H` runs `python -m sweeps.run sweeps/specs/SPEC.toml` for at most H hours
+`run SPEC --hours H` runs `python -m sweeps.run sweeps/specs/SPEC.toml --order cheapest` (the
+cheapest runs first, so that each piece finishes as many whole runs as it can) for at most H hours
 and then stops it (SIGTERM, which the sweep takes as a first Ctrl-C): finished runs are in
 the store, running ones resume from their last checkpoint (every 300 s) when the same
 command runs again, so a study of any size is paid in pieces of H hours. Ctrl-C, or `kill
@@ -93,7 +94,7 @@ def status(name: str, base: Path) -> dict:
 def run_piece(name: str, hours: float, workers: int | None, base: Path) -> tuple[int, bool]:
     """Run one spec for at most `hours`, then interrupt it (the store resumes). Returns the
     sweep's exit code and whether the user interrupted (Ctrl-C) rather than the time box."""
-    command = [sys.executable, "-m", "sweeps.run", str(SPECS / f"{name}.toml")]
+    command = [sys.executable, "-m", "sweeps.run", str(SPECS / f"{name}.toml"), "--order", "cheapest"]
     if workers:
         command += ["--workers", str(workers)]
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT)] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p])}

@@ -282,20 +282,39 @@ def estimate_run(params: RunParams) -> RunEstimate:
     return RunEstimate(steps=steps, samples=samples, particle_steps=particle_steps, core_s=core_s)
 
 
-def makespan_s(costs, workers: int) -> float:
-    """Wall time of running jobs of these core-seconds on `workers` single-core workers:
-    longest first, each to the worker that frees up first (what a Dask scheduler does
-    with one task per run)."""
+#: the orders a sweep can submit its runs in (python -m sweeps.run --order)
+RUN_ORDERS = ("longest", "cheapest", "grid")
+
+
+def run_order(costs, order: str = "longest") -> list[int]:
+    """Indices of runs with these estimated core-seconds in the order they are submitted:
+    "longest" first (the shortest wall time on several workers), "cheapest" first (whole
+    results earliest, for a study stopped and resumed), or "grid" (as given). A run without
+    an estimate (None) counts as the most expensive: first for "longest", last for
+    "cheapest". Ties keep the given order."""
+    if order not in RUN_ORDERS:
+        raise ValueError(f"order: must be one of {', '.join(RUN_ORDERS)}, got {order!r}")
+    index = list(range(len(costs)))
+    if order == "grid":
+        return index
+    key = [math.inf if c is None else float(c) for c in costs]
+    return sorted(index, key=lambda i: -key[i] if order == "longest" else key[i])
+
+
+def makespan_s(costs, workers: int, order: str = "longest") -> float:
+    """Wall time of running jobs of these core-seconds on `workers` single-core workers,
+    submitted in `order` (run_order), each to the worker that frees up first (what a Dask
+    scheduler does with one task per run)."""
     if workers < 1:
         raise ValueError(f"workers: must be >= 1, got {workers}")
     loads = [0.0] * workers
-    for cost in sorted(costs, reverse=True):
+    for i in run_order(costs, order):
         k = loads.index(min(loads))
-        loads[k] += cost
+        loads[k] += costs[i]
     return max(loads) if loads else 0.0
 
 
 __all__ = ["CALIBRATION", "SAMPLE_S", "RELAX_TIME", "NEAR_FRACTION", "QS_FIRE_STEPS", "QS_N_EXPONENT", "QS_REACH_DELTA", "QS_REACH_X_S",
            "CostModelError", "RunEstimate", "measured_points", "points_text", "PHASE_MODELS", "grid_intervals", "compress_steps", "minimisations",
            "dynamic_phase_steps",
-           "quasistatic_phase_steps", "seconds_per_particle_step", "estimate_run", "makespan_s"]
+           "quasistatic_phase_steps", "seconds_per_particle_step", "estimate_run", "RUN_ORDERS", "run_order", "makespan_s"]

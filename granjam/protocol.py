@@ -8,7 +8,8 @@ Observables are sampled on the fixed grid phi = k * phi_step on both branches. B
 samples the engine runs whole ramps inside Numba; Python only samples, checks and
 checkpoints. Every sample point is a *boundary*: the Verlet list is rebuilt there
 whether or not a checkpoint is written, so a run resumed from a checkpoint repeats the
-uninterrupted run bit for bit.
+uninterrupted run bit for bit. Quasi-static runs also checkpoint inside long minimisations
+(`_Run.minimise`): the last boundary, the minimisations finished since and the one under way.
 
 protocol = "quasistatic" (docs/design.md "Quasi-static protocol"): the same placement and
 compression to phi_0; then, instead of relaxation, loading and unloading at a rate, affine
@@ -35,7 +36,7 @@ from .analysis.contacts import contact_summary
 from .analysis.order import CONFIGS, ELLS, q_tilde
 from .engine import EngineError, Model, initial_forces, make_state, rebuild_now, run
 from .engine.fire import OVERLAP_TOL, Fire, MinimizationError, MinimizationInterrupted, minimize
-from .engine.state import contacts, energies_and_pressure
+from .engine.state import contacts, energies_and_pressure, restore_arrays, snapshot_arrays
 from .params import RunParams, box_length, radii_and_species, realised_x_s
 from .provenance import code_version
 
@@ -68,9 +69,9 @@ class SimulationError(RuntimeError):
 
 
 class RunInterrupted(RuntimeError):
-    """The caller asked the run to stop (run_protocol's `stop`). At a boundary a checkpoint
-    was written first; inside a minimisation none is (`where` says so), and the run resumes
-    from its last checkpoint."""
+    """The caller asked the run to stop (run_protocol's `stop`). A checkpoint was written
+    first (at a boundary, or inside a minimisation: `where` says which) when the run has a
+    checkpoint callback; the run resumes from its last checkpoint."""
 
     def __init__(self, phase: str, step: int, phi: float, where: str = "at a boundary"):
         self.phase, self.step, self.phi, self.where = phase, step, phi, where
@@ -187,6 +188,14 @@ class _Run:
         self.fire = Fire(force_tol=params.fire_force_tol, max_steps=params.fire_max_steps,
                          stop_check_every=STOP_CHECK_FIRE_STEPS)
         self.qs_counts = np.zeros(3, np.int64)  # minimisations, FIRE steps, bisection points
+        # checkpoints inside a minimisation (quasi-static runs): the last boundary's checkpoint,
+        # the minimisations finished since (their steps and end states) and, on resume, what
+        # the checkpoint holds of them (docs/design.md "Quasi-static protocol", checkpoints)
+        self.at_boundary: dict | None = None
+        self.journal: list[tuple[int, dict]] = []
+        self.replay: dict | None = None
+        self.wrote_inside = False
+        self.since_boundary = 0  # minimisations finished since the last boundary
         self.fine_resolution = params.phi_step / params.refine
         if self.quasistatic:
             self.fine_resolution = params.phi_step
@@ -221,9 +230,18 @@ class _Run:
         if branch is not None:
             self.sample(branch, k)
         self.report()
+        if self.replay is not None:
+            raise ValueError("resume: the checkpoint's minimisations do not match this run")
+        self.since_boundary = 0
         stopping = self.stop is not None and self.stop()
-        if self.checkpoint is not None and (stopping or time.perf_counter() - self.last_checkpoint >= self.interval):
-            self.checkpoint(self.to_checkpoint())
+        due = self.checkpoint is not None and (stopping or time.perf_counter() - self.last_checkpoint >= self.interval)
+        saved = None
+        if self.quasistatic and self.checkpoint is not None:
+            # a checkpoint inside the next minimisations starts from this boundary
+            saved = self.at_boundary = self.to_checkpoint()
+            self.journal = []
+        if due:
+            self.checkpoint(saved if saved is not None else self.to_checkpoint())
             self.last_checkpoint = time.perf_counter()
         if stopping:
             raise RunInterrupted(PHASES[self.phase], self.state.steps, self.state.phi,
@@ -405,18 +423,69 @@ class _Run:
     # ---------------------------------------------------------------- quasi-static
 
     def minimise(self) -> None:
-        # stop() is asked inside long minimisations too, so that a stop request does not wait
-        # for one (some take 10^6 FIRE steps); the run then resumes from its last checkpoint
+        """FIRE-minimise the current state; with a checkpoint callback, checkpoints are
+        written inside the minimisation too (each checkpoint interval, and on stop), so a
+        minimisation longer than a session still finishes across several."""
+        index = self.since_boundary
+        resume = None
+        if self.replay is not None:  # resuming from a checkpoint written inside a minimisation
+            done = self.replay["journal"]
+            if index < len(done):  # finished before that checkpoint: its end state, no FIRE steps
+                steps, arrays = done[index]
+                restore_arrays(self.state, arrays)
+                self.finished_minimisation(steps)
+                return
+            if index != len(done):
+                raise ValueError("resume: the checkpoint's minimisations do not match this run")
+            restore_arrays(self.state, self.replay["arrays"])
+            resume = self.replay["fire"]
+            self.replay = None
+        self.wrote_inside = False
         try:
-            info = minimize(self.state, self.fire, should_stop=self.stop)
+            info = minimize(self.state, self.fire, on_pause=self.pause_minimisation, resume=resume)
         except MinimizationError as err:
             self.fail(str(err))
         except MinimizationInterrupted as err:
+            written = "; checkpoint written" if self.wrote_inside else "; the run resumes from its last checkpoint"
             raise RunInterrupted(PHASES[self.phase], self.state.steps, self.state.phi,
-                                 f"inside a minimisation ({err}); no checkpoint written, the run resumes from its last one") from None
+                                 f"inside a minimisation ({err}){written}") from None
+        self.finished_minimisation(info.steps)
+
+    def finished_minimisation(self, steps: int) -> None:
+        """Count a minimisation of `steps` FIRE steps and journal its end state."""
         self.qs_counts[0] += 1
-        self.qs_counts[1] += info.steps
+        self.qs_counts[1] += steps
         self.minimised = True
+        self.since_boundary += 1
+        if self.at_boundary is not None:
+            self.journal.append((steps, snapshot_arrays(self.state)))
+
+    def pause_minimisation(self, params: np.ndarray, count: np.ndarray) -> bool:
+        """Every STOP_CHECK_FIRE_STEPS FIRE steps: report progress, checkpoint when due or
+        asked to stop; True stops the run (RunInterrupted)."""
+        self.report()
+        stopping = self.stop is not None and self.stop()
+        due = stopping or time.perf_counter() - self.last_checkpoint >= self.interval
+        if self.checkpoint is not None and self.at_boundary is not None and due:
+            self.checkpoint(self.inside_checkpoint(params, count))
+            self.last_checkpoint = time.perf_counter()
+            self.wrote_inside = True
+        return stopping
+
+    def inside_checkpoint(self, params: np.ndarray, count: np.ndarray) -> dict:
+        """The last boundary's checkpoint, the minimisations finished since and the one under way."""
+        out = dict(self.at_boundary)
+        out["wall_s"] = np.array(self.wall_before + time.perf_counter() - self.t_start)
+        out["inside/finished"] = np.array(len(self.journal))
+        for i, (steps, arrays) in enumerate(self.journal):
+            out[f"inside/{i}/steps"] = np.array(steps)
+            for name, array in arrays.items():
+                out[f"inside/{i}/{name}"] = array
+        for name, array in snapshot_arrays(self.state).items():
+            out[f"inside/now/{name}"] = array
+        out["inside/now/fire_params"] = params.copy()
+        out["inside/now/fire_count"] = count.copy()
+        return out
 
     def affine(self, phi: float) -> None:
         """Scale positions and box affinely to packing fraction phi; rebuild the list."""
@@ -553,6 +622,19 @@ class _Run:
         # lacks are those of the rebuild just made
         saved_counters = np.asarray(s["counters"])
         self.state.counters[:saved_counters.shape[0]] = saved_counters
+        inside = [k for k in s if k.startswith("inside/")]
+        if self.quasistatic and self.checkpoint is not None:
+            self.at_boundary = {k: np.array(v, copy=True) for k, v in s.items() if not k.startswith("inside/")}
+        if inside:  # written inside a minimisation: replay the interval up to it
+            names = {k.rsplit("/", 1)[1] for k in inside if k.startswith("inside/now/")} - {"fire_params", "fire_count"}
+
+            def arrays(prefix):
+                return {name: np.asarray(s[f"{prefix}/{name}"]) for name in names}
+
+            finished = int(s["inside/finished"])
+            self.replay = {"journal": [(int(s[f"inside/{i}/steps"]), arrays(f"inside/{i}")) for i in range(finished)],
+                           "arrays": arrays("inside/now"),
+                           "fire": (np.asarray(s["inside/now/fire_params"]), np.asarray(s["inside/now/fire_count"]))}
 
     def result(self):
         import xarray as xr
@@ -606,15 +688,16 @@ def run_protocol(params: RunParams, progress=None, checkpoint=None, checkpoint_i
                  resume: dict | None = None, stop=None) -> RunResult:
     """Run the full protocol for `params` and return its series and kept configurations.
 
-    progress(phase, phi, fraction) is called at every boundary. checkpoint(state) is
+    progress(phase, phi, fraction) is called at every boundary and, in quasi-static runs,
+    every STOP_CHECK_FIRE_STEPS FIRE steps of a minimisation. checkpoint(state) is
     called with a dict of numpy arrays at a boundary once checkpoint_interval_s of wall
-    time has passed since the last one; `run_protocol(params, resume=state)` continues
-    from it and returns bit for bit what the uninterrupted run returns (stats aside).
-    stop() is asked at every boundary, where True makes the run write a checkpoint (if
-    checkpoint is given) and raise RunInterrupted, and every STOP_CHECK_FIRE_STEPS steps of
-    a minimisation, where True raises RunInterrupted without a checkpoint (resume from the
-    last one gives the same result). Raises SimulationError when the
-    run becomes unstable.
+    time has passed since the last one, and in quasi-static runs also every
+    STOP_CHECK_FIRE_STEPS FIRE steps of a minimisation once that time has passed;
+    `run_protocol(params, resume=state)` continues from it and returns bit for bit what
+    the uninterrupted run returns (stats aside). stop() is asked at every boundary and
+    every STOP_CHECK_FIRE_STEPS steps of a minimisation, where True makes the run write a
+    checkpoint (if checkpoint is given) and raise RunInterrupted. Raises SimulationError
+    when the run becomes unstable.
     """
     if not isinstance(params, RunParams):
         raise TypeError(f"params: expected RunParams, got {type(params).__name__}")

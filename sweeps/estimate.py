@@ -2,7 +2,7 @@
 
 Per run, `granjam.cost.estimate_run` (steps per protocol phase times a measured cost per
 particle-step); per spec, the total core-hours and the wall time on W single-core
-workers (longest runs first). A store that already holds done runs is read, never
+workers in the order the sweep submits them (`--order`, longest first by default). A store that already holds done runs is read, never
 written: those runs are counted apart. With [grid] x_s_refine, the refinement points
 that may be added are costed at the mean of their delta's grid runs.
 """
@@ -18,10 +18,12 @@ from granjam.cost import CostModelError, estimate_run, makespan_s, measured_poin
 @dataclass
 class SpecEstimate:
     """rows: [(RunPoint, RunEstimate or None, done: bool)]; refine_runs / refine_core_s: the
-    most the refinement may add; workers: the worker count of the wall-time estimate."""
+    most the refinement may add; workers and order: the worker count and the submission
+    order (granjam.cost.run_order) of the wall-time estimate."""
 
     rows: list
     workers: int
+    order: str = "longest"
     refine_runs: int = 0
     refine_core_s: float = 0.0
     notes: list = field(default_factory=list)
@@ -37,15 +39,16 @@ class SpecEstimate:
 
     @property
     def wall_s(self) -> float:
-        return makespan_s([e.core_s for _, e, _ in self.todo if e is not None], self.workers)
+        return makespan_s([e.core_s for _, e, _ in self.todo if e is not None], self.workers, self.order)
 
     @property
     def unknown(self) -> int:
         return sum(1 for _, e, _ in self.rows if e is None)
 
 
-def estimate_spec(spec, workers: int, store=None) -> SpecEstimate:
-    """Estimate every run of `spec`; runs the store at `store` (read only) holds as done are marked."""
+def estimate_spec(spec, workers: int, store=None, order: str = "longest") -> SpecEstimate:
+    """Estimate every run of `spec`; runs the store at `store` (read only) holds as done are
+    marked; the wall time is for `workers` taking the runs in `order`."""
     from sweeps import store as _store
 
     path = Path(store if store is not None else spec.store)
@@ -83,7 +86,7 @@ def estimate_spec(spec, workers: int, store=None) -> SpecEstimate:
     for protocol, points in uncalibrated.items():
         notes.append(f"no {protocol} calibration near {points_text(points)} "
                      f"(measured: {measured_points(protocol)}; benchmarks/qs_cost_table.py adds rows)")
-    out = SpecEstimate(rows=rows, workers=workers, notes=notes)
+    out = SpecEstimate(rows=rows, workers=workers, order=order, notes=notes)
     if spec.x_s_refine is not None:
         per_delta = {}
         for p, est, _ in rows[: len(spec.delta) * spec.n_grid_x_s * len(spec.seeds)]:
@@ -109,7 +112,8 @@ def summary_line(est: SpecEstimate) -> str:
     modelled = sum(1 for _, e, _ in todo if e is not None)
     scope = f" for the {modelled} with a cost model" if modelled < len(todo) else ""
     line = (f"estimate: {len(todo)} run(s) to compute ({len(est.rows) - len(todo)} already done), "
-            f"{est.core_s / 3600:.2f} core-hours{scope}, wall {_hms(est.wall_s)} on {est.workers} worker(s)")
+            f"{est.core_s / 3600:.2f} core-hours{scope}, wall {_hms(est.wall_s)} on {est.workers} worker(s) "
+            f"({'in grid order' if est.order == 'grid' else est.order + ' first'})")
     if est.refine_runs:
         wall = (est.core_s + est.refine_core_s) / est.workers
         line += (f"; refinement: up to {est.refine_runs} more run(s), ~{est.refine_core_s / 3600:.2f} core-hours "

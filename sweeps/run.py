@@ -1,7 +1,8 @@
-"""`python -m sweeps.run [SPEC] [--store PATH] [--workers N] [--scheduler ADDRESS]`: run a sweep.
+"""`python -m sweeps.run [SPEC] [--store PATH] [--workers N] [--scheduler ADDRESS] [--order ORDER]`: run a sweep.
 
 The coordinator (this process) validates the spec, takes the store's lock, writes or
-extends the store template, submits one Dask task per run that is not done yet, shows
+extends the store template, submits one Dask task per run that is not done yet (longest
+estimated first unless --order says otherwise), shows
 progress while the results come in and prints a summary. Workers write each run's data
 themselves (sweeps.tasks.execute_run). Exit code 0 only if every run of the spec is done.
 """
@@ -20,6 +21,7 @@ import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from granjam.cost import RUN_ORDERS, CostModelError, estimate_run, run_order
 from granjam.protocol import SERIES_VARS
 from granjam.provenance import code_version
 from sweeps import attributes as _attributes
@@ -251,6 +253,7 @@ def run_sweep(
     console=None,
     connect_timeout_s: float = CONNECT_TIMEOUT_S,
     verify: bool = False,
+    order: str = "longest",
 ) -> SweepReport:
     """Run every run of `spec` that the store does not hold as done; return the report.
 
@@ -261,10 +264,14 @@ def run_sweep(
     files), StoreError (contradicting parameters, store locked), ClusterUnreachable.
     SIGINT raises SweepInterrupted once running runs have checkpointed and the lock is released.
     Done runs are checked first (file sizes; with verify also crc32); damaged ones are recomputed.
+    The runs to do are submitted in `order` of their estimated cost (granjam.cost.run_order:
+    "longest" first, "cheapest" first or "grid"); the order changes no result.
     """
     import dask
     import distributed  # noqa: F401 - loads its config defaults before dask.config.set below
 
+    if order not in RUN_ORDERS:
+        raise ValueError(f"order: must be one of {', '.join(RUN_ORDERS)}, got {order!r}")
     path = Path(store if store is not None else spec.store)
     _store.check_store_path(path)
     info = _store.read_store_info(path)
@@ -305,7 +312,7 @@ def run_sweep(
                     with dask.config.set({"distributed.scheduler.allowed-failures": allowed}), _sigint_ignored():
                         own_cluster = make_local_cluster(workers)  # its worker processes inherit SIGINT ignored
                     own_client = client = _client_of(own_cluster)
-                _compute(spec, path, todo, cells, client, runner, report, progress, console)
+                _compute(spec, path, _in_order(todo, order), cells, client, runner, report, progress, console)
     finally:
         if own_client is not None:
             own_client.close()
@@ -313,6 +320,17 @@ def run_sweep(
             own_cluster.close()
     report.elapsed_s = time.monotonic() - t0
     return report
+
+
+def _in_order(todo: list, order: str) -> list:
+    """The runs to do in submission order (granjam.cost.run_order on their estimated core-seconds)."""
+    costs = []
+    for p in todo:
+        try:
+            costs.append(estimate_run(p.params).core_s)
+        except CostModelError:
+            costs.append(None)
+    return [todo[i] for i in run_order(costs, order)]
 
 
 def _client_of(cluster):
@@ -382,14 +400,16 @@ def _compute(spec, path, todo, cells, client, runner, report, progress, console)
     client.subscribe_topic(PROGRESS_TOPIC, display.on_event)
     invocation = uuid.uuid4().hex[:12]
     futures, submitted = {}, []
-    for p in todo:
+    for rank, p in enumerate(todo):
         task = RunTask(
             store=str(path.resolve()), run_id=p.run_id, params=p.params.to_dict(), cell=cells[p.key],
             phi_step=spec.phi_step, checkpoint_interval_s=spec.checkpoint_interval_s, runner=runner,
             invocation=invocation, max_worker_losses=spec.max_worker_losses,
         )
         # a fresh key per invocation: a result still held from an earlier one is never reused
-        future = client.submit(execute_run, task, key=f"granjam-run-{p.run_id}-{invocation}", retries=0)
+        # Dask runs higher priorities first; submission order alone is only a tie-break
+        future = client.submit(execute_run, task, key=f"granjam-run-{p.run_id}-{invocation}", retries=0,
+                               priority=len(todo) - rank)
         futures[future.key] = p
         submitted.append(future)
         report.computed.append(p.run_id)
@@ -491,7 +511,7 @@ def _estimate(spec, args, console) -> bool:
 
     from sweeps.estimate import estimate_spec, run_table, summary_line
 
-    est = estimate_spec(spec, args.workers or os.cpu_count() or 1, store=args.store)
+    est = estimate_spec(spec, args.workers or os.cpu_count() or 1, store=args.store, order=args.order)
     if args.dry_run:
         out = Console(width=None if console.is_terminal else 160)
         out.print(run_table(est))
@@ -517,6 +537,9 @@ def main(argv=None) -> int:
     parser.add_argument("--connect-timeout", type=float, default=CONNECT_TIMEOUT_S,
                         help=f"seconds to wait for --scheduler to answer (default {CONNECT_TIMEOUT_S:g}); then exit code 4")
     parser.add_argument("--verify", action="store_true", help="check the crc32 of every file of every done run (sizes are always checked)")
+    parser.add_argument("--order", choices=RUN_ORDERS, default="longest",
+                        help="submission order of the runs by estimated cost: longest first (default: the shortest wall time), "
+                        "cheapest first (whole results earliest, for a study run in pieces) or grid (the spec's order)")
     parser.add_argument("--no-progress", action="store_true", help="no live progress display")
     parser.add_argument("--no-report", action="store_true", help="do not write the report (python -m sweeps.report) at the end")
     parser.add_argument("--dry-run", action="store_true", help="validate the spec, print each run's estimated steps and "
@@ -554,7 +577,7 @@ def _main(args, console) -> int:
     try:
         sweep_kwargs = dict(store=args.store, scheduler=args.scheduler, workers=args.workers, runner=args.runner,
                             progress=not args.no_progress, console=console, connect_timeout_s=args.connect_timeout,
-                            verify=args.verify)
+                            verify=args.verify, order=args.order)
         if spec.x_s_refine is not None:
             from sweeps.refine import run_refined
 

@@ -8,7 +8,7 @@ import json
 from pathlib import Path
 
 from granjam import cost
-from granjam.cost import CostModelError, compress_steps, measured_points, dynamic_phase_steps, estimate_run, grid_intervals, makespan_s
+from granjam.cost import CostModelError, compress_steps, measured_points, dynamic_phase_steps, estimate_run, grid_intervals, makespan_s, run_order
 from granjam.params import RunParams
 from granjam.protocol import run_protocol
 from sweeps.run import main
@@ -53,6 +53,23 @@ def test_makespan_puts_the_longest_runs_first():
     assert makespan_s([], 2) == 0.0
     with pytest.raises(ValueError, match="workers"):
         makespan_s([1.0], 0)
+
+
+def test_run_order_sorts_by_estimate_and_counts_an_unknown_cost_as_the_largest():
+    costs = [2.0, None, 1.0, 3.0, 1.0]
+    assert run_order(costs, "longest") == [1, 3, 0, 2, 4]  # ties keep the given order
+    assert run_order(costs, "cheapest") == [2, 4, 0, 3, 1]
+    assert run_order(costs, "grid") == [0, 1, 2, 3, 4]
+    with pytest.raises(ValueError, match="order"):
+        run_order(costs, "random")
+
+
+def test_makespan_follows_the_submission_order():
+    # two workers: longest first packs 3 | 2+1 (wall 3); cheapest first runs 1 | 2, then 3 after the 1 (wall 4)
+    assert makespan_s([1.0, 2.0, 3.0], 2, "longest") == 3.0
+    assert makespan_s([1.0, 2.0, 3.0], 2, "cheapest") == 4.0
+    assert makespan_s([3.0, 1.0, 2.0], 2, "grid") == 3.0
+    assert makespan_s([1.0, 1.0, 3.0], 2, "grid") == 4.0
 
 
 def test_a_protocol_without_a_phase_model_is_named():
@@ -137,7 +154,9 @@ def test_dry_run_writes_nothing_and_its_estimate_is_within_2x_of_the_measured_co
     assert main([str(spec_file), "--dry-run", "--workers", "2"]) == 0
     out = capsys.readouterr().out
     assert sorted(p.name for p in tmp_path.iterdir()) == ["tiny.toml"]  # no store, no lock, no report
-    assert "estimate: 2 run(s) to compute (0 already done)" in out and "on 2 worker(s)" in out
+    assert "estimate: 2 run(s) to compute (0 already done)" in out and "on 2 worker(s) (longest first)" in out
+    assert main([str(spec_file), "--dry-run", "--workers", "1", "--order", "cheapest"]) == 0
+    assert "on 1 worker(s) (cheapest first)" in capsys.readouterr().out
     spec = parse_spec(TINY_SPEC, "tiny.toml")
     run_protocol(RunParams(n=100, delta=0.73, x_s=0.3, phi_0=0.6, phi_max=0.64, phi_step=0.01, rate_compress=1e-2,
                            rate_load=1e-2, relax_max_time=5.0))  # compile outside the measurement

@@ -174,8 +174,8 @@ def test_quasistatic_unload_resume_is_bit_for_bit(qsu_run, phase):
 
 def test_a_stop_inside_a_minimisation_is_prompt_and_the_run_resumes_bit_for_bit(qs_run, monkeypatch):
     """stop() is asked inside minimisations (every STOP_CHECK_FIRE_STEPS FIRE steps); a True
-    there raises RunInterrupted at once, writes no checkpoint, and the last checkpoint
-    resumes to the uninterrupted result."""
+    there writes a checkpoint of the minimisation under way and raises RunInterrupted at
+    once, and that checkpoint resumes to the uninterrupted result."""
     import granjam.protocol as protocol
 
     monkeypatch.setattr(protocol, "STOP_CHECK_FIRE_STEPS", 50)
@@ -185,9 +185,80 @@ def test_a_stop_inside_a_minimisation_is_prompt_and_the_run_resumes_bit_for_bit(
         asked.append(1)
         return len(asked) == 40  # far into the run, past boundaries and minimisations
 
-    with pytest.raises(protocol.RunInterrupted, match="inside a minimisation") as err:
-        run_protocol(RunParams(**TINY_QS), checkpoint=checkpoints.append, checkpoint_interval_s=0.0, stop=stop)
-    assert err.value.phase in ("load", "unload") and checkpoints
+    with pytest.raises(protocol.RunInterrupted, match="inside a minimisation .*; checkpoint written") as err:
+        run_protocol(RunParams(**TINY_QS), checkpoint=checkpoints.append, checkpoint_interval_s=1e9, stop=stop)
+    assert err.value.phase in ("load", "unload") and "inside/now/fire_count" in checkpoints[-1]
     resumed = run_protocol(RunParams(**TINY_QS), resume=checkpoints[-1])
+    assert_same_result(qs_run[0], resumed)
+    assert resumed.stats["fire_steps"] == qs_run[0].stats["fire_steps"]
+    assert resumed.stats["steps"] == qs_run[0].stats["steps"]
+
+
+@pytest.fixture(scope="module")
+def inside_checkpoints():
+    """Every checkpoint of TINY_QS with one due at each pause (every 200 FIRE steps)."""
+    import granjam.protocol as protocol
+
+    saved, protocol.STOP_CHECK_FIRE_STEPS = protocol.STOP_CHECK_FIRE_STEPS, 200
+    try:
+        checkpoints = []
+        run_protocol(RunParams(**TINY_QS), checkpoint=checkpoints.append, checkpoint_interval_s=0.0)
+    finally:
+        protocol.STOP_CHECK_FIRE_STEPS = saved
+    return [c for c in checkpoints if "inside/finished" in c]
+
+
+@pytest.mark.parametrize("where", ["first_minimisation", "loading", "unloading", "in_a_bisection"])
+def test_a_checkpoint_inside_a_minimisation_resumes_bit_for_bit(qs_run, inside_checkpoints, where):
+    """The minimisation at phi_0, one during quasi-static loading, one of an unloading
+    interval and one after bisection points of the same interval (their end states come
+    from the checkpoint: no FIRE step is taken twice)."""
+    phase = {"first_minimisation": 0, "loading": 2, "unloading": 3, "in_a_bisection": 3}[where]
+    candidates = [c for c in inside_checkpoints if int(c["phase"]) == phase
+                  and (int(c["inside/finished"]) > 0) == (where == "in_a_bisection")]
+    assert candidates
+    checkpoint = candidates[len(candidates) // 2]
+    assert int(checkpoint["inside/now/fire_count"][0]) > 0  # part-way through a minimisation
+    resumed = run_protocol(RunParams(**TINY_QS), resume=checkpoint)
+    result = qs_run[0]
+    assert_same_result(result, resumed)
+    np.testing.assert_array_equal(result.fine.phi.values, resumed.fine.phi.values)
+    np.testing.assert_array_equal(result.fine.n_S.values, resumed.fine.n_S.values)
+    for key in ("fire_steps", "steps", "minimizations", "bisection_points"):
+        assert resumed.stats[key] == result.stats[key], key
+
+
+def test_a_run_resumed_inside_a_minimisation_checkpoints_inside_again(qs_run, inside_checkpoints, monkeypatch):
+    """Stopped inside a minimisation, resumed, stopped inside a later pause of the same
+    interval and resumed again: still the uninterrupted result."""
+    import granjam.protocol as protocol
+
+    monkeypatch.setattr(protocol, "STOP_CHECK_FIRE_STEPS", 200)
+    first = next(c for c in inside_checkpoints if int(c["phase"]) == 3 and int(c["inside/finished"]) > 0)
+    again, asked = [], []
+
+    def stop():
+        asked.append(1)
+        return len(asked) == 3
+
+    with pytest.raises(protocol.RunInterrupted, match="checkpoint written"):
+        run_protocol(RunParams(**TINY_QS), resume=first, checkpoint=again.append, checkpoint_interval_s=1e9, stop=stop)
+    assert "inside/finished" in again[-1]
+    resumed = run_protocol(RunParams(**TINY_QS), resume=again[-1])
+    assert_same_result(qs_run[0], resumed)
+    assert resumed.stats["fire_steps"] == qs_run[0].stats["fire_steps"]
+
+
+def test_a_run_failed_at_its_step_cap_inside_a_minimisation_resumes_there_under_a_larger_cap(qs_run, monkeypatch):
+    import granjam.protocol as protocol
+
+    monkeypatch.setattr(protocol, "STOP_CHECK_FIRE_STEPS", 200)
+    checkpoints = []
+    with pytest.raises(SimulationError, match="max_steps = 3000"):
+        run_protocol(RunParams(**{**TINY_QS, "fire_max_steps": 3000}), checkpoint=checkpoints.append,
+                     checkpoint_interval_s=0.0)
+    last = checkpoints[-1]
+    assert int(last["inside/now/fire_count"][0]) == 3000 - 3000 % 200  # the last pause before the cap
+    resumed = run_protocol(RunParams(**TINY_QS), resume=last)
     assert_same_result(qs_run[0], resumed)
     assert resumed.stats["fire_steps"] == qs_run[0].stats["fire_steps"]

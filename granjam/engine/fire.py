@@ -294,39 +294,53 @@ def fire_steps(particles, nlist, work, sim, box_state, counters, fire, fire_coun
         counters[it.STEPS] += 1
 
 
-def minimize(state, fire: Fire = Fire(), should_stop=None) -> Minimized:
+def minimize(state, fire: Fire = Fire(), should_stop=None, on_pause=None, resume=None) -> Minimized:
     """Minimise the elastic energy of `state` (an engine.EngineState) in place at fixed box.
 
     Starts from rest (velocities zeroed) with dt = state.model.dt and returns with zero
     velocities and state.force the elastic force of the minimum. Convergence rule: module
     docstring. Raises MinimizationError at the step cap or on non-finite values.
-    should_stop() is asked every fire.stop_check_every FIRE steps (the steps are the same
-    with or without it); when it returns True, MinimizationInterrupted is raised and the
-    state is left part-way.
+    Every fire.stop_check_every FIRE steps (the steps are the same with or without it)
+    on_pause(fire_state) is called with the minimiser's own state, (params (N_FIRE,)
+    float64, count (N_COUNT,) int64), to copy for a checkpoint, then should_stop(); when
+    either returns True, MinimizationInterrupted is raised and the state is left part-way.
+    resume : a fire_state copied at a pause, with `state` put back as it was then
+    (engine.state.restore_arrays): the minimisation continues from there bit for bit,
+    under this call's fire.max_steps (a cap may be raised between the two).
     """
     from .state import rebuild_now
 
     if state.counters[it.PENDING]:
         raise RuntimeError("cannot minimise in the middle of a dynamics step")
-    dt = state.model.dt
-    params = np.zeros(N_FIRE)
-    params[F_DT] = dt
-    params[F_ALPHA] = fire.alpha0
-    params[F_DT_MAX] = fire.dt_max * dt
-    params[F_DT_MIN] = fire.dt_min * dt
-    params[F_ALPHA0] = fire.alpha0
-    params[F_INC] = fire.f_inc
-    params[F_DEC] = fire.f_dec
-    params[F_ALPHA_SHRINK] = fire.f_alpha
-    params[F_FORCE_TOL] = fire.force_tol
-    params[F_OVERLAP_TOL] = fire.overlap_tol
-    count = np.zeros(N_COUNT, np.int64)
-    count[C_NEED_FORCE] = 1
-    count[C_N_DELAY] = fire.n_delay
-    count[C_CHECK_EVERY] = fire.check_every
-    count[C_MAX_STEPS] = fire.max_steps
-    count[C_PAUSE_AT] = fire.stop_check_every if should_stop is not None else fire.max_steps + 1
-    state.vel[:] = 0.0
+    pausing = should_stop is not None or on_pause is not None
+    if resume is not None:
+        params = np.array(resume[0], dtype=np.float64)
+        count = np.array(resume[1], dtype=np.int64)
+        if params.shape != (N_FIRE,) or count.shape != (N_COUNT,):
+            raise ValueError(f"resume: expected FIRE state arrays of shapes ({N_FIRE},), ({N_COUNT},)")
+        count[C_MAX_STEPS] = fire.max_steps
+        # the saved pause was taken already: the next is one interval on
+        count[C_PAUSE_AT] = count[C_STEPS] + fire.stop_check_every if pausing else fire.max_steps + 1
+    else:
+        dt = state.model.dt
+        params = np.zeros(N_FIRE)
+        params[F_DT] = dt
+        params[F_ALPHA] = fire.alpha0
+        params[F_DT_MAX] = fire.dt_max * dt
+        params[F_DT_MIN] = fire.dt_min * dt
+        params[F_ALPHA0] = fire.alpha0
+        params[F_INC] = fire.f_inc
+        params[F_DEC] = fire.f_dec
+        params[F_ALPHA_SHRINK] = fire.f_alpha
+        params[F_FORCE_TOL] = fire.force_tol
+        params[F_OVERLAP_TOL] = fire.overlap_tol
+        count = np.zeros(N_COUNT, np.int64)
+        count[C_NEED_FORCE] = 1
+        count[C_N_DELAY] = fire.n_delay
+        count[C_CHECK_EVERY] = fire.check_every
+        count[C_MAX_STEPS] = fire.max_steps
+        count[C_PAUSE_AT] = fire.stop_check_every if pausing else fire.max_steps + 1
+        state.vel[:] = 0.0
     while True:
         particles = (state.pos, state.vel, state.force, state.radius, state.inv_mass, state.species, state.ids)
         nlist = (state.owner, state.neighbors, state.ref)
@@ -335,7 +349,8 @@ def minimize(state, fire: Fire = Fire(), should_stop=None) -> Minimized:
             rebuild_now(state)  # grows the list until the build fits; the forces follow in fire_steps
             continue
         if status == FIRE_PAUSED:
-            if should_stop():
+            stop = bool(on_pause(params, count)) if on_pause is not None else False
+            if stop or (should_stop is not None and should_stop()):
                 raise MinimizationInterrupted(f"stopped on request after {int(count[C_STEPS])} FIRE steps")
             count[C_PAUSE_AT] += fire.stop_check_every
             continue

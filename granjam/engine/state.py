@@ -204,6 +204,30 @@ def _allocate(state: EngineState, box_max: float, pairs_per_particle: float = 8.
     )
 
 
+#: the array fields of an EngineState that a step, a list build or a minimisation changes
+_SNAPSHOT_FIELDS = ("pos", "vel", "force", "radius", "inv_mass", "species", "ids", "box_state", "counters",
+                    "owner", "neighbors", "ref", "sim")
+
+
+def snapshot_arrays(state: EngineState) -> dict:
+    """Copies of every array of `state` (list and scratch arrays included), by name: with
+    restore_arrays, the state continues bit for bit as if never interrupted, where a
+    rebuild (which re-sorts the particles) would not."""
+    out = {name: getattr(state, name).copy() for name in _SNAPSHOT_FIELDS}
+    for i, array in enumerate(state.work):
+        out[f"work{i}"] = array.copy()
+    out["grid_sides"] = np.array(state.grid_sides, np.int64)
+    return out
+
+
+def restore_arrays(state: EngineState, saved: dict) -> None:
+    """Put a snapshot_arrays dict back into `state` (copies; the list may differ in size)."""
+    for name in _SNAPSHOT_FIELDS:
+        setattr(state, name, np.ascontiguousarray(saved[name]).copy())
+    state.work = tuple(np.ascontiguousarray(saved[f"work{i}"]).copy() for i in range(len(state.work)))
+    state.grid_sides = tuple(int(x) for x in saved["grid_sides"])
+
+
 def _particles(state: EngineState) -> tuple:
     return (state.pos, state.vel, state.force, state.radius, state.inv_mass, state.species, state.ids)
 

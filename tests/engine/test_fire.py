@@ -183,3 +183,42 @@ def test_stop_checks_change_no_step_and_a_stop_interrupts(packing_factory):
         minimize(state(), Fire(stop_check_every=7), should_stop=third_call)
     with pytest.raises(ValueError, match="stop_check_every"):
         Fire(stop_check_every=0)
+
+
+def test_a_minimisation_resumed_from_a_pause_ends_bit_for_bit_as_the_uninterrupted_one(packing_factory):
+    """on_pause copies the FIRE state and the engine arrays at the third pause; a fresh state
+    with those arrays put back and minimize(..., resume=) reaches the same minimum in the
+    same steps, under a raised step cap (the interrupted call's cap is below the total)."""
+    from granjam.engine.fire import MinimizationInterrupted, minimize
+    from granjam.engine.state import Model, make_state, restore_arrays, snapshot_arrays
+
+    pos, _, radius, species, box = packing_factory(300, 0.5, 0.3, 0.72, 7)
+    dt = 0.02 * math.pi / math.sqrt(1.0 / (4.0 / 3.0 * math.pi * 0.5**3 / 2.0))
+    model = Model(dt=dt, kappa=1.0, gamma_n=0.0, gamma_b=0.0, skin=0.1)
+
+    def state():
+        return make_state(pos, np.zeros_like(pos), radius, box, model, species=species, box_max=box)
+
+    plain = state()
+    info_plain = minimize(plain)
+    assert info_plain.steps > 30
+    saved = {}
+
+    def third_pause(params, count):
+        saved["pauses"] = saved.get("pauses", 0) + 1
+        if saved["pauses"] == 3:
+            saved["fire"] = (params.copy(), count.copy())
+            saved["arrays"] = snapshot_arrays(interrupted)
+            return True
+        return False
+
+    interrupted = state()
+    with pytest.raises(MinimizationInterrupted, match="after 21 FIRE steps"):
+        minimize(interrupted, Fire(stop_check_every=7, max_steps=info_plain.steps - 1), on_pause=third_pause)
+    resumed = state()
+    restore_arrays(resumed, saved["arrays"])
+    info = minimize(resumed, Fire(stop_check_every=5), on_pause=lambda params, count: False, resume=saved["fire"])
+    assert info == info_plain
+    np.testing.assert_array_equal(resumed.pos, plain.pos)
+    np.testing.assert_array_equal(resumed.force, plain.force)
+    np.testing.assert_array_equal(resumed.ids, plain.ids)

@@ -110,6 +110,37 @@ def test_end_to_end_store_matches_direct_runs_and_readme_queries(tmp_path, dask_
     assert max(off_nominal) > 1e-3
 
 
+class _SubmitSpy:
+    """The session's client, recording which run each submit carries and its Dask priority."""
+
+    def __init__(self, client):
+        self._client, self.submitted = client, []
+
+    def submit(self, fn, task, **kwargs):
+        self.submitted.append((task.run_id, kwargs.get("priority")))
+        return self._client.submit(fn, task, **kwargs)
+
+    def __getattr__(self, name):
+        return getattr(self._client, name)
+
+
+@pytest.mark.parametrize("order", ["longest", "cheapest", "grid"])
+def test_runs_are_submitted_in_the_order_of_their_estimated_cost(tmp_path, dask_client, order):
+    from granjam.cost import estimate_run
+
+    spec = tiny(delta="[0.73, 0.5]", seeds="1")
+    cost = {p.run_id: estimate_run(p.params).core_s for p in spec.points()}
+    grid = [p.run_id for p in spec.points()]
+    assert cost[grid[0]] < cost[grid[1]]  # delta 0.5 costs more per particle-step than 0.73
+    spy = _SubmitSpy(dask_client)
+    report = run_sweep(spec, store=tmp_path / "s.zarr", client=spy, progress=False, order=order)
+    assert report.ok
+    expected = {"longest": grid[::-1], "cheapest": grid, "grid": grid}[order]
+    assert [rid for rid, _ in spy.submitted] == expected
+    priorities = [priority for _, priority in spy.submitted]
+    assert priorities == sorted(priorities, reverse=True) and len(set(priorities)) == len(priorities)
+
+
 def test_resume_redo_and_extend(tmp_path, dask_client):
     path = tmp_path / "study.zarr"
     spec = tiny()
