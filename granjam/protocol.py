@@ -188,6 +188,7 @@ class _Run:
         self.fire = Fire(force_tol=params.fire_force_tol, max_steps=params.fire_max_steps,
                          stop_check_every=STOP_CHECK_FIRE_STEPS)
         self.qs_counts = np.zeros(3, np.int64)  # minimisations, FIRE steps, bisection points
+        self.longest = np.zeros(2)  # FIRE steps of the longest minimisation and its phi
         # checkpoints inside a minimisation (quasi-static runs): the last boundary's checkpoint,
         # the minimisations finished since (their steps and end states) and, on resume, what
         # the checkpoint holds of them (docs/design.md "Quasi-static protocol", checkpoints)
@@ -455,6 +456,8 @@ class _Run:
         """Count a minimisation of `steps` FIRE steps and journal its end state."""
         self.qs_counts[0] += 1
         self.qs_counts[1] += steps
+        if steps > self.longest[0]:
+            self.longest[:] = (steps, self.state.phi)
         self.minimised = True
         self.since_boundary += 1
         if self.at_boundary is not None:
@@ -583,6 +586,7 @@ class _Run:
             out[f"fine/{v}"] = np.array(self.fine[v], dtype=np.float64)
         out["slow_intervals"] = np.array(self.slow_intervals)
         out["qs_counts"] = self.qs_counts
+        out["qs_longest"] = self.longest
         if self.previous is not None:
             out["previous_fractions"] = np.array(self.previous_fractions)
             _put_config(out, "previous", self.previous)
@@ -611,6 +615,8 @@ class _Run:
         self.slow_intervals = int(s["slow_intervals"])
         if "qs_counts" in s:
             self.qs_counts = np.array(s["qs_counts"], dtype=np.int64)
+        if "qs_longest" in s:  # older checkpoints: the longest of the minimisations after the resume
+            self.longest = np.array(s["qs_longest"], dtype=np.float64)
         if "previous_fractions" in s:
             self.previous_fractions = tuple(float(x) for x in s["previous_fractions"])
             self.previous = _get_config(s, "previous")
@@ -651,7 +657,8 @@ class _Run:
                  "n_large": n_large, "n_small": n_small, "x_s_realised": realised_x_s(n_large, n_small, p.delta)}
         if self.quasistatic:  # FIRE steps are counted in steps and particle_steps as well
             stats.update({"protocol": p.protocol, "minimizations": int(self.qs_counts[0]),
-                          "fire_steps": int(self.qs_counts[1]), "bisection_points": int(self.qs_counts[2])})
+                          "fire_steps": int(self.qs_counts[1]), "bisection_points": int(self.qs_counts[2]),
+                          "fire_steps_longest": int(self.longest[0]), "phi_longest_minimization": float(self.longest[1])})
         ds = xr.Dataset(data, coords={"branch": list(BRANCHES), "phi": self.grid})
         ds.attrs.update({k: v for k, v in p.to_dict().items()})
         ds.attrs.update({"dt": p.dt, "code_version": code_version(), "n_large": n_large, "n_small": n_small,

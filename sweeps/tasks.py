@@ -168,8 +168,10 @@ def execute_run(task: RunTask) -> dict:
         **base,
         **{k: stats.get(k) for k in ("steps", "dt", "wall_s", "particle_steps", "rebuilds", "code_version",
                                      "n_large", "n_small", "x_s_realised")},
-        # quasi-static runs: the minimiser's counts, to calibrate a quasi-static cost model on (granjam.cost has none yet)
-        **{k: stats[k] for k in ("minimizations", "fire_steps", "bisection_points") if k in stats},
+        # quasi-static runs: the minimiser's counts (benchmarks/qs_cost_table.py calibrates granjam.cost on them)
+        # and its longest minimisation, where a run's time often goes
+        **{k: stats[k] for k in ("minimizations", "fire_steps", "bisection_points", "fire_steps_longest",
+                                 "phi_longest_minimization") if k in stats},
         "compile_s": compile_s,
         "status": "done",
         "reason": "",

@@ -50,6 +50,24 @@ def test_stats_count_fire_steps_as_particle_steps(qs_run):
     assert stats["particle_steps"] == stats["steps"] * 200
 
 
+def test_stats_name_the_longest_minimisation_and_its_phi(qs_run, monkeypatch):
+    import granjam.protocol as protocol
+
+    seen, original = [], protocol.minimize
+
+    def counted(state, *args, **kwargs):
+        info = original(state, *args, **kwargs)
+        seen.append((info.steps, state.phi))
+        return info
+
+    monkeypatch.setattr(protocol, "minimize", counted)
+    stats = run_protocol(RunParams(**TINY_QS)).stats
+    assert len(seen) == stats["minimizations"] and sum(s for s, _ in seen) == stats["fire_steps"]
+    steps, phi = max(seen, key=lambda x: x[0])
+    assert stats["fire_steps_longest"] == steps and stats["phi_longest_minimization"] == phi
+    assert stats == qs_run[0].stats | {"wall_s": stats["wall_s"]}
+
+
 def test_bisection_places_the_jump_to_phi_resolution(qs_run):
     result, _ = qs_run
     fine = result.fine
@@ -224,7 +242,7 @@ def test_a_checkpoint_inside_a_minimisation_resumes_bit_for_bit(qs_run, inside_c
     assert_same_result(result, resumed)
     np.testing.assert_array_equal(result.fine.phi.values, resumed.fine.phi.values)
     np.testing.assert_array_equal(result.fine.n_S.values, resumed.fine.n_S.values)
-    for key in ("fire_steps", "steps", "minimizations", "bisection_points"):
+    for key in ("fire_steps", "steps", "minimizations", "bisection_points", "fire_steps_longest", "phi_longest_minimization"):
         assert resumed.stats[key] == result.stats[key], key
 
 

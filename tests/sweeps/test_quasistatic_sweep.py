@@ -50,6 +50,8 @@ def test_quasistatic_store_reductions_use_the_bisection(qs_study):
     for r in records.values():
         assert r["minimizations"] == 2 * 20 + 1 + r["bisection_points"] and r["bisection_points"] > 0
         assert 0 < r["fire_steps"] < r["steps"]
+        assert r["fire_steps"] / r["minimizations"] <= r["fire_steps_longest"] <= r["fire_steps"]
+        assert r["params"]["phi_0"] - 1e-9 <= r["phi_longest_minimization"] <= r["params"]["phi_max"] + 1e-9
     fine = {(1.0, 0.0, s): store.load_fine_series(path, 1.0, 0.0, s) for s in (0, 1)}
     jam = R.jamming_lines(ds, fine=fine)
     assert bool(jam.found_L.all())
