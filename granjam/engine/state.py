@@ -204,7 +204,7 @@ def _allocate(state: EngineState, box_max: float, pairs_per_particle: float = 8.
     )
 
 
-#: the array fields of an EngineState that a step, a list build or a minimisation changes
+#: the array fields of an EngineState (a list build re-sorts the per-particle ones)
 _SNAPSHOT_FIELDS = ("pos", "vel", "force", "radius", "inv_mass", "species", "ids", "box_state", "counters",
                     "owner", "neighbors", "ref", "sim")
 
