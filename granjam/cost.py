@@ -141,7 +141,7 @@ QS_FIRE_STEPS: tuple[tuple, ...] = (
     ("quasistatic_unload", 0.15, 0.15, 3000, 37976, 57, 8.2e-08, 3),
     ("quasistatic_unload", 0.15, 0.2, 3000, 27990, 15, 7.72e-08, 3),
     ("quasistatic_unload", 0.15, 0.25, 3000, 25453, 4, 5.94e-08, 3),
-    ("quasistatic_unload", 0.15, 0.25, 6000, 29348, 4, 7.42e-08, 1),
+    ("quasistatic_unload", 0.15, 0.25, 6000, 41108, 4, 9.51e-08, 3),
     ("quasistatic_unload", 0.15, 0.3, 3000, 5864, 4, 5.42e-08, 3),
     ("quasistatic_unload", 0.15, 0.3, 6000, 21803, 4, 6.89e-08, 3),
     ("quasistatic_unload", 0.15, 0.4, 3000, 11571, 4, 5e-08, 3),
@@ -168,7 +168,7 @@ QS_FIRE_STEPS: tuple[tuple, ...] = (
 #: N ** QS_N_EXPONENT: the mean over the pairs of rows of QS_FIRE_STEPS at one
 #: (protocol, delta, x_s) and two N ("n_exponent" of benchmarks/results/qs_cost_table.json;
 #: the slowest relaxation modes of a larger packing are slower)
-QS_N_EXPONENT = 0.72
+QS_N_EXPONENT = 0.79
 
 #: how far (in delta, and in x_s beyond the measured ends) a quasi-static estimate may
 #: reach from the rows of QS_FIRE_STEPS
