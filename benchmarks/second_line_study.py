@@ -34,6 +34,13 @@ per store and X_S, phi_J^L and phi_J^S (grid rule and sub-grid value, mean +- st
 error over the seeds where found), the two-transition fraction and the cost per run
 (particle-steps, core-hours), with the command that made it; the N = 3000 protocols side
 by side; and the final table (final_qsu_n6000) with X*_S and X_S° read from it.
+
+The JSON is also the study's ledger (sweeps.ledger): one record per done run, keyed by piece
+and run id. `reduce` adds the runs of every store it finds under --base to the committed
+records, so a table keeps the runs of stores that this machine does not have (stores are
+never committed; a later session may start on a machine without them); a run in both that
+disagrees exits 3 and writes nothing. Rows of reduces older than the ledger, which kept no
+per-run records, are kept while no store here has as many runs of theirs, and marked so.
 """
 
 from __future__ import annotations
@@ -132,59 +139,64 @@ def _mean_sem(values) -> tuple[float, float, int]:
     return float(values.mean()), sem, int(values.size)
 
 
-def reduce_piece(name: str, base: Path) -> list[dict]:
-    """Per X_S of one store: phi_J^L, phi_J^S (grid, sub-grid), two-transition fraction, cost."""
-    import sweeps
-    from granjam.params import particle_counts
-    from sweeps import reductions as R
-    from sweeps.store import load_fine_series
+def piece_runs(name: str, base: Path) -> list[dict]:
+    """The ledger records (sweeps.ledger) of a piece's done runs; none if its store is not here."""
+    from sweeps.ledger import jamming_records
 
+    return jamming_records(store_path(load(name), base), name)
+
+
+def _study_order(record: dict) -> tuple:
+    return (ORDER.index(record["piece"]) if record["piece"] in ORDER else len(ORDER), record["piece"], record["x_s"])
+
+
+def rows_from_runs(runs: list[dict], name: str) -> list[dict]:
+    """Per X_S of one piece: phi_J^L, phi_J^S (grid, sub-grid; mean +- sem over the seeds
+    where found), two-transition fraction, contact fraction at the top and cost per run."""
     spec = load(name)
-    path = store_path(spec, base)
-    if not path.exists():
-        return []
-    ds = sweeps.open_results(path)
-    fine = {}
-    for delta in ds.delta.values:
-        for x_s in ds.x_s.values:
-            for seed in ds.seed.values:
-                if str(ds.status.sel(delta=delta, x_s=x_s, seed=seed).values) == "done":
-                    sample = load_fine_series(path, float(delta), float(x_s), int(seed))
-                    if sample is not None:
-                        fine[(float(delta), float(x_s), int(seed))] = sample
-    jam = R.jamming_lines(ds, fine=fine or None)
     params = spec.run_defaults
+    mine = [r for r in runs if r["piece"] == name]
     rows = []
-    for delta in ds.delta.values:
-        for x_s in ds.x_s.values:
-            cell = jam.sel(delta=delta, x_s=x_s)
-            runs = ds.sel(delta=delta, x_s=x_s)
-            done = cell.done.values.astype(bool)
-            if not done.any():
-                continue
-            row = {"piece": name, "protocol": params.get("protocol", "dynamic"), "rate_unload": params.get("rate_unload"),
-                   "phi_max": params.get("phi_max"), "n": params["n"], "delta": float(delta), "x_s": float(x_s),
-                   "done": int(done.sum()), "runs": len(spec.seeds)}
-            for key, found in (("phi_j_L", "found_L"), ("phi_j_S", "found_S"), ("phi_j_L_fine", "found_L"),
-                               ("phi_j_S_fine", "found_S")):
-                if key not in cell:
-                    continue
-                ok = done & cell[found].values.astype(bool)
-                row[key], row[f"{key}_sem"], row[f"{key}_count"] = _mean_sem(cell[key].values[ok])
-            row["two_fraction"] = float(cell.two_fraction)
-            # the small particles' contact fraction at the top of each done run's unloading branch
-            n_small = particle_counts(int(params["n"]), float(delta), float(x_s))[1]
-            tops = []
-            for seed in runs.seed.values[done]:
-                y = runs.n_S.sel(seed=seed, branch="unload").values
-                finite = np.flatnonzero(np.isfinite(y))
-                if n_small and finite.size:
-                    tops.append(float(y[finite[-1]]) * int(params["n"]) / n_small)
-            row["small_in_contact_at_top"] = float(np.mean(tops)) if tops else math.nan
-            row["particle_steps"] = float(np.nanmean(runs.particle_steps.values[done]))
-            row["core_hours"] = float(np.nanmean(runs.wall_s.values[done])) / 3600.0
-            rows.append(row)
+    for delta, x_s in sorted({(r["delta"], r["x_s"]) for r in mine}):
+        cell = [r for r in mine if r["delta"] == delta and r["x_s"] == x_s]
+        row = {"piece": name, "protocol": params.get("protocol", "dynamic"), "rate_unload": params.get("rate_unload"),
+               "phi_max": params.get("phi_max"), "n": params["n"], "delta": delta, "x_s": x_s,
+               "done": len(cell), "runs": len(spec.seeds), "source": "runs"}
+        for key, found in (("phi_j_L", "found_L"), ("phi_j_S", "found_S"), ("phi_j_L_fine", "found_L"),
+                           ("phi_j_S_fine", "found_S")):
+            row[key], row[f"{key}_sem"], row[f"{key}_count"] = _mean_sem([r[key] for r in cell if r[found]])
+        row["two_fraction"] = float(np.mean([r["two_transitions"] for r in cell]))
+        tops = [r["small_in_contact_at_top"] for r in cell if np.isfinite(r["small_in_contact_at_top"])]
+        row["small_in_contact_at_top"] = float(np.mean(tops)) if tops else math.nan
+        row["particle_steps"] = float(np.nanmean([r["particle_steps"] for r in cell]))
+        row["core_hours"] = float(np.nanmean([r["wall_s"] for r in cell])) / 3600.0
+        rows.append(row)
     return rows
+
+
+def study_rows(runs: list[dict], earlier_rows: list[dict], earlier_command: str) -> tuple[list[dict], list[str]]:
+    """The study's rows: from the ledger's runs; where an earlier reduce left a row of a
+    (piece, x_s) with more done runs than the ledger has (reduces before the ledger kept
+    only rows, and their stores may be gone), that row, marked with where it came from."""
+    rows = {(r["piece"], r["x_s"]): r for name in pieces() for r in rows_from_runs(runs, name)}
+    kept = {}
+    for old in earlier_rows:
+        key = (old["piece"], old["x_s"])
+        if old["piece"] not in pieces() or old.get("source") == "runs":
+            continue  # the ledger holds every run of a row it made
+        if old["done"] > rows.get(key, {}).get("done", 0):
+            rows[key] = {**old, "source": "kept", "kept_from": old.get("kept_from", earlier_command)}
+            kept.setdefault((old["piece"], rows[key]["kept_from"]), []).append(f"{old['x_s']:g}")
+    notes = [f"rows kept from `{source}` (their stores are not here, and that reduce, older than the ledger, kept no "
+             "per-run records): " + "; ".join(f"{piece} X_S = {', '.join(xs)}" for (piece, s), xs in kept.items() if s == source)
+             for source in dict.fromkeys(s for _, s in kept)]
+    return sorted(rows.values(), key=_study_order), notes
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    partial = path.with_name(path.name + ".partial")
+    partial.write_text(text)
+    os.replace(partial, path)
 
 
 def _fmt(row, key) -> str:
@@ -312,21 +324,34 @@ def main(argv=None) -> int:
         if user:
             return 130  # interrupted by the user
         return 0 if code in (0, 130) else code  # the time box ending a piece is the plan, not a failure
-    rows = [row for name in pieces() for row in reduce_piece(name, base)]
-    command = "python benchmarks/second_line_study.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    from sweeps.ledger import LedgerConflict, merge, spec_run_ids
+
     results = Path(args.results)
+    ledger_path = results / "second_line_study.json"
+    earlier = json.loads(ledger_path.read_text()) if ledger_path.exists() else {}
+    try:
+        runs, notes = merge(earlier.get("runs", []), [r for name in pieces() for r in piece_runs(name, base)],
+                            {name: spec_run_ids(load(name)) for name in pieces()})
+    except LedgerConflict as error:
+        print(f"reduce: {error}; nothing written", file=sys.stderr)
+        return 3
+    runs.sort(key=lambda r: (*_study_order(r), r["seed"]))
+    rows, kept = study_rows(runs, earlier.get("rows", []), earlier.get("command", "an earlier reduce"))
+    notes += kept
+    command = "python benchmarks/second_line_study.py " + " ".join(argv if argv is not None else sys.argv[1:])
     results.mkdir(parents=True, exist_ok=True)
     final, ends = final_table(rows)
-    (results / "second_line_study.json").write_text(json.dumps({"command": command, "cores": os.cpu_count(),
-                                                                "rows": rows, "final_piece": FINAL,
-                                                                "final_ends": ends}, indent=1))
-    (results / "second_line_study.md").write_text(f"Command: `{command}` ({os.cpu_count()} cores)\n\n" + markdown(rows)
-                                                  + "\n\nδ = 0.15, N = 3000, φ_max = 0.92, sub-grid values:\n\n"
-                                                  + comparison(rows) + "\n"
-                                                  + "\n".join(f"- {read_ends(rows, p)[0]}" for p in COMPARED
-                                                              if any(r["piece"] == p for r in rows))
-                                                  + f"\n\nFinal table ({FINAL}: δ = 0.15, N = 6000, sub-grid values):\n\n"
-                                                  + final)
+    _write_atomic(ledger_path, json.dumps({"command": command, "cores": os.cpu_count(), "rows": rows, "runs": runs,
+                                           "final_piece": FINAL, "final_ends": ends}, indent=1))
+    _write_atomic(results / "second_line_study.md",
+                  f"Command: `{command}` ({os.cpu_count()} cores)\n\n" + markdown(rows)
+                  + "".join(f"\n- {note}" for note in notes)
+                  + "\n\nδ = 0.15, N = 3000, φ_max = 0.92, sub-grid values:\n\n"
+                  + comparison(rows) + "\n"
+                  + "\n".join(f"- {read_ends(rows, p)[0]}" for p in COMPARED if any(r["piece"] == p for r in rows))
+                  + f"\n\nFinal table ({FINAL}: δ = 0.15, N = 6000, sub-grid values):\n\n" + final)
+    for note in notes:
+        print(note, file=sys.stderr)
     print(markdown(rows))
     return 0
 
