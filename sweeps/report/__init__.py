@@ -14,6 +14,8 @@ store's Zarr hierarchy) and writes into OUT (default: a folder
     x_star.csv           X*_S and X°_S per delta
     q_tilde.csv/.md      partial Q~l at phi_J (and at the second transition): mean, std, seeds
     q_tilde_runs.csv     the same per run
+    report.json          the store's path, run parameters, code version and cell notes: with
+                         jamming.csv, a source for a combined diagram once the store is gone
     figures/*.png        Figs. 3, 4, 5, 6, 7-9, 10-11 (P(Q~6) and packing views), 13-14 of the paper
                          and the bulk modulus
 

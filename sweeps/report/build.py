@@ -86,10 +86,28 @@ def write_report(store_path, out_dir=None, sq_deltas=None, max_x_s: int = MAX_X_
     figures.append(figure_packings_at_phi_max(jam, configs, out))
     figures += figures_packings_at_jamming(jam, configs, out, deltas, max_x_s)
 
+    write_source(out, path, info, cell_notes(records, refinement))
     index = out / "report.md"
     index.write_text(_index_text(path, info, ds, jam, records, tables, figures, csvs, reduction_paths, out,
                                  deltas, max_x_s, time.perf_counter() - t0))
     return index
+
+
+#: the report folder's description of its store, so that a combined diagram can be drawn from
+#: committed report folders when the stores are gone (sweeps/report/combined.py)
+SOURCE_FILE = "report.json"
+
+
+def write_source(out: Path, path: Path, info: dict, notes: dict) -> Path:
+    """OUT/report.json: the store's path, run parameters and code version, and the cell notes
+    ({(delta, x_s): [text]}) of its jamming table; with jamming.csv it is all a combined
+    diagram needs of the store."""
+    source = {"store": str(Path(path).resolve()), "run_params": info.get("run_params", {}),
+              "code_version": info.get("code_version"),
+              "cell_notes": [{"delta": d, "x_s": x, "notes": list(n)} for (d, x), n in sorted(notes.items())]}
+    target = out / SOURCE_FILE
+    target.write_text(json.dumps(source, indent=1, sort_keys=True))
+    return target
 
 
 def _status_section(ds, records) -> tuple[str, dict]:

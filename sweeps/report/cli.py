@@ -2,7 +2,7 @@
 
 With several stores (`python -m sweeps.report STORE STORE ... --out DIR`) it writes the
 combined jamming diagram of sweeps/report/combined.py instead (each (delta, X_S) cell from one
-store)."""
+store); a report folder that this command wrote may stand in for its store there."""
 
 from __future__ import annotations
 
@@ -23,7 +23,8 @@ def main(argv=None) -> int:
         "phi_J, n_L/n_S, S(q), P(Q~6), bulk modulus. Works on the store of an interrupted sweep.",
     )
     parser.add_argument("store", nargs="+", help="the study store (a folder written by python -m sweeps.run); with "
-                        "several, the combined jamming diagram across their delta (needs --out)")
+                        "several, the combined jamming diagram across their delta (needs --out), where a store's "
+                        "committed report folder (with its report.json) may stand in for the store")
     parser.add_argument("--out", help="output folder (default: <store name without .zarr>-report beside the store)")
     parser.add_argument("--sq-delta", type=float, action="append",
                         help="size ratio for the S(q) and P(Q~6) figures (repeatable; default: the store's nearest to 0.15 and 0.73)")

@@ -1,4 +1,4 @@
-"""One jamming diagram from several stores: `python -m sweeps.report STORE STORE ... --out DIR`.
+"""One jamming diagram from several stores: `python -m sweeps.report SOURCE SOURCE ... --out DIR`.
 
 A store holds one protocol (its run parameters are its identity), but a diagram across
 delta may need two: the quasi-static protocol where the dynamic one misplaces the
@@ -15,12 +15,17 @@ refused, never averaged), finds X*_S and X°_S on the joined cells and writes in
     jamming_combined.csv       the table's numbers
     figures/fig06_phi_j_vs_x_s.png
 
-The stores are read, never written (no reductions are stored back).
+The stores are read, never written (no reductions are stored back). A source may also be a
+report folder that `python -m sweeps.report STORE` wrote (its report.json and jamming.csv):
+stores are never committed and a later machine may not have them, so a diagram can be
+drawn from committed reports of pieces run in different sessions (docs/design.md "Reductions
+and report").
 """
 
 from __future__ import annotations
 
 import csv
+import json
 import math
 from pathlib import Path
 
@@ -29,7 +34,7 @@ import xarray as xr
 
 from sweeps import reductions as R
 from sweeps import store as _store
-from sweeps.report.build import protocol_text
+from sweeps.report.build import SOURCE_FILE, protocol_text
 from sweeps.refine import read_refinement
 from sweeps.report.data import jamming_with_fine
 from sweeps.report.diagram import cell_notes
@@ -48,6 +53,47 @@ def store_jamming(path) -> tuple[dict, xr.Dataset]:
     if info is None:
         raise StoreError(f"{path} is not a granjam sweep store (no {path / 'zarr.json'})")
     return info, jamming_with_fine(path, _store.open_results(path), info["run_params"]["n"])
+
+
+def is_report_folder(path) -> bool:
+    """Whether `path` is a report folder that can stand in for its store (report.json and jamming.csv)."""
+    path = Path(path)
+    return (path / SOURCE_FILE).is_file() and (path / "jamming.csv").is_file()
+
+
+def _csv_value(text: str) -> float:
+    if text == "":
+        return math.nan  # pandas writes NaN as an empty field
+    if text in ("True", "False"):
+        return float(text == "True")
+    return float(text)
+
+
+def report_jamming(folder) -> tuple[dict, xr.Dataset, dict]:
+    """(store info, per-cell jamming Dataset over (delta, x_s), cell notes) of a report folder:
+    its report.json and jamming.csv, the per-cell columns that `python -m sweeps.report STORE`
+    wrote (sweeps.reductions.jamming_lines). StoreError when a file is missing or unreadable."""
+    folder = Path(folder)
+    try:
+        source = json.loads((folder / SOURCE_FILE).read_text())
+        with open(folder / "jamming.csv", newline="") as f:
+            rows = list(csv.DictReader(f))
+        cells = {_key(r["delta"], r["x_s"]): {k: _csv_value(v) for k, v in r.items() if k not in ("delta", "x_s")} for r in rows}
+    except (OSError, ValueError, KeyError) as err:
+        raise StoreError(f"{folder}: not a readable report folder ({err})") from None
+    if not cells or "n_runs" not in next(iter(cells.values())) or "run_params" not in source:
+        raise StoreError(f"{folder}: not a report folder of a store (jamming.csv without n_runs, or report.json without run_params)")
+    deltas, x_values = sorted({d for d, _ in cells}), sorted({x for _, x in cells})
+    names = sorted(next(iter(cells.values())))
+    data = {name: np.full((len(deltas), len(x_values)), np.nan) for name in names}
+    for (d, x), values in cells.items():
+        for name, value in values.items():
+            data[name][deltas.index(d), x_values.index(x)] = value
+    jam = xr.Dataset({name: (("delta", "x_s"), values) for name, values in data.items()},
+                     coords={"delta": deltas, "x_s": x_values})
+    jam["n_runs"] = jam["n_runs"].fillna(0)
+    notes = {_key(n["delta"], n["x_s"]): list(n["notes"]) for n in source.get("cell_notes", [])}
+    return {"run_params": source["run_params"], "store": source.get("store")}, jam, notes
 
 
 def _cell_part(jam: xr.Dataset) -> xr.Dataset:
@@ -166,17 +212,20 @@ def combined_diagram(stores, out_dir) -> Path:
     """
     if len(stores) < 2:
         raise ValueError(f"stores: a combined diagram needs at least two stores, got {len(stores)}")
-    parts = []
+    parts, notes = [], {}
     for path in stores:
-        info, jam = store_jamming(path)
+        if is_report_folder(path):  # a committed report standing in for its store
+            info, jam, cell_text = report_jamming(path)
+        else:
+            info, jam = store_jamming(path)
+            # the store's own cell notes (range does not bracket, refined point: sweeps/report/diagram.py)
+            cell_text = cell_notes(_store.run_records(Path(path)), read_refinement(Path(path)))
         parts.append((str(path), info, jam))
+        notes.update({(str(path), _key(*key)): text for key, text in cell_text.items()})
     joined, owner = join_stores(parts)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     figure = figure_phi_j(joined, out)
-    # each store's own cell notes (range does not bracket, refined point: sweeps/report/diagram.py)
-    notes = {(str(path), _key(*key)): text for path in stores
-             for key, text in cell_notes(_store.run_records(Path(path)), read_refinement(Path(path))).items()}
     table, records = _table(joined, owner, notes)
     with open(out / "jamming_combined.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(records[0]) if records else ["delta"])
@@ -192,11 +241,13 @@ def combined_diagram(stores, out_dir) -> Path:
         where = f"The second line is found up to the largest δ with done runs, {onset['largest_with']:g} (paper: δ_min ≈ 0.225)."
     else:
         where = "No δ with done runs shows a second line (paper: δ_min ≈ 0.225)."
-    made_by = "\n".join(f"- {label}: {_cells_text([k for k, (lab, _) in owner.items() if lab == label])}; "
+    made_by = "\n".join(f"- {label}" + (f" (the report of `{info['store']}`)" if info.get("store") else "")
+                        + f": {_cells_text([k for k, (lab, _) in owner.items() if lab == label])}; "
                         f"{protocol_text(info['run_params'])}, N = {info['run_params']['n']}"
                         for label, info, _ in parts)
     text = [
-        "# The jamming diagram across δ", "", "Stores (each (δ, X_S) cell from one store):", "", made_by, "",
+        "# The jamming diagram across δ", "", "Sources (each (δ, X_S) cell from one store, or from the committed report of "
+        "one):", "", made_by, "",
         f"![{figure.title}]({figure.file})", "", figure.caption, "", "## Where the second line starts", "", where, "",
         "## Jamming densities", "", table, "", "## X*_S and X°_S", "", x_star_table(joined), "",
         "Rules: sweeps.reductions.jamming_lines (the same as each store's own report, "

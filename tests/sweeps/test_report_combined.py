@@ -122,3 +122,49 @@ def test_each_stores_cell_notes_reach_the_combined_table(stores, tmp_path, dask_
     assert row.rstrip(" |").endswith("refined (x_star, level 1)")
     assert "| 0.73 | 0.2 |" in diagram and "refined" not in next(
         line for line in diagram.splitlines() if line.startswith("| 0.73 | 0.2 |"))
+
+
+def _table_cells(text: str, label: str) -> list[str]:
+    """The combined jamming table's rows with the source label taken out."""
+    return [line.replace(label, "SOURCE") for line in text.splitlines() if line.startswith("| 0.")]
+
+
+def test_a_committed_report_folder_stands_in_for_its_store(stores, tmp_path, dask_client):
+    """Stores are never committed: the diagram drawn from one store's report folder
+    (report.json + jamming.csv) and another store equals the one drawn from both stores,
+    cell notes (a refined point) included, and reads the folder's run parameters."""
+    from sweeps.refine import run_refined
+    from sweeps.report import write_report
+
+    _, high, *_ = stores
+    path = tmp_path / "refined.zarr"
+    text = SPEC.format(name="refined", delta="[0.5]", protocol="quasistatic_unload", x_s="[0.05, 0.2, 0.4]")
+    text = text.replace("seeds = 2\n", "seeds = 2\nx_s_refine = {levels = 1}\n")
+    assert run_refined(sweeps.parse_spec(text, "refined.toml"), run_sweep, store=path, client=dask_client,
+                       runner="synthetic_jamming:run_protocol", progress=False)[1].ok
+    folder = tmp_path / "refined-report"
+    write_report(path, folder, sq_deltas=[], max_x_s=1)
+    from_stores = combined_diagram([path, high], tmp_path / "from_stores")
+    from_folder = combined_diagram([folder, high], tmp_path / "from_folder")
+    assert _table_cells(from_folder.read_text(), str(folder)) == _table_cells(from_stores.read_text(), str(path))
+    assert any("refined (x_star, level 1)" in line for line in _table_cells(from_folder.read_text(), str(folder)))
+    assert f"{folder} (the report of `{path.resolve()}`)" in from_folder.read_text()
+    x_star = [line for line in from_folder.read_text().split("## X*_S and X°_S")[1].splitlines() if line.startswith("| 0.5")]
+    assert x_star == [line for line in from_stores.read_text().split("## X*_S and X°_S")[1].splitlines() if line.startswith("| 0.5")]
+    # the folder keeps standing in once its store is gone
+    import shutil
+
+    shutil.rmtree(path)
+    again = combined_diagram([folder, high], tmp_path / "again")
+    assert _table_cells(again.read_text(), str(folder)) == _table_cells(from_folder.read_text(), str(folder))
+    assert main([str(folder), str(high), "--out", str(tmp_path / "cli")]) == 0
+
+
+def test_a_folder_without_a_usable_jamming_table_is_refused(stores, tmp_path, capsys):
+    _, high, *_ = stores
+    folder = tmp_path / "broken-report"
+    folder.mkdir()
+    (folder / "report.json").write_text('{"run_params": {"n": 400}}')
+    (folder / "jamming.csv").write_text("delta,x_s,n_runs,phi_j_mean\n0.3,0.05,2,not-a-number\n")
+    assert main([str(folder), str(high), "--out", str(tmp_path / "out")]) == 2
+    assert "not a readable report folder" in capsys.readouterr().err
