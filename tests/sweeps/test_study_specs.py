@@ -17,17 +17,16 @@ def all_specs():
 def test_every_spec_is_valid_and_has_its_own_store():
     specs = all_specs()  # load_spec validates every run of every spec
     assert len(specs) >= 10
-    stores = [s.store for name, s in specs.items() if not name.startswith("paper_diagram")]
+    stores = [s.store for s in specs.values()]
     assert len(set(stores)) == len(stores)
-    # the pieces of the diagram study (issue 10) share two stores on purpose, one per protocol:
-    # dynamic at delta >= 0.41, quasistatic_unload at delta <= 0.3 (one Fig. 6: sweeps.report.combined)
+    # the diagram study (issue 10): one store per piece, each piece a whole set of delta, the
+    # dynamic protocol at delta >= 0.41 and quasistatic_unload at delta <= 0.3 (one Fig. 6 from
+    # all of them or their committed reports: sweeps.report.combined)
     diagram = {name: s for name, s in specs.items() if name.startswith("paper_diagram")}
-    by_store = {}
-    for s in diagram.values():
-        by_store.setdefault(s.store, set()).add((s.run_defaults["protocol"], min(s.delta) >= 0.41, max(s.delta) <= 0.3))
-    assert by_store == {"results/paper_diagram.zarr": {("dynamic", True, False)},
-                        "results/paper_diagram_qs.zarr": {("quasistatic_unload", False, True)}}
-    assert sorted(d for s in diagram.values() for d in s.delta) == [0.15, 0.2, 0.22, 0.25, 0.3, 0.41, 0.5, 0.73, 1.0]
+    protocols = {d: s.run_defaults.get("protocol", "dynamic") for s in diagram.values() for d in s.delta}
+    assert sorted(protocols) == [0.15, 0.2, 0.22, 0.25, 0.3, 0.41, 0.5, 0.73, 1.0]  # each delta in one piece
+    assert all(p == ("dynamic" if d >= 0.41 else "quasistatic_unload") for d, p in protocols.items())
+    assert sum(len(s.delta) for s in diagram.values()) == len(protocols)
     for name, spec in specs.items():
         assert spec.name == name and spec.checkpoint_interval_s <= 600.0  # pieces resume from recent checkpoints
 
