@@ -2,6 +2,7 @@
 
     python benchmarks/second_line_study.py list                       # pieces, runs done per store
     python benchmarks/second_line_study.py run qs_n3000 --hours 2     # one piece: ~2 h, then stop
+    python benchmarks/second_line_study.py run final_qsu_n6000 --x-s 0.15 0.2   # only these X_S of it
     python benchmarks/second_line_study.py reduce                     # tables from whatever is done
 
 Every piece of the study is a sweep spec under sweeps/specs/ (one store per spec under
@@ -49,9 +50,11 @@ import argparse
 import json
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -98,10 +101,34 @@ def status(name: str, base: Path) -> dict:
     return {"piece": name, "runs": len(spec), "done": done, "store": str(path)}
 
 
-def run_piece(name: str, hours: float, workers: int | None, base: Path) -> tuple[int, bool]:
-    """Run one spec for at most `hours`, then interrupt it (the store resumes). Returns the
-    sweep's exit code and whether the user interrupted (Ctrl-C) rather than the time box."""
-    command = [sys.executable, "-m", "sweeps.run", str(SPECS / f"{name}.toml"), "--order", "cheapest"]
+def subset_spec(name: str, x_s: list[float], folder: Path) -> Path:
+    """A copy of piece `name`'s spec in `folder` with [grid] x_s narrowed to `x_s`: the same
+    store and parameters, so its runs are the piece's own runs (same run ids). ValueError,
+    naming --x-s, when a value is not in the piece's grid."""
+    from sweeps.spec import load_spec
+
+    spec = load(name)
+    unknown = [x for x in x_s if not any(abs(x - g) < 1e-9 for g in spec.x_s)]
+    if unknown or not x_s:
+        raise ValueError(f"--x-s: {', '.join(f'{x:g}' for x in unknown) or 'nothing given'} not in the grid of {name} "
+                         f"({', '.join(f'{g:g}' for g in spec.x_s)})")
+    text = (SPECS / f"{name}.toml").read_text()
+    grid_x_s = re.compile(r"^x_s\s*=.*$", re.M)
+    if len(grid_x_s.findall(text)) != 1:
+        raise ValueError(f"--x-s: {name}.toml has no single 'x_s = [...]' line to narrow")
+    path = Path(folder) / f"{name}.toml"
+    path.write_text(grid_x_s.sub(f"x_s = [{', '.join(repr(float(x)) for x in x_s)}]", text))
+    subset = {p.run_id for p in load_spec(path).points()}
+    if not subset <= {p.run_id for p in spec.points()}:
+        raise ValueError(f"--x-s: the narrowed spec of {name} names runs that the piece does not")
+    return path
+
+
+def run_piece(name: str, hours: float, workers: int | None, base: Path, spec_path: Path | None = None) -> tuple[int, bool]:
+    """Run one spec (its file, or `spec_path`: subset_spec) for at most `hours`, then interrupt
+    it (the store resumes). Returns the sweep's exit code and whether the user interrupted
+    (Ctrl-C) rather than the time box."""
+    command = [sys.executable, "-m", "sweeps.run", str(spec_path or SPECS / f"{name}.toml"), "--order", "cheapest"]
     if workers:
         command += ["--workers", str(workers)]
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT)] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p])}
@@ -301,6 +328,8 @@ def main(argv=None) -> int:
     parser.add_argument("piece", nargs="?", help="spec name under sweeps/specs (run)")
     parser.add_argument("--hours", type=float, default=2.0, help="wall-time budget of one piece (run)")
     parser.add_argument("--workers", type=int, default=None, help="LocalCluster workers (default: one per core)")
+    parser.add_argument("--x-s", type=float, nargs="+", default=None,
+                        help="run only these X_S of the piece (run; same store and run ids, e.g. the X_S a table lacks)")
     parser.add_argument("--base", default=str(ROOT), help="directory the specs' relative store paths start from")
     parser.add_argument("--results", default=str(ROOT / "benchmarks" / "results"))
     parser.add_argument("--specs", default=str(SPECS), help="folder of the study's spec files")
@@ -319,7 +348,13 @@ def main(argv=None) -> int:
             print(f"piece: expected one of {', '.join(pieces())}, got {args.piece!r}", file=sys.stderr)
             return 2
         t0 = time.time()
-        code, user = run_piece(args.piece, args.hours, args.workers, base)
+        with tempfile.TemporaryDirectory() as folder:
+            try:
+                spec_path = subset_spec(args.piece, args.x_s, Path(folder)) if args.x_s else None
+            except ValueError as error:
+                print(error, file=sys.stderr)
+                return 2
+            code, user = run_piece(args.piece, args.hours, args.workers, base, spec_path)
         print(f"{args.piece}: exit {code} after {(time.time() - t0) / 3600:.2f} h", flush=True)
         if user:
             return 130  # interrupted by the user

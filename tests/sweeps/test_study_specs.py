@@ -58,3 +58,19 @@ def test_reference_scenes(scene):
     assert qs.run_defaults["protocol"] == "quasistatic" and qs.run_defaults["n"] == 2000
     rates = sorted(specs[f"ref_{scene}_dyn_r{r}_n2000"].run_defaults["rate_unload"] for r in ("3e-5", "1e-5"))
     assert rates == [1e-5, 3e-5]
+
+
+def test_a_piece_narrowed_to_some_x_s_keeps_its_store_and_run_ids(tmp_path):
+    """`second_line_study.py run PIECE --x-s ...` runs a subset of the piece's own runs."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[2] / "benchmarks" / "second_line_study.py"
+    module_spec = importlib.util.spec_from_file_location("second_line_study", path)
+    study = importlib.util.module_from_spec(module_spec)
+    module_spec.loader.exec_module(study)
+    whole = load_spec(SPECS / "final_qsu_n6000.toml")
+    narrowed = load_spec(study.subset_spec("final_qsu_n6000", [0.15, 0.2], tmp_path))
+    assert narrowed.x_s == (0.15, 0.2) and narrowed.store == whole.store and narrowed.run_defaults == whole.run_defaults
+    assert {p.run_id for p in narrowed.points()} == {p.run_id for p in whole.points() if p.x_s in (0.15, 0.2)}
+    with pytest.raises(ValueError, match=r"--x-s: 0.17 not in the grid of final_qsu_n6000"):
+        study.subset_spec("final_qsu_n6000", [0.17], tmp_path)
