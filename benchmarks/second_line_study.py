@@ -363,12 +363,13 @@ def main(argv=None) -> int:
 
     results = Path(args.results)
     ledger_path = results / "second_line_study.json"
-    earlier = json.loads(ledger_path.read_text()) if ledger_path.exists() else {}
     try:
+        earlier = json.loads(ledger_path.read_text()) if ledger_path.exists() else {}
         runs, notes = merge(earlier.get("runs", []), [r for name in pieces() for r in piece_runs(name, base)],
                             {name: spec_run_ids(load(name)) for name in pieces()})
-    except LedgerConflict as error:
-        print(f"reduce: {error}; nothing written", file=sys.stderr)
+    except (LedgerConflict, json.JSONDecodeError) as error:
+        where = f"{ledger_path}: not readable JSON: " if isinstance(error, json.JSONDecodeError) else ""
+        print(f"reduce: {where}{error}; nothing written", file=sys.stderr)
         return 3
     runs.sort(key=lambda r: (*_study_order(r), r["seed"]))
     rows, kept = study_rows(runs, earlier.get("rows", []), earlier.get("command", "an earlier reduce"))

@@ -101,6 +101,7 @@ def merge(committed: list[dict], measured: list[dict], run_ids: dict) -> tuple[l
             differ = [k for k in RUN_VALUES if not _same(old.get(k), record.get(k))]
             if differ:
                 raise LedgerConflict(f"{record['piece']} run {record['run_id']} (x_s={record['x_s']:g}, seed={record['seed']}): "
-                                     f"the store and the committed ledger differ in {', '.join(differ)}")
+                                     f"the store and the committed ledger differ in {', '.join(differ)} (a damaged store "
+                                     "or ledger, or phi_J rules changed since the ledger was written)")
         merged[(record["piece"], record["run_id"])] = record
     return sorted(merged.values(), key=lambda r: (r["piece"], r["delta"], r["x_s"], r["seed"])), notes
