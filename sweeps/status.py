@@ -142,7 +142,7 @@ def sweep_status(store_path, now: _dt.datetime | None = None) -> SweepStatus:
     if coordinator is not None and not owner_alive(coordinator):
         coordinator = None  # left by a killed coordinator: its lock is gone with it
     elapsed = _elapsed(runs, coordinator, now)
-    remaining, notes = _remaining(runs, now)
+    remaining, notes = _remaining(runs, now, _modelled_core_s(info, runs))
     return SweepStatus(path, runs, columns, counts, totals, elapsed, remaining, coordinator, notes)
 
 
@@ -163,13 +163,38 @@ def _elapsed(runs, coordinator, now) -> float | None:
     return max(0.0, (end - min(starts)).total_seconds())
 
 
-def _remaining(runs, now) -> tuple[float | None, list[str]]:
+def _modelled_core_s(info: dict, runs) -> dict[str, float]:
+    """{run_id: core-seconds} from the cost model (granjam.cost.estimate_run) for the runs left
+    whose parameters the store's shared run parameters give (same run id); refinement points
+    with overrides, and runs outside the model, are left out."""
+    from granjam.cost import estimate_run
+    from granjam.params import RunParams
+    from sweeps.spec import run_id
+
+    out = {}
+    for r in runs:
+        if r.status not in ("running", "missing"):
+            continue
+        try:
+            params = RunParams.from_dict({**info.get("run_params", {}), "delta": r.delta, "x_s": r.x_s, "seed": r.seed})
+            if run_id(params) == r.run_id:
+                out[r.run_id] = float(estimate_run(params).core_s)
+        except Exception:  # noqa: BLE001 - no model for this run: the other estimates stand in
+            continue
+    return out
+
+
+def _remaining(runs, now, modelled: dict | None = None) -> tuple[float | None, list[str]]:
     """Wall seconds left: the missing and running runs' expected cost over the running workers.
 
     A run's expected wall time is the mean wall_s of the done runs of its (delta, x_s),
-    else of all done runs, else the mean projected total (elapsed / fraction) of the
-    running runs that are past 1 %; a running run counts for its unfinished fraction.
+    else the cost model's core-seconds for it (`modelled`: {run_id: core_s}), else the mean
+    wall_s of all done runs, else the mean projected total (elapsed / fraction) of the
+    running runs that are past 1 %. A running run counts for its unfinished fraction, or,
+    on the cost model, for the model's time less its time so far (a quasi-static run's
+    fraction counts phases, not FIRE steps, so it says little inside its last phase).
     """
+    modelled = modelled or {}
     by_cell: dict[tuple[float, float], list[float]] = {}
     for r in runs:
         if r.status == "done" and (r.record or {}).get("wall_s"):
@@ -184,9 +209,17 @@ def _remaining(runs, now) -> tuple[float | None, list[str]]:
         started = _parse_time((r.running or {}).get("started"))
         if r.status == "running" and fraction[r.run_id] > 0.01 and started is not None:
             projected.append((now - started).total_seconds() / fraction[r.run_id])
-    work, unknown = 0.0, 0
+    work, unknown, from_model, past_model = 0.0, 0, 0, 0
     for r in left:
-        walls = by_cell.get((r.delta, r.x_s)) or overall or projected
+        walls = by_cell.get((r.delta, r.x_s))
+        if not walls and r.run_id in modelled:
+            from_model += 1
+            started = _parse_time((r.running or {}).get("started")) if r.status == "running" else None
+            so_far = (now - started).total_seconds() if started is not None else 0.0
+            past_model += so_far > modelled[r.run_id]
+            work += max(0.0, modelled[r.run_id] - so_far)
+            continue
+        walls = walls or overall or projected
         if walls:
             done_part = fraction[r.run_id] if r.status == "running" else 0.0
             work += sum(walls) / len(walls) * (1.0 - done_part)
@@ -194,7 +227,10 @@ def _remaining(runs, now) -> tuple[float | None, list[str]]:
             unknown += 1
     workers = sum(1 for r in runs if r.status == "running")
     notes = []
-    if not overall and projected:
+    if from_model:
+        notes.append(f"estimate from the cost model (granjam.cost) for {from_model} run(s) of (delta, x_s) cells "
+                     "without a done run" + (f"; {past_model} running run(s) already past their estimate" if past_model else ""))
+    if not overall and projected and from_model < len(left):
         notes.append("estimate from the running runs' progress so far (no done run yet)")
     if unknown:
         notes.append(f"no estimate yet for {unknown} run(s): no done run and no running run past 1 %")

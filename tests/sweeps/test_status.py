@@ -102,3 +102,17 @@ def test_a_failed_run_that_a_later_sweep_reruns_counts_as_running(mixed_store):
     state = next(r for r in sweep_status(path).runs if r.run_id == failed)
     assert state.status == "running" and state.note == "rerun of a failed run"
     assert sweep_status(path).counts[(0.73, 0.1)] == {"done": 1, "running": 1, "failed": 0, "damaged": 0, "missing": 1}
+
+
+def test_runs_of_a_cell_without_a_done_run_are_estimated_by_the_cost_model(mixed_store, faulty_store):
+    """Not by the other cells' done runs: x_s = 0.1 loses its one done run, so its two runs left
+    (missing, interrupted) count for granjam.cost's estimate; x_s = 0.3 keeps its done run's wall."""
+    from granjam.cost import estimate_run
+
+    path, rid, walls = mixed_store
+    _, spec = faulty_store
+    store.status_path(path, rid(0.1, 0)).unlink()
+    model = {p.seed: estimate_run(p.params).core_s for p in spec.points() if p.x_s == 0.1}
+    status = sweep_status(path)
+    assert status.remaining_s == pytest.approx(0.5 * walls[0.3] + model[0] + model[2])
+    assert any("cost model (granjam.cost) for 2 run(s)" in note for note in status.notes)
