@@ -220,12 +220,6 @@ def study_rows(runs: list[dict], earlier_rows: list[dict], earlier_command: str)
     return sorted(rows.values(), key=_study_order), notes
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    partial = path.with_name(path.name + ".partial")
-    partial.write_text(text)
-    os.replace(partial, path)
-
-
 def _fmt(row, key) -> str:
     value, sem = row.get(key, math.nan), row.get(f"{key}_sem", math.nan)
     if not np.isfinite(value):
@@ -360,6 +354,7 @@ def main(argv=None) -> int:
             return 130  # interrupted by the user
         return 0 if code in (0, 130) else code  # the time box ending a piece is the plan, not a failure
     from sweeps.ledger import LedgerConflict, merge, spec_run_ids
+    from sweeps.store import write_text_atomic
 
     results = Path(args.results)
     ledger_path = results / "second_line_study.json"
@@ -377,9 +372,9 @@ def main(argv=None) -> int:
     command = "python benchmarks/second_line_study.py " + " ".join(argv if argv is not None else sys.argv[1:])
     results.mkdir(parents=True, exist_ok=True)
     final, ends = final_table(rows)
-    _write_atomic(ledger_path, json.dumps({"command": command, "cores": os.cpu_count(), "rows": rows, "runs": runs,
+    write_text_atomic(ledger_path, json.dumps({"command": command, "cores": os.cpu_count(), "rows": rows, "runs": runs,
                                            "final_piece": FINAL, "final_ends": ends}, indent=1))
-    _write_atomic(results / "second_line_study.md",
+    write_text_atomic(results / "second_line_study.md",
                   f"Command: `{command}` ({os.cpu_count()} cores)\n\n" + markdown(rows)
                   + "".join(f"\n- {note}" for note in notes)
                   + "\n\nδ = 0.15, N = 3000, φ_max = 0.92, sub-grid values:\n\n"

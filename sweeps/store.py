@@ -133,6 +133,11 @@ def _write_atomic(file: Path, write, mode: str = "w") -> None:
         raise
 
 
+def write_text_atomic(file: Path, text: str) -> None:
+    """Write text to `file` atomically (a reader sees the old file or the whole new one)."""
+    _write_atomic(file, lambda handle: handle.write(text))
+
+
 def write_json_atomic(file: Path, obj) -> None:
     """Write JSON to `file` atomically (a reader sees the old file or the whole new one)."""
     _write_atomic(file, lambda handle: json.dump(obj, handle, indent=1, sort_keys=True, default=_json_default))
