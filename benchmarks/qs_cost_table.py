@@ -16,6 +16,16 @@ the table that granjam.cost.QS_FIRE_STEPS copies, and from every pair of rows at
 whose mean granjam.cost.QS_N_EXPONENT copies (tests/test_cost.py checks both copies); each run's estimate against its measured wall
 time is in the file too (the estimate of a calibration run is not a test of the model;
 the spread over seeds is).
+
+The file's `runs` are also the calibration's ledger (docs/design.md "Study ledgers"):
+stores are not committed and a later machine may lack them, so the table is built from
+the runs already in --out together with those of the stores read now (a run in both must
+agree on its FIRE steps, minimisations, bisection points and particle-steps, else exit 3
+and nothing is written; the store's record, wall time included, replaces the committed
+one). --fresh builds from the stores alone. Runs written before the file kept each run's
+parameters are costed again from RunParams at their (protocol, N, delta, X_S, seed) and
+every other parameter at its default, as every calibration spec ran them (checked: the
+rebuilt parameters must give the row's run id).
 """
 
 from __future__ import annotations
@@ -36,8 +46,13 @@ from granjam import cost  # noqa: E402
 from granjam.cost import compress_steps, estimate_run, minimisations  # noqa: E402
 from granjam.params import RunParams, default_phi_bounds  # noqa: E402
 from sweeps import store  # noqa: E402
+from sweeps.ledger import LedgerConflict, join  # noqa: E402
+from sweeps.spec import run_id  # noqa: E402
 
 STUDY = "results/second_line"
+
+#: a run's deterministic counts: a store and the committed file must agree on them
+RUN_COUNTS = ("minimisations", "fire_steps", "bisection_points", "particle_steps")
 
 
 def run_rows(path: Path) -> list[dict]:
@@ -66,17 +81,50 @@ def run_rows(path: Path) -> list[dict]:
     return rows
 
 
+def _with_params(row: dict) -> dict:
+    """A committed run row with its RunParams dict: its own, or (rows written before the
+    file kept them) rebuilt from its protocol, N, delta, X_S and seed with every other
+    parameter at its default, which must give back the row's run id."""
+    row = dict(row)
+    if "params" not in row:
+        p = RunParams(protocol=row["protocol"], n=row["n"], delta=row["delta"], x_s=row["x_s"], seed=row["seed"])
+        if run_id(p) != row["run_id"]:
+            raise ValueError(f"run {row['run_id']}: its parameters cannot be rebuilt (the defaults give run "
+                             f"{run_id(p)})")
+        row["params"] = p.to_dict()
+    return row
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--base", type=Path, default=Path("."), help="folder holding results/second_line/")
     parser.add_argument("--store", type=Path, action="append", default=[], help="another store to read (repeatable)")
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "qs_cost_table.json")
+    parser.add_argument("--fresh", action="store_true", help="ignore the runs already in --out (build from the stores alone)")
     args = parser.parse_args(argv)
     stores = sorted((args.base / STUDY).glob("*.zarr")) + list(args.store)
-    runs = [row for path in stores for row in run_rows(path)]
+    measured = [row for path in stores for row in run_rows(path)]
+    committed, commands = [], []
+    if args.out.exists() and not args.fresh:
+        try:
+            previous = json.loads(args.out.read_text())
+            committed = [_with_params(row) for row in previous["runs"]]
+        except (ValueError, KeyError, TypeError) as err:
+            print(f"error: {args.out} is not a readable calibration file ({err}); nothing written "
+                  "(--fresh builds from the stores alone)", file=sys.stderr)
+            return 3
+        commands = previous.get("earlier_commands", []) + [previous["command"]]
+    try:
+        runs = sorted(join(committed, measured, lambda r: r["run_id"], RUN_COUNTS).values(),
+                      key=lambda r: (r["protocol"], r["delta"], r["x_s"], r["n"], r["seed"], r["run_id"]))
+    except LedgerConflict as err:
+        print(f"error: {err}; nothing written", file=sys.stderr)
+        return 3
     if not runs:
         print(f"no done quasi-static runs under {args.base / STUDY}", file=sys.stderr)
         return 2
+    print(f"{len(measured)} run(s) read from {len(stores)} store(s), {len(committed)} in {args.out.name}: "
+          f"{len(runs)} in all")
     groups: dict[tuple, list[dict]] = {}
     for row in runs:
         groups.setdefault((row["protocol"], row["delta"], row["x_s"], row["n"]), []).append(row)
@@ -95,7 +143,7 @@ def main(argv=None) -> int:
              for rows in by_point.values() for i, a in enumerate(rows) for b in rows[i + 1:]]
     n_exponent = round(statistics.mean(p["exponent"] for p in pairs), 2) if pairs else 0.0
     document = {"command": " ".join(["python", "benchmarks/qs_cost_table.py", *(argv if argv is not None else sys.argv[1:])]),
-                "cores": os.cpu_count(),
+                "earlier_commands": commands, "cores": os.cpu_count(),
                 "columns": ["protocol", "delta", "x_s", "n", "fire_steps_per_minimisation", "bisection_points",
                             "seconds_per_particle_step", "runs"],
                 "table": table, "n_exponent": n_exponent, "n_exponent_pairs": pairs, "runs": runs}
@@ -104,13 +152,13 @@ def main(argv=None) -> int:
     with mock.patch.object(cost, "QS_FIRE_STEPS", tuple(tuple(r) for r in table)), \
             mock.patch.object(cost, "QS_N_EXPONENT", n_exponent):
         for row in runs:
-            params = RunParams.from_dict(row.pop("params"))
+            params = RunParams.from_dict(row["params"])
             try:
                 row["estimated_core_s"] = estimate_run(params).core_s
                 row["estimate_over_wall"] = row["estimated_core_s"] / row["wall_s"]
             except ValueError as err:  # no table yet (first calibration) or another protocol's model
                 row["estimated_core_s"], row["estimate_note"] = None, str(err)
-    args.out.write_text(json.dumps(document, indent=1) + "\n")
+    store.write_text_atomic(args.out, json.dumps(document, indent=1) + "\n")
     for row in table:
         print(f"    ({row[0]!r}, {row[1]}, {row[2]}, {row[3]}, {row[4]}, {row[5]}, {row[6]}, {row[7]}),")
     print(f"QS_N_EXPONENT = {n_exponent}  (mean of {len(pairs)} pair(s) of rows at two N: "

@@ -79,6 +79,26 @@ def _same(a, b) -> bool:
     return a == b
 
 
+def join(committed: list[dict], measured: list[dict], key, values) -> dict:
+    """{key(record): record} of the committed records with the measured ones laid over them.
+
+    A record in both (the same key) must agree on every field named in `values` (runs are
+    deterministic; wall time is never one of them): otherwise LedgerConflict, naming the
+    fields. The measured record replaces the committed one."""
+    merged = {key(record): record for record in committed}
+    for record in measured:
+        old = merged.get(key(record))
+        if old is not None:
+            differ = [k for k in values if not _same(old.get(k), record.get(k))]
+            if differ:
+                label = record.get("piece", record.get("store", ""))
+                raise LedgerConflict(f"{label} run {record['run_id']} (x_s={record['x_s']:g}, seed={record['seed']}): "
+                                     f"the store and the committed ledger differ in {', '.join(differ)} (a damaged "
+                                     "store or ledger, or the rules that made the ledger changed since it was written)")
+        merged[key(record)] = record
+    return merged
+
+
 def merge(committed: list[dict], measured: list[dict], run_ids: dict) -> tuple[list[dict], list[str]]:
     """The ledger after a reduce: the committed records with the stores' records added.
 
@@ -86,22 +106,14 @@ def merge(committed: list[dict], measured: list[dict], run_ids: dict) -> tuple[l
     spec_run_ids(spec)} of the study's specs today. A committed record whose run id is no
     longer its piece's run at that (delta, x_s, seed) (the parameters or the code's defaults
     changed) is dropped and named in the returned notes. Raises LedgerConflict when a run in
-    both disagrees on a RUN_VALUES value. Returns (records sorted by piece, delta, x_s,
-    seed; notes)."""
-    merged, notes = {}, []
+    both disagrees on a RUN_VALUES value (`join`). Returns (records sorted by piece, delta,
+    x_s, seed; notes)."""
+    kept, notes = [], []
     for record in committed:
         if run_ids.get(record["piece"], {}).get(record["run_id"]) != cell(record["delta"], record["x_s"], record["seed"]):
             notes.append(f"dropped {record['piece']} run {record['run_id']} (x_s={record['x_s']:g}, seed={record['seed']}): "
                          "no longer a run of that spec")
             continue
-        merged[(record["piece"], record["run_id"])] = record
-    for record in measured:
-        old = merged.get((record["piece"], record["run_id"]))
-        if old is not None:
-            differ = [k for k in RUN_VALUES if not _same(old.get(k), record.get(k))]
-            if differ:
-                raise LedgerConflict(f"{record['piece']} run {record['run_id']} (x_s={record['x_s']:g}, seed={record['seed']}): "
-                                     f"the store and the committed ledger differ in {', '.join(differ)} (a damaged store "
-                                     "or ledger, or phi_J rules changed since the ledger was written)")
-        merged[(record["piece"], record["run_id"])] = record
+        kept.append(record)
+    merged = join(kept, measured, lambda r: (r["piece"], r["run_id"]), RUN_VALUES)
     return sorted(merged.values(), key=lambda r: (r["piece"], r["delta"], r["x_s"], r["seed"])), notes

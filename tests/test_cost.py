@@ -12,7 +12,7 @@ from granjam.cost import CostModelError, compress_steps, measured_points, dynami
 from granjam.params import RunParams
 from granjam.protocol import run_protocol
 from sweeps.run import main
-from sweeps.spec import parse_spec
+from sweeps.spec import parse_spec, run_id
 
 TINY_SPEC = """\
 [sweep]
@@ -197,3 +197,53 @@ def test_measured_points_name_each_calibrated_point_once_grouped_by_delta(monkey
     with pytest.raises(CostModelError, match=r"x_s = 0.6 \(measured: delta 0.15 at x_s 0.1, 0.2; delta 0.2") as err:
         estimate_run(RunParams(n=1000, delta=0.2, x_s=0.6, protocol="quasistatic"))
     assert err.value.uncalibrated == ("quasistatic", 0.2, 0.6)
+
+
+def _qs_cost_table():
+    import importlib.util
+    path = Path(__file__).parents[1] / "benchmarks" / "qs_cost_table.py"
+    module_spec = importlib.util.spec_from_file_location("qs_cost_table", path)
+    module = importlib.util.module_from_spec(module_spec)
+    module_spec.loader.exec_module(module)
+    return module
+
+
+def test_the_calibration_keeps_the_runs_of_stores_that_are_gone(tmp_path, monkeypatch):
+    """benchmarks/qs_cost_table.py builds its table from the committed runs together with
+    the stores it reads: with no store at all, the committed file rebuilds to the same
+    table and per-run estimates; a store's run replaces the committed record of the same
+    run (another machine's wall time is no conflict); a store that contradicts a committed
+    run's counts exits 3 and leaves the file as it was."""
+    committed = Path(__file__).parents[1] / "benchmarks" / "results" / "qs_cost_table.json"
+    out = tmp_path / "qs_cost_table.json"
+    out.write_text(committed.read_text())
+    table_script = _qs_cost_table()
+    argv = ["--base", str(tmp_path), "--out", str(out)]
+    assert table_script.main(argv) == 0
+    before, after = json.loads(committed.read_text()), json.loads(out.read_text())
+    assert after["table"] == before["table"] and after["n_exponent"] == before["n_exponent"]
+    assert [r["run_id"] for r in after["runs"]] == sorted(
+        (r["run_id"] for r in before["runs"]),
+        key=lambda rid: next((r["protocol"], r["delta"], r["x_s"], r["n"], r["seed"], rid)
+                             for r in before["runs"] if r["run_id"] == rid))
+    old = {r["run_id"]: r for r in before["runs"]}
+    for run in after["runs"]:
+        assert run["estimated_core_s"] == pytest.approx(old[run["run_id"]]["estimated_core_s"], rel=1e-12)
+        assert run_id(RunParams.from_dict(run["params"])) == run["run_id"]  # the rebuilt parameters are the run's
+    assert after["earlier_commands"][-1] == before["command"]
+
+    # a store holding one of the committed runs, timed on a slower machine
+    store_run = {k: v for k, v in after["runs"][0].items() if k not in ("estimated_core_s", "estimate_over_wall")}
+    slower = {**store_run, "store": "elsewhere.zarr", "wall_s": 2 * store_run["wall_s"]}
+    monkeypatch.setattr(table_script, "run_rows", lambda path: [dict(slower)])
+    assert table_script.main(argv + ["--store", str(tmp_path / "elsewhere.zarr")]) == 0
+    again = json.loads(out.read_text())
+    assert len(again["runs"]) == len(after["runs"])
+    assert next(r for r in again["runs"] if r["run_id"] == slower["run_id"])["wall_s"] == slower["wall_s"]
+
+    kept = out.read_bytes()
+    monkeypatch.setattr(table_script, "run_rows", lambda path: [{**slower, "fire_steps": slower["fire_steps"] + 1}])
+    assert table_script.main(argv + ["--store", str(tmp_path / "elsewhere.zarr")]) == 3
+    assert out.read_bytes() == kept
+    out.write_text("{not json")
+    assert table_script.main(argv) == 3

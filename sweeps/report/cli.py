@@ -55,7 +55,7 @@ def main(argv=None) -> int:
 
 
 def _combined(stores, out) -> int:
-    from sweeps.report.combined import combined_diagram
+    from sweeps.report.combined import combined_diagram, is_report_folder
 
     if not out:
         print("error: --out: a combined diagram of several stores needs an output folder", file=sys.stderr)
@@ -65,5 +65,8 @@ def _combined(stores, out) -> int:
     except StoreError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    print(f"combined diagram of {len(stores)} stores: {index}")
+    folders = sum(is_report_folder(source) for source in stores)
+    kinds = ", ".join(f"{count} {name}{'s' if count != 1 else ''}" for count, name in
+                      ((len(stores) - folders, "store"), (folders, "report folder")) if count)
+    print(f"combined diagram of {len(stores)} sources ({kinds}): {index}")
     return 0

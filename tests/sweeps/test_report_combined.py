@@ -89,7 +89,7 @@ def test_cli_with_several_stores_needs_out(stores, tmp_path, capsys):
     assert "--out" in capsys.readouterr().err
     assert main([str(low), str(high), "--out", str(tmp_path / "diagram")]) == 0
     out = capsys.readouterr().out.strip().splitlines()
-    assert out == [f"combined diagram of 2 stores: {tmp_path / 'diagram' / 'diagram.md'}"]
+    assert out == [f"combined diagram of 2 sources (2 stores): {tmp_path / 'diagram' / 'diagram.md'}"]
 
 
 def test_one_delta_from_two_stores_at_different_x_s(stores, tmp_path):
@@ -129,7 +129,7 @@ def _table_cells(text: str, label: str) -> list[str]:
     return [line.replace(label, "SOURCE") for line in text.splitlines() if line.startswith("| 0.")]
 
 
-def test_a_committed_report_folder_stands_in_for_its_store(stores, tmp_path, dask_client):
+def test_a_committed_report_folder_stands_in_for_its_store(stores, tmp_path, dask_client, capsys):
     """Stores are never committed: the diagram drawn from one store's report folder
     (report.json + jamming.csv) and another store equals the one drawn from both stores,
     cell notes (a refined point) included, and reads the folder's run parameters."""
@@ -157,7 +157,9 @@ def test_a_committed_report_folder_stands_in_for_its_store(stores, tmp_path, das
     shutil.rmtree(path)
     again = combined_diagram([folder, high], tmp_path / "again")
     assert _table_cells(again.read_text(), str(folder)) == _table_cells(from_folder.read_text(), str(folder))
+    capsys.readouterr()
     assert main([str(folder), str(high), "--out", str(tmp_path / "cli")]) == 0
+    assert capsys.readouterr().out.startswith("combined diagram of 2 sources (1 store, 1 report folder): ")
 
 
 def test_a_folder_without_a_usable_jamming_table_is_refused(stores, tmp_path, capsys):
