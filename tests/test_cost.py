@@ -216,7 +216,10 @@ def test_the_calibration_keeps_the_runs_of_stores_that_are_gone(tmp_path, monkey
     run's counts exits 3 and leaves the file as it was."""
     committed = Path(__file__).parents[1] / "benchmarks" / "results" / "qs_cost_table.json"
     out = tmp_path / "qs_cost_table.json"
-    out.write_text(committed.read_text())
+    # as written before the file kept each run's parameters: they are rebuilt from the row
+    legacy = json.loads(committed.read_text())
+    legacy["runs"] = [{k: v for k, v in r.items() if k != "params"} for r in legacy["runs"]]
+    out.write_text(json.dumps(legacy))
     table_script = _qs_cost_table()
     argv = ["--base", str(tmp_path), "--out", str(out)]
     assert table_script.main(argv) == 0
@@ -246,4 +249,8 @@ def test_the_calibration_keeps_the_runs_of_stores_that_are_gone(tmp_path, monkey
     assert table_script.main(argv + ["--store", str(tmp_path / "elsewhere.zarr")]) == 3
     assert out.read_bytes() == kept
     out.write_text("{not json")
+    assert table_script.main(argv) == 3
+    # a legacy row whose parameters the defaults do not give back is refused, not guessed
+    legacy["runs"][0]["n"] += 1
+    out.write_text(json.dumps(legacy))
     assert table_script.main(argv) == 3
