@@ -47,7 +47,7 @@ def load(checkpoint: Path, variant: str):
     snap = {k[len("inside/now/"):]: saved[k] for k in saved.files if k.startswith("inside/now/")}
     params = snap["fire_params"].astype(np.float64).copy()
     count = snap["fire_count"].astype(np.int64).copy()
-    dt_md = float(params[F.F_DT_MAX] / 10.0)  # Fire.dt_max = 10 dt_MD, the runs' setting
+    dt_md = float(params[F.F_DT_MAX] / F.Fire().dt_max)  # the runs use the default Delta t_max (x dt_MD)
     box = float(snap["box_state"][0])
     state = make_state(snap["pos"], snap["vel"], snap["radius"], box, Model(dt=dt_md, kappa=1.0, gamma_n=0.0, gamma_b=0.0),
                        species=snap["species"], box_max=box * 1.01)
