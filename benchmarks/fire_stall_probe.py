@@ -5,7 +5,7 @@
 
 CHECKPOINT is a quasi-static run's checkpoint written inside a minimisation
 (STORE/checkpoints/RUN_ID.npz, keys "inside/now/..."; granjam.protocol). From that state
-each variant runs --steps FIRE steps of granjam.engine.fire.fire_steps and records, every
+each variant runs --steps FIRE steps of granjam.engine.fire.minimize and records, every
 --every steps, max |F_i| over the mean contact force, the elastic energy, dt and the
 species of the particle with the largest force:
 
@@ -35,7 +35,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from granjam.engine import fire as F  # noqa: E402
-from granjam.engine.state import Model, make_state, rebuild_now, restore_arrays  # noqa: E402
+from granjam.engine.state import Model, make_state, restore_arrays  # noqa: E402
 
 VARIANTS = ("resume", "restart", "equal_mass", "dt_max_x3")
 
@@ -61,7 +61,6 @@ def load(checkpoint: Path, variant: str):
         state.inv_mass[:] = state.inv_mass.max()
     if variant == "dt_max_x3":
         params[F.F_DT_MAX] *= 3.0
-    count[F.C_MAX_STEPS] = np.iinfo(np.int64).max // 2
     return state, params, count, int(saved["inside/now/fire_count"][F.C_STEPS]), dt_md
 
 
@@ -70,24 +69,24 @@ def probe(checkpoint: Path, variant: str, steps: int, every: int) -> dict:
     # the energy at the run's last convergence check (at most check_every steps before the save)
     energy_start = float(params[F.F_ENERGY])
     start, trace, t0 = int(count[F.C_STEPS]), [], time.perf_counter()
-    status = F.FIRE_PAUSED
-    while count[F.C_STEPS] - start < steps and status != F.FIRE_CONVERGED:
-        count[F.C_PAUSE_AT] = count[F.C_STEPS] + every
-        while True:
-            particles = (state.pos, state.vel, state.force, state.radius, state.inv_mass, state.species, state.ids)
-            status = F.fire_steps(particles, (state.owner, state.neighbors, state.ref), state.work, state.sim,
-                                  state.box_state, state.counters, params, count)
-            if status != F.FIRE_LIST_OVERFLOW:
-                break
-            rebuild_now(state)
+
+    def record(fire_params, fire_count) -> bool:  # minimize's pause, every `every` FIRE steps
         force = np.sqrt((state.force ** 2).sum(axis=1))
-        trace.append({"steps": int(count[F.C_STEPS] - start),
-                      "max_force_over_mean_contact": float(params[F.F_MAX_FORCE] / params[F.F_MEAN_CONTACT]),
-                      "energy": float(params[F.F_ENERGY]), "dt_over_dt_md": float(params[F.F_DT] / dt_md),
+        trace.append({"steps": int(fire_count[F.C_STEPS] - start),
+                      "max_force_over_mean_contact": float(fire_params[F.F_MAX_FORCE] / fire_params[F.F_MEAN_CONTACT]),
+                      "energy": float(fire_params[F.F_ENERGY]), "dt_over_dt_md": float(fire_params[F.F_DT] / dt_md),
                       "largest_force_species": "LS"[int(state.species[int(np.argmax(force))])]})
         print(f"{variant:>10} {trace[-1]['steps']:8d}  max|F|/<f_c> {trace[-1]['max_force_over_mean_contact']:.3e}  "
               f"E {trace[-1]['energy']:.10e}  dt/dt_MD {trace[-1]['dt_over_dt_md']:.2f}", flush=True)
-    return {"variant": variant, "fire_steps_before": before, "converged": status == F.FIRE_CONVERGED,
+        return trace[-1]["steps"] >= steps
+
+    try:  # the project's own minimisation loop, continued from the probe's FIRE state
+        F.minimize(state, F.Fire(max_steps=np.iinfo(np.int64).max // 2, stop_check_every=every),
+                   on_pause=record, resume=(params, count))
+        converged = True
+    except F.MinimizationInterrupted:
+        converged = False
+    return {"variant": variant, "fire_steps_before": before, "converged": converged,
             "n": int(state.pos.shape[0]), "wall_s": time.perf_counter() - t0,
             "energy_start": energy_start, "energy_drop": energy_start - trace[-1]["energy"] if trace else 0.0,
             "trace": trace}
