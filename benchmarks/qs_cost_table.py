@@ -22,7 +22,9 @@ stores are not committed and a later machine may lack them, so the table is buil
 the runs already in --out together with those of the stores read now (a run in both must
 agree on its FIRE steps, minimisations, bisection points and particle-steps, else exit 3
 and nothing is written; the store's record, wall time included, replaces the committed
-one). --fresh builds from the stores alone. Runs written before the file kept each run's
+one). --replace-conflicts, after a deliberate change of what a run counts, takes the
+store's record for such runs and names them in the file's `replaced_conflicts`. --fresh
+builds from the stores alone. Runs written before the file kept each run's
 parameters are costed again from RunParams at their (protocol, N, delta, X_S, seed) and
 every other parameter at its default, as every calibration spec ran them (checked: the
 rebuilt parameters must give the row's run id).
@@ -101,6 +103,8 @@ def main(argv=None) -> int:
     parser.add_argument("--store", type=Path, action="append", default=[], help="another store to read (repeatable)")
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "qs_cost_table.json")
     parser.add_argument("--fresh", action="store_true", help="ignore the runs already in --out (build from the stores alone)")
+    parser.add_argument("--replace-conflicts", action="store_true",
+                        help="a run whose store and --out differ takes the store's counts (after a deliberate change), named on stderr")
     args = parser.parse_args(argv)
     stores = sorted((args.base / STUDY).glob("*.zarr")) + list(args.store)
     measured = [row for path in stores for row in run_rows(path)]
@@ -115,8 +119,8 @@ def main(argv=None) -> int:
             return 3
         commands = previous.get("earlier_commands", []) + [previous["command"]]
     try:
-        runs = sorted(join(committed, measured, lambda r: r["run_id"], RUN_COUNTS).values(),
-                      key=lambda r: (r["protocol"], r["delta"], r["x_s"], r["n"], r["seed"], r["run_id"]))
+        joined, replaced = join(committed, measured, lambda r: r["run_id"], RUN_COUNTS, args.replace_conflicts)
+        runs = sorted(joined.values(), key=lambda r: (r["protocol"], r["delta"], r["x_s"], r["n"], r["seed"], r["run_id"]))
     except LedgerConflict as err:
         print(f"error: {err}; nothing written", file=sys.stderr)
         return 3
@@ -147,6 +151,8 @@ def main(argv=None) -> int:
                 "columns": ["protocol", "delta", "x_s", "n", "fire_steps_per_minimisation", "bisection_points",
                             "seconds_per_particle_step", "runs"],
                 "table": table, "n_exponent": n_exponent, "n_exponent_pairs": pairs, "runs": runs}
+    if replaced:
+        document["replaced_conflicts"] = replaced
     # each run's estimate from the table just made, not from granjam.cost's copy (which may
     # predate it, e.g. lack the row of the run's own X_S)
     with mock.patch.object(cost, "QS_FIRE_STEPS", tuple(tuple(r) for r in table)), \
@@ -166,6 +172,8 @@ def main(argv=None) -> int:
     ratios = [r["estimate_over_wall"] for r in runs if r.get("estimate_over_wall")]
     if ratios:
         print(f"estimate / measured wall over {len(ratios)} runs: {min(ratios):.2f} ... {max(ratios):.2f}")
+    for note in replaced:
+        print(note, file=sys.stderr)
     print(f"wrote {args.out}")
     return 0
 

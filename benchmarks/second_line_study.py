@@ -40,7 +40,8 @@ The JSON is also the study's ledger (sweeps.ledger): one record per done run, ke
 and run id. `reduce` adds the runs of every store it finds under --base to the committed
 records, so a table keeps the runs of stores that this machine does not have (stores are
 never committed; a later session may start on a machine without them); a run in both that
-disagrees exits 3 and writes nothing. Rows of reduces older than the ledger, which kept no
+disagrees exits 3 and writes nothing (--replace-conflicts, after a deliberate change of the
+phi_J rules, takes the store's values and names each replaced run). Rows of reduces older than the ledger, which kept no
 per-run records, are kept while no store here has as many runs of theirs, and marked so.
 """
 
@@ -327,6 +328,9 @@ def main(argv=None) -> int:
     parser.add_argument("--base", default=str(ROOT), help="directory the specs' relative store paths start from")
     parser.add_argument("--results", default=str(ROOT / "benchmarks" / "results"))
     parser.add_argument("--specs", default=str(SPECS), help="folder of the study's spec files")
+    parser.add_argument("--replace-conflicts", action="store_true",
+                        help="reduce: a run whose store and ledger differ takes the store's values (after a deliberate "
+                             "change of the phi_J rules), named in the notes")
     args = parser.parse_args(argv)
     SPECS = Path(args.specs)
     if threading.current_thread() is threading.main_thread():  # `kill PID` stops a piece as Ctrl-C does
@@ -361,7 +365,7 @@ def main(argv=None) -> int:
     try:
         earlier = json.loads(ledger_path.read_text()) if ledger_path.exists() else {}
         runs, notes = merge(earlier.get("runs", []), [r for name in pieces() for r in piece_runs(name, base)],
-                            {name: spec_run_ids(load(name)) for name in pieces()})
+                            {name: spec_run_ids(load(name)) for name in pieces()}, replace=args.replace_conflicts)
     except (LedgerConflict, json.JSONDecodeError) as error:
         where = f"{ledger_path}: not readable JSON: " if isinstance(error, json.JSONDecodeError) else ""
         print(f"reduce: {where}{error}; nothing written", file=sys.stderr)

@@ -3,8 +3,11 @@
 Per run, `granjam.cost.estimate_run` (steps per protocol phase times a measured cost per
 particle-step); per spec, the total core-hours and the wall time on W single-core
 workers in the order the sweep submits them (`--order`, longest first by default). A store that already holds done runs is read, never
-written: those runs are counted apart. With [grid] x_s_refine, the refinement points
-that may be added are costed at the mean of their delta's grid runs.
+written: those runs are counted apart. With [grid] x_s_refine, each refinement point
+that may be added is costed as the costliest grid run of its delta: the points land on
+the ends of the second line, where the minimisations next to merging transitions are
+longest, and measured they cost 0.8-6x the mean grid run of their delta but at most
+0.65x the costliest grid cell (benchmarks/refinement_cost_check.py).
 """
 
 from __future__ import annotations
@@ -96,7 +99,7 @@ def estimate_spec(spec, workers: int, store=None, order: str = "longest") -> Spe
         most = spec.x_s_refine.most_added(len(spec.delta), len(spec.seeds)) - already
         out.refine_runs = max(0, most)
         share = out.refine_runs / max(1, len(per_delta))
-        out.refine_core_s = sum(share * sum(c) / len(c) for c in per_delta.values() if c)
+        out.refine_core_s = sum(share * max(c) for c in per_delta.values() if c)
     return out
 
 

@@ -79,35 +79,42 @@ def _same(a, b) -> bool:
     return a == b
 
 
-def join(committed: list[dict], measured: list[dict], key, values) -> dict:
-    """{key(record): record} of the committed records with the measured ones laid over them.
+def join(committed: list[dict], measured: list[dict], key, values, replace: bool = False) -> tuple[dict, list[str]]:
+    """({key(record): record} of the committed records with the measured ones laid over
+    them, notes).
 
     A record in both (the same key) must agree on every field named in `values` (runs are
     deterministic; wall time is never one of them): otherwise LedgerConflict, naming the
-    fields. The measured record replaces the committed one."""
-    merged = {key(record): record for record in committed}
+    fields. The measured record replaces the committed one. replace=True is the override
+    after a deliberate change of the rules that made the committed values: a disagreeing
+    run takes the store's values, and a note per run names the fields and both values."""
+    merged, notes = {key(record): record for record in committed}, []
     for record in measured:
         old = merged.get(key(record))
         if old is not None:
             differ = [k for k in values if not _same(old.get(k), record.get(k))]
             if differ:
                 label = record.get("piece", record.get("store", ""))
-                raise LedgerConflict(f"{label} run {record['run_id']} (x_s={record['x_s']:g}, seed={record['seed']}): "
-                                     f"the store and the committed ledger differ in {', '.join(differ)} (a damaged "
-                                     "store or ledger, or the rules that made the ledger changed since it was written)")
+                where = f"{label} run {record['run_id']} (x_s={record['x_s']:g}, seed={record['seed']})"
+                if not replace:
+                    raise LedgerConflict(f"{where}: the store and the committed ledger differ in {', '.join(differ)} "
+                                         "(a damaged store or ledger, or the rules that made the ledger changed since "
+                                         "it was written; --replace-conflicts takes the store's values)")
+                notes.append(f"replaced {where}: " + ", ".join(f"{k} {old.get(k)!r} -> {record.get(k)!r}" for k in differ)
+                             + " (the store's values, --replace-conflicts)")
         merged[key(record)] = record
-    return merged
+    return merged, notes
 
 
-def merge(committed: list[dict], measured: list[dict], run_ids: dict) -> tuple[list[dict], list[str]]:
+def merge(committed: list[dict], measured: list[dict], run_ids: dict, replace: bool = False) -> tuple[list[dict], list[str]]:
     """The ledger after a reduce: the committed records with the stores' records added.
 
     committed, measured : records as `jamming_records` makes them; run_ids : {piece:
     spec_run_ids(spec)} of the study's specs today. A committed record whose run id is no
     longer its piece's run at that (delta, x_s, seed) (the parameters or the code's defaults
     changed) is dropped and named in the returned notes. Raises LedgerConflict when a run in
-    both disagrees on a RUN_VALUES value (`join`). Returns (records sorted by piece, delta,
-    x_s, seed; notes)."""
+    both disagrees on a RUN_VALUES value (`join`), unless `replace` (then the store's values,
+    named in the notes). Returns (records sorted by piece, delta, x_s, seed; notes)."""
     kept, notes = [], []
     for record in committed:
         if run_ids.get(record["piece"], {}).get(record["run_id"]) != cell(record["delta"], record["x_s"], record["seed"]):
@@ -115,5 +122,5 @@ def merge(committed: list[dict], measured: list[dict], run_ids: dict) -> tuple[l
                          "no longer a run of that spec")
             continue
         kept.append(record)
-    merged = join(kept, measured, lambda r: (r["piece"], r["run_id"]), RUN_VALUES)
-    return sorted(merged.values(), key=lambda r: (r["piece"], r["delta"], r["x_s"], r["seed"])), notes
+    merged, replaced = join(kept, measured, lambda r: (r["piece"], r["run_id"]), RUN_VALUES, replace)
+    return sorted(merged.values(), key=lambda r: (r["piece"], r["delta"], r["x_s"], r["seed"])), notes + replaced

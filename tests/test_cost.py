@@ -187,6 +187,26 @@ def test_dry_run_names_the_runs_its_core_hours_leave_out(tmp_path, monkeypatch, 
     assert f"no quasistatic_unload calibration near delta 0.45 at x_s 0.4 (measured: {measured_points('quasistatic_unload')};" in out
 
 
+def test_refinement_points_are_priced_as_the_costliest_grid_run_of_their_delta(tmp_path):
+    """The refinement bound: each point it may add costs what the costliest grid run of its
+    delta costs (the points land at the second line's ends, the dearest cells), never the mean."""
+    from sweeps.estimate import estimate_spec, summary_line
+
+    text = (TINY_SPEC.replace('name = "tiny-cost"', 'name = "refined"').replace("x_s = [0.3]", "x_s = [0.1, 0.3, 0.8]")
+            .replace("seeds = 1", "seeds = 2\nx_s_refine = {levels = 2, max_runs = 100}"))
+    spec = parse_spec(text, "refined.toml")
+    est = estimate_spec(spec, workers=2, store=tmp_path / "absent.zarr")
+    assert est.refine_runs == 2 * 2 * 2 * 2  # 2 ends x 2 levels x 2 delta x 2 seeds
+    costliest = {}
+    for point, run, _ in est.rows:
+        costliest[point.delta] = max(costliest.get(point.delta, 0.0), run.core_s)
+    per_delta = {delta: [run.core_s for point, run, _ in est.rows if point.delta == delta] for delta in costliest}
+    # the three X_S of each delta differ in cost, so the bound lies above the mean rule's
+    assert all(max(c) > sum(c) / len(c) for c in per_delta.values())
+    assert est.refine_core_s == pytest.approx(sum(8 * c for c in costliest.values()))
+    assert f"~{est.refine_core_s / 3600:.2f} core-hours" in summary_line(est)
+
+
 def test_measured_points_name_each_calibrated_point_once_grouped_by_delta(monkeypatch):
     row = (5000, 4, 1e-7, 1)
     monkeypatch.setattr(cost, "QS_FIRE_STEPS", (("quasistatic", 0.2, 0.3, 1000, *row), ("quasistatic", 0.15, 0.2, 1000, *row),
@@ -248,6 +268,12 @@ def test_the_calibration_keeps_the_runs_of_stores_that_are_gone(tmp_path, monkey
     monkeypatch.setattr(table_script, "run_rows", lambda path: [{**slower, "fire_steps": slower["fire_steps"] + 1}])
     assert table_script.main(argv + ["--store", str(tmp_path / "elsewhere.zarr")]) == 3
     assert out.read_bytes() == kept
+    # the override: the store's counts replace the committed run's, and the file names it
+    assert table_script.main(argv + ["--store", str(tmp_path / "elsewhere.zarr"), "--replace-conflicts"]) == 0
+    replaced = json.loads(out.read_text())
+    assert next(r for r in replaced["runs"] if r["run_id"] == slower["run_id"])["fire_steps"] == slower["fire_steps"] + 1
+    assert len(replaced["replaced_conflicts"]) == 1 and slower["run_id"] in replaced["replaced_conflicts"][0]
+    out.write_bytes(kept)
     out.write_text("{not json")
     assert table_script.main(argv) == 3
     # a legacy row whose parameters the defaults do not give back is refused, not guessed

@@ -56,6 +56,19 @@ def test_a_store_that_contradicts_the_ledger_is_refused(faulty_store, records):
         merge(tampered, records, ids)
 
 
+def test_the_override_takes_the_stores_values_and_names_each_replaced_run(faulty_store, records):
+    """After a deliberate change of the phi_J rules: replace=True, the store wins, each run named."""
+    ids = {"packings": spec_run_ids(faulty_store[1])}
+    tampered = [dict(r) for r in records]
+    tampered[1]["two_transitions"] = not records[1]["two_transitions"]
+    tampered[2]["particle_steps"] = records[2]["particle_steps"] + 1
+    merged, notes = merge(tampered, records, ids, replace=True)
+    assert merged == records
+    assert len(notes) == 2 and all(n.startswith("replaced packings run ") for n in notes)
+    assert records[1]["run_id"] in notes[0] and f"two_transitions {tampered[1]['two_transitions']!r} -> " in notes[0]
+    assert records[2]["run_id"] in notes[1] and "particle_steps" in notes[1] and "two_transitions" not in notes[1]
+
+
 def test_records_of_runs_the_spec_no_longer_names_are_dropped_and_named(faulty_store, records):
     changed = sweeps.parse_spec(FAULTY_SPEC.replace("phi_max = 0.7", "phi_max = 0.71"), "packings.toml")
     kept, notes = merge(records, [], {"packings": spec_run_ids(changed)})
@@ -107,3 +120,8 @@ def test_the_study_reduce_keeps_a_gone_stores_runs_and_refuses_a_contradiction(f
     before = {p.name: p.read_bytes() for p in results.iterdir()}
     assert study.main(argv) == 3
     assert {p.name: p.read_bytes() for p in results.iterdir()} == before  # nothing written
+    # the override after a deliberate rule change: the store's value, the run named in the notes
+    assert study.main(argv + ["--replace-conflicts"]) == 0
+    third = json.loads((results / "second_line_study.json").read_text())
+    assert same(third["runs"], first["runs"])
+    assert f"replaced packings run {second['runs'][0]['run_id']}" in (results / "second_line_study.md").read_text()

@@ -1,0 +1,86 @@
+"""How dear the X_S refinement's points are, against the grid runs of their delta.
+
+The dry-run prices each refinement point that a spec may add as the costliest grid run of
+its delta (sweeps/estimate.py). This check measures that rule on the diagram pieces that
+were run: from the runs of `benchmarks/results/qs_cost_table.json` (the calibration's
+ledger, which keeps each run's worker wall time and parameters) it takes each
+`paper_diagram_*` store, splits its runs into grid points (X_S on the spec's 0.05 grid) and
+refinement points (off it), and prints per piece the refinement runs' total wall time
+against the mean-run rule (count x mean grid run) and the costliest-run rule (count x
+costliest grid run, the seeds' mean of the dearest cell). The second should bound the
+measurement; the first is the rule the dry-run used before 2026-12-21.
+
+    python benchmarks/refinement_cost_check.py [--table FILE] [--out FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+GRID_SPACING = 0.05
+
+
+def on_grid(x_s: float) -> bool:
+    return abs(x_s / GRID_SPACING - round(x_s / GRID_SPACING)) < 1e-6
+
+
+def piece_rows(runs: list[dict]) -> list[dict]:
+    """One row per (diagram store, delta) with refinement points: counts, hours, ratios."""
+    cells = defaultdict(lambda: defaultdict(list))  # (store, delta) -> x_s -> [wall_s]
+    for run in runs:
+        if run["store"].startswith("paper_diagram"):
+            cells[run["store"], run["delta"]][run["x_s"]].append(run["wall_s"])
+    rows = []
+    for (store, delta), by_x_s in sorted(cells.items()):
+        grid = [w for x_s, walls in by_x_s.items() if on_grid(x_s) for w in walls]
+        refined = [w for x_s, walls in by_x_s.items() if not on_grid(x_s) for w in walls]
+        if not refined or not grid:
+            continue
+        costliest_cell = max(sum(walls) / len(walls) for x_s, walls in by_x_s.items() if on_grid(x_s))
+        mean_rule = len(refined) * sum(grid) / len(grid)
+        costliest_rule = len(refined) * costliest_cell
+        rows.append({"store": store, "delta": delta, "grid_runs": len(grid), "refinement_runs": len(refined),
+                     "refinement_core_h": sum(refined) / 3600, "mean_rule_core_h": mean_rule / 3600,
+                     "costliest_rule_core_h": costliest_rule / 3600,
+                     "measured_over_mean_rule": sum(refined) / mean_rule,
+                     "measured_over_costliest_rule": sum(refined) / costliest_rule})
+    return rows
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--table", type=Path, default=ROOT / "benchmarks" / "results" / "qs_cost_table.json")
+    parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "refinement_cost_check.json")
+    args = parser.parse_args(argv)
+    try:
+        runs = json.loads(args.table.read_text())["runs"]
+    except (OSError, ValueError, KeyError) as err:
+        print(f"error: {args.table}: not a cost table with runs ({err})", file=sys.stderr)
+        return 2
+    rows = piece_rows(runs)
+    if not rows:
+        print(f"error: {args.table}: no paper_diagram store with refinement points", file=sys.stderr)
+        return 2
+    print(f"{'store':28s} {'delta':>6s} {'runs':>5s} {'measured':>9s} {'mean rule':>10s} {'costliest':>10s}"
+          f" {'meas/mean':>10s} {'meas/costl':>10s}   (core-hours)")
+    for r in rows:
+        print(f"{r['store']:28s} {r['delta']:6g} {r['refinement_runs']:5d} {r['refinement_core_h']:9.3f} "
+              f"{r['mean_rule_core_h']:10.3f} {r['costliest_rule_core_h']:10.3f} "
+              f"{r['measured_over_mean_rule']:10.2f} {r['measured_over_costliest_rule']:10.2f}")
+    bound = all(r["measured_over_costliest_rule"] <= 1.0 for r in rows)
+    print(f"the costliest-run rule bounds the measured refinement cost in {sum(r['measured_over_costliest_rule'] <= 1.0 for r in rows)}"
+          f" of {len(rows)} pieces; the mean-run rule in {sum(r['measured_over_mean_rule'] <= 1.0 for r in rows)}")
+    args.out.write_text(json.dumps({"command": " ".join(["python", "benchmarks/refinement_cost_check.py", *(argv or sys.argv[1:])]),
+                                    "cores": os.cpu_count(), "table": str(args.table.relative_to(ROOT)) if args.table.is_relative_to(ROOT) else str(args.table),
+                                    "rows": rows, "costliest_rule_bounds_all": bound}, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
