@@ -122,7 +122,7 @@ def dynamic_phase_steps(params: RunParams) -> dict:
 #: "table" of benchmarks/results/qs_cost_table.json (`python benchmarks/qs_cost_table.py
 #: --base /work/stores --store STORE ...`, which keeps the runs already in that file and adds
 #: those of the stores: the issue 9 study's, the calibration specs
-#: sweeps/specs/qs_cost_calibration*.toml and the diagram pieces at delta 0.15, 0.25 and 0.3;
+#: sweeps/specs/qs_cost_calibration*.toml and the diagram pieces at delta 0.15, 0.2 (17 runs), 0.22, 0.25, 0.3;
 #: tests/test_cost.py checks the copy). Seconds per particle-step are the runs' wall time over
 #: their particle-steps, analysis included, with both cores of the 2-core machine busy.
 QS_FIRE_STEPS: tuple[tuple, ...] = (
@@ -160,12 +160,41 @@ QS_FIRE_STEPS: tuple[tuple, ...] = (
     ('quasistatic_unload', 0.15, 0.4, 3000, 11571, 4, 5e-08, 3),
     ('quasistatic_unload', 0.15, 0.4, 6000, 13694, 4, 7.19e-08, 3),
     ('quasistatic_unload', 0.15, 0.45, 2000, 3493, 4, 4.68e-08, 3),
+    ('quasistatic_unload', 0.2, 0.05, 2000, 1486, 88, 5.54e-08, 1),
     ('quasistatic_unload', 0.2, 0.1, 1000, 1099, 12, 1.03e-07, 1),
+    ('quasistatic_unload', 0.2, 0.15, 2000, 6751, 74, 4.73e-08, 2),
     ('quasistatic_unload', 0.2, 0.2, 1000, 19251, 20, 9.92e-08, 1),
+    ('quasistatic_unload', 0.2, 0.2, 2000, 68270, 30, 5.03e-08, 2),
+    ('quasistatic_unload', 0.2, 0.25, 2000, 9885, 4, 4.81e-08, 3),
     ('quasistatic_unload', 0.2, 0.3, 1000, 5049, 4, 1.17e-07, 1),
+    ('quasistatic_unload', 0.2, 0.3, 2000, 6813, 4, 4.58e-08, 3),
+    ('quasistatic_unload', 0.2, 0.35, 2000, 5312, 4, 5.5e-08, 3),
+    ('quasistatic_unload', 0.2, 0.4, 2000, 9754, 4, 5.75e-08, 3),
     ('quasistatic_unload', 0.2, 0.5, 1000, 1634, 4, 1.13e-07, 1),
     ('quasistatic_unload', 0.2, 0.7, 1500, 1713, 4, 9.26e-08, 1),
     ('quasistatic_unload', 0.2, 0.9, 1500, 2443, 4, 9.26e-08, 1),
+    ('quasistatic_unload', 0.22, 0.05, 2000, 1515, 65, 4.12e-08, 3),
+    ('quasistatic_unload', 0.22, 0.1, 2000, 1990, 24, 4.5e-08, 3),
+    ('quasistatic_unload', 0.22, 0.1125, 2000, 2354, 27, 5.05e-08, 3),
+    ('quasistatic_unload', 0.22, 0.125, 2000, 3234, 37, 4.1e-08, 3),
+    ('quasistatic_unload', 0.22, 0.15, 2000, 5124, 52, 5.48e-08, 3),
+    ('quasistatic_unload', 0.22, 0.2, 2000, 41277, 55, 5.22e-08, 3),
+    ('quasistatic_unload', 0.22, 0.2125, 2000, 88790, 27, 5.07e-08, 3),
+    ('quasistatic_unload', 0.22, 0.225, 2000, 42543, 19, 3.83e-08, 3),
+    ('quasistatic_unload', 0.22, 0.25, 2000, 8804, 5, 6.38e-08, 3),
+    ('quasistatic_unload', 0.22, 0.3, 2000, 7545, 4, 5.93e-08, 3),
+    ('quasistatic_unload', 0.22, 0.35, 2000, 7767, 4, 4.15e-08, 3),
+    ('quasistatic_unload', 0.22, 0.4, 2000, 4090, 4, 4.49e-08, 3),
+    ('quasistatic_unload', 0.22, 0.45, 2000, 3936, 4, 4.49e-08, 3),
+    ('quasistatic_unload', 0.22, 0.5, 2000, 2723, 4, 4.35e-08, 3),
+    ('quasistatic_unload', 0.22, 0.55, 2000, 2353, 4, 4.54e-08, 3),
+    ('quasistatic_unload', 0.22, 0.6, 2000, 2337, 4, 5.34e-08, 3),
+    ('quasistatic_unload', 0.22, 0.65, 2000, 3248, 4, 4.16e-08, 3),
+    ('quasistatic_unload', 0.22, 0.7, 2000, 1996, 4, 4.09e-08, 3),
+    ('quasistatic_unload', 0.22, 0.75, 2000, 2793, 4, 4.42e-08, 3),
+    ('quasistatic_unload', 0.22, 0.8, 2000, 1847, 4, 4.32e-08, 3),
+    ('quasistatic_unload', 0.22, 0.85, 2000, 2392, 4, 4.65e-08, 3),
+    ('quasistatic_unload', 0.22, 0.9, 2000, 2083, 4, 4.43e-08, 3),
     ('quasistatic_unload', 0.25, 0.05, 2000, 1397, 57, 5.72e-08, 3),
     ('quasistatic_unload', 0.25, 0.075, 2000, 1467, 15, 1.05e-07, 3),
     ('quasistatic_unload', 0.25, 0.0875, 2000, 1537, 19, 6.17e-08, 3),
@@ -226,7 +255,7 @@ QS_FIRE_STEPS: tuple[tuple, ...] = (
 #: N ** QS_N_EXPONENT: the mean over the pairs of rows of QS_FIRE_STEPS at one
 #: (protocol, delta, x_s) and two N ("n_exponent" of benchmarks/results/qs_cost_table.json;
 #: the slowest relaxation modes of a larger packing are slower)
-QS_N_EXPONENT = 0.88
+QS_N_EXPONENT = 0.9
 
 #: how far (in delta, and in x_s beyond the measured ends) a quasi-static estimate may
 #: reach from the rows of QS_FIRE_STEPS
