@@ -23,6 +23,10 @@ from collections import defaultdict
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from sweeps.store import write_text_atomic  # noqa: E402
+
 GRID_SPACING = 0.05
 
 
@@ -73,12 +77,12 @@ def main(argv=None) -> int:
         print(f"{r['store']:28s} {r['delta']:6g} {r['refinement_runs']:5d} {r['refinement_core_h']:9.3f} "
               f"{r['mean_rule_core_h']:10.3f} {r['costliest_rule_core_h']:10.3f} "
               f"{r['measured_over_mean_rule']:10.2f} {r['measured_over_costliest_rule']:10.2f}")
-    bound = all(r["measured_over_costliest_rule"] <= 1.0 for r in rows)
-    print(f"the costliest-run rule bounds the measured refinement cost in {sum(r['measured_over_costliest_rule'] <= 1.0 for r in rows)}"
-          f" of {len(rows)} pieces; the mean-run rule in {sum(r['measured_over_mean_rule'] <= 1.0 for r in rows)}")
-    args.out.write_text(json.dumps({"command": " ".join(["python", "benchmarks/refinement_cost_check.py", *(argv or sys.argv[1:])]),
+    bounded = {rule: sum(r[f"measured_over_{rule}_rule"] <= 1.0 for r in rows) for rule in ("costliest", "mean")}
+    print(f"the costliest-run rule bounds the measured refinement cost in {bounded['costliest']} of {len(rows)} pieces; "
+          f"the mean-run rule in {bounded['mean']}")
+    write_text_atomic(args.out, json.dumps({"command": " ".join(["python", "benchmarks/refinement_cost_check.py", *(argv or sys.argv[1:])]),
                                     "cores": os.cpu_count(), "table": str(args.table.relative_to(ROOT)) if args.table.is_relative_to(ROOT) else str(args.table),
-                                    "rows": rows, "costliest_rule_bounds_all": bound}, indent=1) + "\n")
+                                    "rows": rows, "costliest_rule_bounds_all": bounded["costliest"] == len(rows)}, indent=1) + "\n")
     return 0
 
 
