@@ -10,9 +10,14 @@ velocity loads; no background damping: neither plays a part in a minimum) on the
 Verlet list, rebuilt by the same rule.
 
 Convergence (checked every `check_every` steps and whenever no particle carries a force):
-  - *force balance*: max_i |F_i| <= force_tol * <kappa xi> over the overlapping pairs
-    (a jammed packing; the tolerance is relative to the mean contact force, so it means
-    the same at any distance from jamming), or
+  - *force balance*: max_i |F_i| <= max(force_tol * <kappa xi>, FORCE_ROUNDOFF * kappa * L)
+    over the overlapping pairs (a jammed packing; the tolerance is relative to the mean
+    contact force, so it means the same at any distance from jamming, down to the floor
+    at which forces are round-off: an overlap is a difference of coordinates up to the box
+    edge L, so each pair force carries an error of a few eps kappa L and a particle's net
+    force, a sum of up to ~12 of them, tens of eps kappa L. Without the floor a packing
+    jammed with overlaps of ~1e-9 to 1e-8 r_L meets neither criterion: max_i |F_i| stays at
+    ~1e-5 <kappa xi> with the energy constant to 1e-9, until the step cap), or
   - *no overlap*: every overlap xi <= overlap_tol (an unjammed packing; with
     OVERLAP_TOL = 1e-9 r_L the elastic energy per contact is below 5e-19 kappa r_L^2).
 A minimisation that meets neither within `max_steps` raises MinimizationError.
@@ -33,6 +38,11 @@ from .space import pair_displacement
 
 #: overlaps at or below this (r_L) are round-off of a minimisation, not contacts
 OVERLAP_TOL = 1e-9
+
+#: forces at or below this x kappa L are round-off (module docstring): 64 machine epsilons,
+#: 2.4x the largest net-force noise measured at a converged minimum (26 eps kappa L, delta 0.2,
+#: N = 2000; benchmarks/results/fire_stall_probe_d02_x065.json)
+FORCE_ROUNDOFF = 64.0 * 2.220446049250313e-16
 
 # slots of the float64 `fire` array of the kernel
 F_DT = 0
@@ -84,7 +94,7 @@ class MinimizationInterrupted(RuntimeError):
 class Fire:
     """FIRE 2.0 settings. Times are in units of the MD time step dt (Model.dt)."""
 
-    force_tol: float = 1e-6  # max |F_i| / mean contact force at convergence
+    force_tol: float = 1e-6  # max |F_i| / mean contact force at convergence (above FORCE_ROUNDOFF kappa L)
     overlap_tol: float = OVERLAP_TOL  # r_L; all overlaps below: converged (unjammed)
     max_steps: int = 10_000_000  # per minimisation; beyond: MinimizationError
     alpha0: float = 0.25
@@ -214,7 +224,7 @@ def fire_steps(particles, nlist, work, sim, box_state, counters, fire, fire_coun
             if max_xi <= fire[F_OVERLAP_TOL]:
                 fire_count[C_CRITERION] = 2
                 return FIRE_CONVERGED
-            if math.sqrt(max_f_sq) <= fire[F_FORCE_TOL] * mean_fc:
+            if math.sqrt(max_f_sq) <= max(fire[F_FORCE_TOL] * mean_fc, FORCE_ROUNDOFF * kappa * box_state[it.BOX]):
                 fire_count[C_CRITERION] = 1
                 return FIRE_CONVERGED
         if fire_count[C_STEPS] >= fire_count[C_MAX_STEPS]:
@@ -392,5 +402,5 @@ def minimize_packing(pos, radius, box: float, dt: float, *, species=None, kappa:
                             force=state.in_caller_order(state.force), box=state.box, info=info)
 
 
-__all__ = ["OVERLAP_TOL", "Fire", "Minimized", "MinimizationError", "MinimizationInterrupted", "MinimizedPacking", "fire_steps", "minimize",
+__all__ = ["FORCE_ROUNDOFF", "OVERLAP_TOL", "Fire", "Minimized", "MinimizationError", "MinimizationInterrupted", "MinimizedPacking", "fire_steps", "minimize",
            "minimize_packing", "pair_statistics"]

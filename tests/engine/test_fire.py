@@ -8,7 +8,7 @@ import pytest
 from granjam.analysis.lattices import fcc
 from granjam.engine import integrate as it
 from granjam.engine import make_state, rebuild_now
-from granjam.engine.fire import OVERLAP_TOL, Fire, MinimizationError, minimize_packing
+from granjam.engine.fire import FORCE_ROUNDOFF, OVERLAP_TOL, Fire, MinimizationError, minimize_packing
 from granjam.engine.forces import add_elastic_forces, add_pair_forces
 from granjam.engine.state import Model
 from naive import contacts_brute_force, min_image
@@ -58,6 +58,25 @@ def test_compressed_fcc_returns_to_its_analytic_energy(compression):
     np.testing.assert_allclose(overlap, xi, rtol=1e-5)
     assert out.info.criterion == "force balance"
     assert np.max(np.linalg.norm(force, axis=1)) <= 1e-6 * xi
+
+
+@pytest.mark.parametrize("n_cells", [3, 5])
+def test_a_crystal_jammed_at_round_off_overlaps_converges_by_force_balance(n_cells):
+    """FCC at overlap 2e-9 r_L, just above OVERLAP_TOL: the exact minimum has no net force,
+    but computed forces stay at a few eps kappa L (~4e-15 here), above force_tol x the mean
+    contact force (2e-15). Without the round-off floor this hit the step cap (100 000 steps)."""
+    xi = 2e-9
+    lattice = fcc(n_cells, compression=xi / 2)
+    rng = np.random.default_rng(3)
+    start = lattice.pos + rng.normal(0.0, 0.2 * xi, lattice.pos.shape)
+    out = minimize_packing(start, lattice.radius, lattice.box, dt=DT_MONO, fire=Fire(max_steps=100_000))
+    force, energy, overlap = naive_forces_and_energy(out.pos, lattice.radius, lattice.box)
+    assert out.info.criterion == "force balance"
+    assert out.info.max_force > 1e-6 * out.info.mean_contact_force  # the relative rule alone is out of reach
+    assert out.info.max_force <= FORCE_ROUNDOFF * lattice.box
+    assert overlap.size == 6 * lattice.n
+    np.testing.assert_allclose(overlap, xi, rtol=0.0, atol=FORCE_ROUNDOFF * lattice.box)  # overlaps: same round-off
+    assert energy == pytest.approx(lattice.n * 6 * 0.5 * xi**2, rel=1e-5)
 
 
 def test_random_packing_below_jamming_minimises_to_no_contacts(packing_factory):
