@@ -40,7 +40,7 @@ from .space import pair_displacement
 OVERLAP_TOL = 1e-9
 
 #: forces at or below this x kappa L are round-off (module docstring): 64 machine epsilons,
-#: 2.4x the largest net-force noise measured at a converged minimum (26 eps kappa L, delta 0.2,
+#: 2.4x the largest net-force noise measured at a converged minimum (27 eps kappa L, delta 0.2,
 #: N = 2000; benchmarks/results/fire_stall_probe_d02_x065.json)
 FORCE_ROUNDOFF = 64.0 * 2.220446049250313e-16
 
