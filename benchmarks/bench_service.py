@@ -51,7 +51,7 @@ relax_max_time = 20.0
 
 
 def warm(client) -> None:
-    from cluster.warmup import main as warmup
+    from cluster.warmup import warm_up as warmup
 
     client.run(warmup)
 

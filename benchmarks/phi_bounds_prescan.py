@@ -60,7 +60,7 @@ UNJAMMED_FRACTION = 0.1
 
 
 #: margins of the rule: below, for faster protocols (phi_J 0.007-0.015 lower at 3x the
-#: unloading rate, README "Speed against error") and the seed scatter (+-0.012 at
+#: unloading rate, docs/studies/speed-vs-error.md) and the seed scatter (+-0.012 at
 #: delta = 0.15, X_S = 0.1, N = 6000); above, for slower ones (phi_J^S rose by 0.05 from
 #: rate 1e-3 to 3e-5 at delta = 0.15, X_S = 0.1) and the scatter
 MARGIN_LO = 0.04
@@ -180,7 +180,7 @@ def second_line_nodes(runs: dict, repro: dict, lo, hi):
     """Nodes where the small particles jam apart (second line): two transitions in the scan or
     the paper reproduction, or a jamming range phi_jammed - phi_unjammed wider than
     SECOND_LINE_WIDTH. There phi_max is PHI_MAX_CAP: the second transition is the
-    protocol-sensitive one (README "Speed against error": +0.05 from rate 1e-3 to 3e-5 at
+    protocol-sensitive one (docs/studies/speed-vs-error.md: +0.05 from rate 1e-3 to 3e-5 at
     delta = 0.15, X_S = 0.1; the paper reports 0.871 there)."""
     import numpy as np
 

@@ -4,7 +4,8 @@
 
 Reads every done run of the quasi-static protocols ("quasistatic", "quasistatic_unload")
 in the second-line study's stores (and any store named with --store), and per run: the
-minimisations, the FIRE steps, the bisection points and the worker's wall time (runs at a
+minimisations, the FIRE steps, the bisection points, the worker's wall time and CPU time
+(cpu_s, where the run recorded it) (runs at a
 phi_max other than the default bounds' are left out: the model is for the default range). Runs
 finished before the records carried the FIRE counts (`minimizations`, `fire_steps`) are
 counted from their steps: total steps less the compression's (granjam.cost.compress_steps,
@@ -13,9 +14,12 @@ out, a few per cent of the minimisations). Per (protocol, delta, x_s, n) the mea
 steps per minimisation, bisection points per run and wall seconds per particle-step are
 the table that granjam.cost.QS_FIRE_STEPS copies, and from every pair of rows at one
 (protocol, delta, x_s) and two N the exponent of FIRE steps per minimisation against N,
-whose mean granjam.cost.QS_N_EXPONENT copies (tests/test_cost.py checks both copies); each run's estimate against its measured wall
-time is in the file too (the estimate of a calibration run is not a test of the model;
-the spread over seeds is).
+whose mean granjam.cost.QS_N_EXPONENT copies (tests/test_cost.py checks both copies). The
+model takes the counts and prices the steps at their CPU cost (granjam.cost.QS_CALIBRATION,
+benchmarks/cpu_cost_calibration.py); the wall seconds per particle-step stay in the table
+for the record. Each run's estimate (CPU time) against its measured CPU time (its wall time
+for runs recorded before cpu_s) is in the file too, `estimate_over_measured` (the estimate
+of a calibration run is not a test of the model; the spread over seeds is).
 
 The file's `runs` are also the calibration's ledger (docs/design.md "Study ledgers"):
 stores are not committed and a later machine may lack them, so the table is built from
@@ -33,7 +37,6 @@ rebuilt parameters must give the row's run id).
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import statistics
@@ -48,7 +51,7 @@ from granjam import cost  # noqa: E402
 from granjam.cost import compress_steps, estimate_run, minimisations  # noqa: E402
 from granjam.params import RunParams, default_phi_bounds  # noqa: E402
 from sweeps import store  # noqa: E402
-from sweeps.ledger import LedgerConflict, join  # noqa: E402
+from sweeps.ledger import LedgerConflict, join, read_ledger, write_ledger  # noqa: E402
 from sweeps.spec import run_id  # noqa: E402
 
 STUDY = "results/second_line"
@@ -78,7 +81,8 @@ def run_rows(path: Path) -> list[dict]:
         rows.append({"store": path.name, "run_id": rid, "protocol": p.protocol, "delta": p.delta, "x_s": p.x_s,
                      "n": p.n, "seed": p.seed, "phi_0": p.phi_0, "phi_max": p.phi_max, "minimisations": count,
                      "fire_steps": fire, "fire_steps_per_minimisation": fire / count, "bisection_points": bisection,
-                     "counted_from": counted, "wall_s": record["wall_s"], "particle_steps": record["particle_steps"],
+                     "counted_from": counted, "wall_s": record["wall_s"], "cpu_s": record.get("cpu_s"),
+                     "particle_steps": record["particle_steps"],
                      "seconds_per_particle_step": record["wall_s"] / record["particle_steps"], "params": params})
     return rows
 
@@ -111,9 +115,9 @@ def main(argv=None) -> int:
     committed, commands = [], []
     if args.out.exists() and not args.fresh:
         try:
-            previous = json.loads(args.out.read_text())
+            previous = read_ledger(args.out)
             committed = [_with_params(row) for row in previous["runs"]]
-        except (ValueError, KeyError, TypeError) as err:
+        except (ValueError, KeyError, TypeError, LedgerConflict) as err:
             print(f"error: {args.out} is not a readable calibration file ({err}); nothing written "
                   "(--fresh builds from the stores alone)", file=sys.stderr)
             return 3
@@ -162,16 +166,21 @@ def main(argv=None) -> int:
             try:
                 row["estimated_core_s"] = estimate_run(params).core_s
                 row["estimate_over_wall"] = row["estimated_core_s"] / row["wall_s"]
+                # the estimate is CPU time: against the run's CPU time where it was recorded
+                measured = row.get("cpu_s") or row["wall_s"]
+                row["estimate_over_measured"] = row["estimated_core_s"] / measured
             except ValueError as err:  # no table yet (first calibration) or another protocol's model
                 row["estimated_core_s"], row["estimate_note"] = None, str(err)
-    store.write_text_atomic(args.out, json.dumps(document, indent=1) + "\n")
+    write_ledger(args.out, document)
     for row in table:
         print(f"    ({row[0]!r}, {row[1]}, {row[2]}, {row[3]}, {row[4]}, {row[5]}, {row[6]}, {row[7]}),")
     print(f"QS_N_EXPONENT = {n_exponent}  (mean of {len(pairs)} pair(s) of rows at two N: "
           f"{', '.join(str(p['exponent']) for p in pairs) or 'none'})")
-    ratios = [r["estimate_over_wall"] for r in runs if r.get("estimate_over_wall")]
+    ratios = [r["estimate_over_measured"] for r in runs if r.get("estimate_over_measured")]
     if ratios:
-        print(f"estimate / measured wall over {len(ratios)} runs: {min(ratios):.2f} ... {max(ratios):.2f}")
+        walls = sum(1 for r in runs if r.get("estimate_over_measured") and not r.get("cpu_s"))
+        print(f"estimate (CPU time) / measured over {len(ratios)} runs: {min(ratios):.2f} ... {max(ratios):.2f} "
+              f"(measured as wall time for {walls} run(s) recorded before cpu_s)")
     for note in replaced:
         print(note, file=sys.stderr)
     print(f"wrote {args.out}")

@@ -48,7 +48,6 @@ per-run records, are kept while no store here has as many runs of theirs, and ma
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import re
@@ -197,7 +196,9 @@ def rows_from_runs(runs: list[dict], name: str) -> list[dict]:
         tops = [r["small_in_contact_at_top"] for r in cell if np.isfinite(r["small_in_contact_at_top"])]
         row["small_in_contact_at_top"] = float(np.mean(tops)) if tops else math.nan
         row["particle_steps"] = float(np.nanmean([r["particle_steps"] for r in cell]))
-        row["core_hours"] = float(np.nanmean([r["wall_s"] for r in cell])) / 3600.0
+        # CPU time; a run recorded before cpu_s counts at its wall time (core_hours_wall_runs says how many)
+        row["core_hours"] = float(np.nanmean([r.get("cpu_s", r["wall_s"]) for r in cell])) / 3600.0
+        row["core_hours_wall_runs"] = sum(1 for r in cell if "cpu_s" not in r)
         rows.append(row)
     return rows
 
@@ -357,18 +358,17 @@ def main(argv=None) -> int:
         if user:
             return 130  # interrupted by the user
         return 0 if code in (0, 130) else code  # the time box ending a piece is the plan, not a failure
-    from sweeps.ledger import LedgerConflict, merge, spec_run_ids
+    from sweeps.ledger import LedgerConflict, merge, read_ledger, spec_run_ids, write_ledger
     from sweeps.store import write_text_atomic
 
     results = Path(args.results)
     ledger_path = results / "second_line_study.json"
     try:
-        earlier = json.loads(ledger_path.read_text()) if ledger_path.exists() else {}
+        earlier = read_ledger(ledger_path)
         runs, notes = merge(earlier.get("runs", []), [r for name in pieces() for r in piece_runs(name, base)],
                             {name: spec_run_ids(load(name)) for name in pieces()}, replace=args.replace_conflicts)
-    except (LedgerConflict, json.JSONDecodeError) as error:
-        where = f"{ledger_path}: not readable JSON: " if isinstance(error, json.JSONDecodeError) else ""
-        print(f"reduce: {where}{error}; nothing written", file=sys.stderr)
+    except LedgerConflict as error:  # a store against the ledger, or a damaged ledger file (LedgerDamaged)
+        print(f"reduce: {error}; nothing written", file=sys.stderr)
         return 3
     runs.sort(key=lambda r: (*_study_order(r), r["seed"]))
     rows, kept = study_rows(runs, earlier.get("rows", []), earlier.get("command", "an earlier reduce"))
@@ -376,8 +376,8 @@ def main(argv=None) -> int:
     command = "python benchmarks/second_line_study.py " + " ".join(argv if argv is not None else sys.argv[1:])
     results.mkdir(parents=True, exist_ok=True)
     final, ends = final_table(rows)
-    write_text_atomic(ledger_path, json.dumps({"command": command, "cores": os.cpu_count(), "rows": rows, "runs": runs,
-                                           "final_piece": FINAL, "final_ends": ends}, indent=1))
+    write_ledger(ledger_path, {"command": command, "cores": os.cpu_count(), "rows": rows, "runs": runs,
+                               "final_piece": FINAL, "final_ends": ends})
     write_text_atomic(results / "second_line_study.md",
                   f"Command: `{command}` ({os.cpu_count()} cores)\n\n" + markdown(rows)
                   + "".join(f"\n- {note}" for note in notes)

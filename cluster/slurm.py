@@ -17,6 +17,8 @@ import argparse
 import re
 import sys
 
+from granjam.provenance import add_version_argument
+
 #: a worker retires this long before its job's wall time: max(MIN_MARGIN_S, MARGIN_FRACTION * walltime)
 MIN_MARGIN_S = 600
 MARGIN_FRACTION = 0.05
@@ -91,15 +93,28 @@ def make_slurm_client(jobs: int, queue: str | None, account: str | None, walltim
     return Client(cluster)
 
 
+def build_parser() -> argparse.ArgumentParser:
+    """The command's argument parser (the docs generate the command reference from it)."""
+    parser = argparse.ArgumentParser(
+        prog="python -m cluster.slurm",
+        description="Run a sweep on SLURM through dask-jobqueue: one single-threaded worker per job, scaled "
+        "between 1 and --jobs jobs; the coordinator runs here. Exit codes as python -m sweeps.run.",
+    )
+    parser.add_argument("spec", help="sweep spec (TOML), validated before any job is queued")
+    parser.add_argument("--store", help="store path (default: [sweep] store of the spec); must be on a file system "
+                        "every job sees")
+    parser.add_argument("--jobs", type=int, default=16, help="maximum number of SLURM jobs (workers); default 16")
+    parser.add_argument("--queue", help="SLURM partition (sbatch -p); default: the cluster's default")
+    parser.add_argument("--account", help="SLURM account (sbatch -A); default: none")
+    parser.add_argument("--walltime", default="24:00:00",
+                        help="job wall time [D-]HH:MM:SS (default 24:00:00); workers retire 10 min or 5 %% before it")
+    parser.add_argument("--memory", default="4GB", help="memory per job (default 4GB)")
+    add_version_argument(parser)
+    return parser
+
+
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m cluster.slurm")
-    parser.add_argument("spec")
-    parser.add_argument("--store")
-    parser.add_argument("--jobs", type=int, default=16, help="maximum number of SLURM jobs (workers)")
-    parser.add_argument("--queue")
-    parser.add_argument("--account")
-    parser.add_argument("--walltime", default="24:00:00", help="job wall time; workers retire 10 min or 5 %% before it")
-    parser.add_argument("--memory", default="4GB")
+    parser = build_parser()
     args = parser.parse_args(argv)
     try:
         worker_lifetime(args.walltime)

@@ -23,6 +23,7 @@ import numpy as np
 from granjam.analysis.contacts import contact_summary, find_contacts
 from granjam.analysis.order import CONFIGS, ELLS, q_tilde, q_tilde_dict
 from granjam.params import LARGE, SMALL, species_from_radius
+from granjam.provenance import add_version_argument
 
 
 @dataclass(frozen=True)
@@ -229,10 +230,17 @@ def format_table(result: dict, path: str = "") -> str:
     return "\n".join(out)
 
 
-def main(argv=None) -> int:
+def build_parser() -> argparse.ArgumentParser:
+    """The command's argument parser (the docs generate the command reference from it)."""
     parser = argparse.ArgumentParser(prog="python -m granjam.analyze", description=__doc__.splitlines()[0])
     parser.add_argument("file", help=".npz (pos, radius, box[, species]) or LAMMPS text dump")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
+    add_version_argument(parser)
+    return parser
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
     args = parser.parse_args(argv)
     try:
         packing = load_packing(args.file)

@@ -24,6 +24,7 @@ import numpy as np
 from .engine import Model, initial_forces, make_state, run
 from .engine.state import contacts
 from .params import RunParams, box_length, default_skin, min_contact_time, particle_counts, radii_and_species
+from .provenance import add_version_argument
 
 
 @dataclass(frozen=True)
@@ -127,7 +128,8 @@ def time_config(config: dict, steps: int, repeats: int, model: Model | None = No
     }
 
 
-def main(argv=None) -> int:
+def build_parser() -> argparse.ArgumentParser:
+    """The command's argument parser (the docs generate the command reference from it)."""
     parser = argparse.ArgumentParser(prog="python -m granjam.bench", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--scene", action="append", choices=sorted(SCENES), help="scene to time (repeatable; default all)")
@@ -142,6 +144,12 @@ def main(argv=None) -> int:
                              "FILE is a folder and each scene is saved as FILE/<scene>.npz")
     parser.add_argument("--config", metavar="FILE.npz", action="append", help="time this configuration instead (repeatable)")
     parser.add_argument("--json", action="store_true", help="print a JSON list, one object per scene")
+    add_version_argument(parser)
+    return parser
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
     args = parser.parse_args(argv)
     if args.n < 2:
         parser.error("--n: need at least 2 particles")

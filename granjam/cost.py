@@ -3,23 +3,27 @@
 
 Pure arithmetic on RunParams, no simulation: `estimate_run(params)` gives the steps of
 each phase exactly as `granjam.protocol` will take them (the relaxation's length is the
-one estimated quantity), and the core-seconds
+one estimated quantity), and the core-seconds, CPU time of the one thread a run takes:
 
     core_s = particle_steps * seconds_per_particle_step(delta) + samples * N * SAMPLE_S
 
-with the per-particle-step cost interpolated (linearly in delta) in a table measured on
+with the per-particle-step CPU cost interpolated (linearly in delta) in a table measured on
 this project's 2-core machine with both cores busy (CALIBRATION), and the per-sample
-analysis cost (contacts, statistics, Q~l) per particle from
-benchmarks/results/cost_breakdown.json.
+analysis cost (contacts, statistics, Q~l, kept configurations) per particle, both the
+CPU time (not wall time: other jobs on the machine do not count) that
+benchmarks/cpu_cost_calibration.py measured (benchmarks/results/cpu_cost_calibration.json;
+tests/test_cost.py checks the copies). A sweep whose Numba cache is cold pays the
+compilation once more (COMPILE_S, `compile_s`).
 
 Phases are modelled per protocol (PHASE_MODELS): "dynamic" (compress, relax, load,
 unload), "quasistatic" (compress; then 1 + 2 x grid intervals + bisection points
 minimisations, each of a measured mean number of FIRE steps) and "quasistatic_unload"
 (compress, the dynamic load, then 2 + grid intervals + bisection points minimisations). FIRE's steps depend on the
 packing far more than a dynamic step does (30 000 per minimisation at delta = 0.15,
-X_S = 0.15, 4 000 at delta = 0.73), so the quasi-static model is a measured table,
-QS_FIRE_STEPS, per (delta, X_S) with its own cost per particle-step, and it refuses
-(CostModelError) parameters far from every measured row rather than guess.
+X_S = 0.15, 4 000 at delta = 0.73), so the quasi-static model counts them from a measured
+table, QS_FIRE_STEPS, per (delta, X_S), prices them at their own measured CPU cost per
+particle-step (QS_CALIBRATION, QS_SAMPLE_S), and refuses (CostModelError) parameters far
+from every measured row rather than guess.
 """
 
 from __future__ import annotations
@@ -34,19 +38,36 @@ from .params import RunParams
 #: steps of one compression or relaxation chunk (granjam.protocol.CHUNK_STEPS)
 CHUNK_STEPS = 2000
 
-#: CPU seconds per particle-step by size ratio: (delta, s), the median over X_S of the
-#: pre-scan's runs (benchmarks/results/phi_bounds_prescan.json: CPU time less the
-#: per-sample analysis, over particle-steps; N = 500-1000, both cores of the 2-core
-#: machine busy); interpolated linearly in delta
+#: CPU seconds per particle-step of the dynamic protocol by size ratio: (delta, s), the median
+#: over two X_S of runs of the default sweep's settings (N = 500; CPU time of the run's
+#: thread less its analysis, over particle-steps; both cores of the 2-core machine busy, N =
+#: 2000 within 5 %): "calibration" of benchmarks/results/cpu_cost_calibration.json;
+#: interpolated linearly in delta. Another machine has other figures: rerun the benchmark there
 CALIBRATION: tuple[tuple[float, float], ...] = (
-    (0.15, 6.2e-08), (0.2, 6.0e-08), (0.25, 6.3e-08), (0.3, 6.2e-08), (0.41, 6.6e-08), (0.5, 6.5e-08),
-    (0.73, 7.5e-08), (1.0, 8.2e-08),
+    (0.15, 9.93e-08), (0.2, 1e-07), (0.25, 1.19e-07), (0.3, 1.27e-07), (0.41, 1.46e-07),
+    (0.5, 1.61e-07), (0.73, 1.86e-07), (1.0, 1.54e-07),
 )
 
 #: analysis at one grid sample (contacts, contact statistics, Q~l, energies, kept
-#: configurations), seconds per particle: benchmarks/results/cost_breakdown.json
-#: (3.57 s over 2 x 289 grid samples + 47 x 3 sub-samples of N = 3000)
-SAMPLE_S = 1.7e-06
+#: configurations), CPU seconds per particle and sample (2 x (grid intervals + 1) samples a
+#: run): "sample_s" of benchmarks/results/cpu_cost_calibration.json
+SAMPLE_S = 5.14e-06
+
+#: CPU seconds per particle-step of the quasi-static protocols by size ratio: (delta, s), FIRE
+#: steps with the dynamic compression (and loading) around them, analysis apart, N = 1000:
+#: "qs_calibration" of benchmarks/results/cpu_cost_calibration.json; linear in delta
+QS_CALIBRATION: tuple[tuple[float, float], ...] = (
+    (0.22, 1.27e-07), (0.3, 1.25e-07), (0.73, 1.54e-07), (1.0, 1.33e-07),
+)
+
+#: analysis of a quasi-static run, CPU seconds per particle and sample (2 x (grid intervals + 1)
+#: grid samples + the bisection points): "qs_sample_s" of benchmarks/results/cpu_cost_calibration.json
+QS_SAMPLE_S = 4.18e-06
+
+#: CPU seconds of compiling the kernels once with a cold cache (python -m sweeps.kernels, the
+#: process included): those of the dynamic protocol, and those the quasi-static protocols add
+#: (FIRE): "compile_s" of benchmarks/results/cpu_cost_calibration.json
+COMPILE_S = {"dynamic": 60.0, "quasistatic": 16.2}
 
 #: relaxation time (dimensionless) assumed by the estimate, capped by relax_max_time:
 #: the pre-scan's median (11 ... 1091 over its 52 runs, compression at 1e-2 to phi 0.55);
@@ -118,13 +139,15 @@ def dynamic_phase_steps(params: RunParams) -> dict:
 
 
 #: quasi-static runs measured: (protocol, delta, x_s, n, mean FIRE steps per minimisation,
-#: mean bisection points per run, worker seconds per particle-step, runs), a copy of the
+#: mean bisection points per run, worker wall seconds per particle-step, runs), a copy of the
 #: "table" of benchmarks/results/qs_cost_table.json (`python benchmarks/qs_cost_table.py
 #: --base /work/stores --store STORE ...`, which keeps the runs already in that file and adds
 #: those of the stores: the issue 9 study's, the calibration specs
 #: sweeps/specs/qs_cost_calibration*.toml and the diagram pieces at delta 0.15, 0.2 (17 runs), 0.22, 0.25, 0.3;
-#: tests/test_cost.py checks the copy). Seconds per particle-step are the runs' wall time over
-#: their particle-steps, analysis included, with both cores of the 2-core machine busy.
+#: tests/test_cost.py checks the copy). The estimate takes the counts (FIRE steps per
+#: minimisation, bisection points) and prices the steps at their CPU cost (QS_CALIBRATION); the
+#: wall seconds per particle-step (the runs' wall time over their particle-steps, analysis
+#: included, both cores of the 2-core machine busy) are kept for the record.
 QS_FIRE_STEPS: tuple[tuple, ...] = (
     ('quasistatic', 0.15, 0.05, 3000, 2564, 0, 4.39e-08, 3),
     ('quasistatic', 0.15, 0.1, 3000, 7430, 0, 5.71e-08, 3),
@@ -278,8 +301,8 @@ def measured_points(protocol: str) -> str:
     return points_text((r[1], r[2]) for r in QS_FIRE_STEPS if r[0] == protocol)
 
 
-def _row_at_n(group, n: int) -> tuple[float, float, float]:
-    """(FIRE steps per minimisation, bisection points, seconds per particle-step) at N = n
+def _row_at_n(group, n: int) -> tuple[float, float]:
+    """(FIRE steps per minimisation, bisection points) at N = n
     from the rows of one (protocol, delta, x_s), one row per measured N: between two
     measured N a power law through both (log-log interpolation, so each pair of N keeps its
     own exponent); beyond the measured N the nearest row, its FIRE steps scaled by
@@ -287,15 +310,14 @@ def _row_at_n(group, n: int) -> tuple[float, float, float]:
     group = sorted(group, key=lambda r: r[3])
     if n <= group[0][3] or n >= group[-1][3]:
         r = group[0] if n <= group[0][3] else group[-1]
-        return r[4] * (n / r[3]) ** QS_N_EXPONENT, float(r[5]), float(r[6])
+        return r[4] * (n / r[3]) ** QS_N_EXPONENT, float(r[5])
     log_n = np.log([r[3] for r in group])
     return (float(np.exp(np.interp(np.log(n), log_n, np.log([r[4] for r in group])))),
-            float(np.interp(np.log(n), log_n, [r[5] for r in group])),
-            float(np.interp(np.log(n), log_n, [r[6] for r in group])))
+            float(np.interp(np.log(n), log_n, [r[5] for r in group])))
 
 
-def _quasistatic_row(params: RunParams) -> tuple[float, float, float]:
-    """(FIRE steps per minimisation, bisection points, seconds per particle-step) for params:
+def _quasistatic_row(params: RunParams) -> tuple[float, float]:
+    """(FIRE steps per minimisation, bisection points) for params:
     the rows of its protocol and the nearest measured delta, at each measured x_s taken to
     params.n by `_row_at_n`, linear in x_s between them."""
     rows = [r for r in QS_FIRE_STEPS if r[0] == params.protocol and abs(r[1] - params.delta) <= QS_REACH_DELTA]
@@ -310,7 +332,7 @@ def _quasistatic_row(params: RunParams) -> tuple[float, float, float]:
     by_x_s: dict[float, list] = {}
     for r in rows:
         by_x_s.setdefault(r[2], []).append(r)
-    x, columns = [], ([], [], [])
+    x, columns = [], ([], [])
     for x_s, group in sorted(by_x_s.items()):
         x.append(x_s)
         for column, value in zip(columns, _row_at_n(group, params.n)):
@@ -331,7 +353,7 @@ def quasistatic_phase_steps(params: RunParams) -> dict:
     """{phase: steps} of the quasi-static protocols: the compression (exact), the dynamic
     loading of "quasistatic_unload" (exact), then `minimisations` of the measured mean FIRE
     steps each (QS_FIRE_STEPS)."""
-    fire_per_minimisation, bisections, _ = _quasistatic_row(params)
+    fire_per_minimisation, bisections = _quasistatic_row(params)
     steps = {"compress": compress_steps(params)}
     if params.protocol == "quasistatic_unload":
         _, intervals = grid_intervals(params)
@@ -345,10 +367,19 @@ PHASE_MODELS = {"dynamic": dynamic_phase_steps, "quasistatic": quasistatic_phase
                 "quasistatic_unload": quasistatic_phase_steps}
 
 
-def seconds_per_particle_step(delta: float) -> float:
-    """Measured core-seconds per particle-step at size ratio delta (CALIBRATION, linear in delta)."""
-    table = np.array(CALIBRATION)
+def seconds_per_particle_step(delta: float, protocol: str = "dynamic") -> float:
+    """Measured CPU seconds per particle-step at size ratio delta, linear in delta between the
+    measured ones (CALIBRATION; QS_CALIBRATION for the quasi-static protocols)."""
+    table = np.array(CALIBRATION if protocol == "dynamic" else QS_CALIBRATION)
     return float(np.interp(delta, table[:, 0], table[:, 1]))
+
+
+def compile_s(protocols) -> float:
+    """CPU seconds of compiling, with a cold cache, the kernels runs of these protocols use (COMPILE_S)."""
+    protocols = set(protocols)
+    if not protocols:
+        return 0.0
+    return COMPILE_S["dynamic"] + (COMPILE_S["quasistatic"] if protocols - {"dynamic"} else 0.0)
 
 
 def estimate_run(params: RunParams) -> RunEstimate:
@@ -361,11 +392,11 @@ def estimate_run(params: RunParams) -> RunEstimate:
     _, intervals = grid_intervals(params)
     samples = 2 * (intervals + 1)
     particle_steps = int(sum(steps.values())) * params.n
-    if protocol in ("quasistatic", "quasistatic_unload"):
-        # the measured per-particle-step cost of these runs covers their analysis as well
-        core_s = particle_steps * _quasistatic_row(params)[2]
-    else:
+    if protocol == "dynamic":
         core_s = particle_steps * seconds_per_particle_step(params.delta) + samples * params.n * SAMPLE_S
+    else:  # a quasi-static run also analyses every bisection point
+        samples += int(round(_quasistatic_row(params)[1]))
+        core_s = particle_steps * seconds_per_particle_step(params.delta, protocol) + samples * params.n * QS_SAMPLE_S
     return RunEstimate(steps=steps, samples=samples, particle_steps=particle_steps, core_s=core_s)
 
 
@@ -388,20 +419,28 @@ def run_order(costs, order: str = "longest") -> list[int]:
     return sorted(index, key=lambda i: -key[i] if order == "longest" else key[i])
 
 
-def makespan_s(costs, workers: int, order: str = "longest") -> float:
+def makespan_s(costs, workers: int, order: str = "longest", busy=()) -> float:
     """Wall time of running jobs of these core-seconds on `workers` single-core workers,
     submitted in `order` (run_order), each to the worker that frees up first (what a Dask
-    scheduler does with one task per run)."""
+    scheduler does with one task per run).
+
+    busy : seconds until each of the workers already busy is free (the runs under way);
+    more than `workers` of them raise ValueError.
+    """
     if workers < 1:
         raise ValueError(f"workers: must be >= 1, got {workers}")
-    loads = [0.0] * workers
+    busy = [float(b) for b in busy]
+    if len(busy) > workers:
+        raise ValueError(f"busy: {len(busy)} busy workers of {workers}")
+    loads = busy + [0.0] * (workers - len(busy))
     for i in run_order(costs, order):
         k = loads.index(min(loads))
         loads[k] += costs[i]
     return max(loads) if loads else 0.0
 
 
-__all__ = ["CALIBRATION", "SAMPLE_S", "RELAX_TIME", "NEAR_FRACTION", "QS_FIRE_STEPS", "QS_N_EXPONENT", "QS_REACH_DELTA", "QS_REACH_X_S",
-           "CostModelError", "RunEstimate", "measured_points", "points_text", "PHASE_MODELS", "grid_intervals", "compress_steps", "minimisations",
-           "dynamic_phase_steps",
-           "quasistatic_phase_steps", "seconds_per_particle_step", "estimate_run", "RUN_ORDERS", "run_order", "makespan_s"]
+__all__ = ["CALIBRATION", "SAMPLE_S", "QS_CALIBRATION", "QS_SAMPLE_S", "COMPILE_S", "RELAX_TIME", "NEAR_FRACTION",
+           "QS_FIRE_STEPS", "QS_N_EXPONENT", "QS_REACH_DELTA", "QS_REACH_X_S", "CostModelError", "RunEstimate",
+           "measured_points", "points_text", "PHASE_MODELS", "grid_intervals", "compress_steps", "minimisations",
+           "dynamic_phase_steps", "quasistatic_phase_steps", "seconds_per_particle_step", "compile_s", "estimate_run",
+           "RUN_ORDERS", "run_order", "makespan_s"]

@@ -69,7 +69,39 @@ def _info_value(value) -> str:
 
 def write_extxyz(path, pos, radius, species, box, q6=None, info: dict | None = None,
                  symbols: tuple[str, str] = SPECIES_SYMBOLS) -> Path:
-    """One frame of extended XYZ (module docstring); info: extra key=value pairs (str, int, float, bool)."""
+    """Write one frame of extended XYZ (module docstring), atomically.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file to write; its folder is created.
+    pos : numpy.ndarray
+        (N, 3) float64 particle centres in r_L.
+    radius : numpy.ndarray
+        (N,) float64 radii in r_L.
+    species : numpy.ndarray
+        (N,) integers, 0 large and 1 small.
+    box : float
+        Edge of the cubic periodic box in r_L.
+    q6 : numpy.ndarray or None
+        (N,) float64 per-particle q_6 (paper eq. 3 before the average); None leaves the column out.
+    info : dict or None
+        Extra key=value pairs of the comment line (str, int, float or bool values; keys
+        plain words other than Lattice, Properties and pbc).
+    symbols : tuple of str
+        Element symbols of (large, small) particles (default SPECIES_SYMBOLS, Xe and Ne).
+
+    Returns
+    -------
+    pathlib.Path
+        The file written.
+
+    Raises
+    ------
+    ValueError
+        For arrays of the wrong shape, non-finite values, species other than 0 and 1, or a
+        reserved or malformed info key.
+    """
     pos, radius, species, box, q6 = _check(pos, radius, species, box, q6)
     keys = dict(info or {})
     for reserved in ("Lattice", "Properties", "pbc"):
@@ -91,7 +123,38 @@ def write_extxyz(path, pos, radius, species, box, q6=None, info: dict | None = N
 
 
 def write_lammps_dump(path, pos, radius, species, box, q6=None, step: int = 0) -> Path:
-    """One frame of a LAMMPS text dump, ITEM: ATOMS id type radius x y z [q6] (module docstring)."""
+    """Write one frame of a LAMMPS text dump, ITEM: ATOMS id type radius x y z [q6], atomically.
+
+    Types are 1 large and 2 small, ids count from 1, the box bounds are 0 .. box in every
+    direction, periodic (module docstring).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file to write; its folder is created.
+    pos : numpy.ndarray
+        (N, 3) float64 particle centres in r_L.
+    radius : numpy.ndarray
+        (N,) float64 radii in r_L.
+    species : numpy.ndarray
+        (N,) integers, 0 large and 1 small.
+    box : float
+        Edge of the cubic periodic box in r_L.
+    q6 : numpy.ndarray or None
+        (N,) float64 per-particle q_6 (paper eq. 3 before the average); None leaves the column out.
+    step : int
+        The ITEM: TIMESTEP value.
+
+    Returns
+    -------
+    pathlib.Path
+        The file written.
+
+    Raises
+    ------
+    ValueError
+        For arrays of the wrong shape, non-finite values or species other than 0 and 1.
+    """
     pos, radius, species, box, q6 = _check(pos, radius, species, box, q6)
     n = pos.shape[0]
     header = [
@@ -106,7 +169,30 @@ def write_lammps_dump(path, pos, radius, species, box, q6=None, step: int = 0) -
 
 
 def write_configuration(path, config, fmt: str, info: dict | None = None) -> Path:
-    """Write a Configuration (or any object with pos, radius, species, box, q6) as fmt ("extxyz" or "lammps-dump")."""
+    """Write a kept configuration as extended XYZ or a LAMMPS text dump.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file to write; its folder is created.
+    config : granjam.protocol.Configuration
+        A kept configuration, or any object with pos, radius, species, box and q6; its
+        label, branch and phi (when it has them) join the extended-XYZ comment line.
+    fmt : str
+        "extxyz" or "lammps-dump" (FORMATS).
+    info : dict or None
+        Extra extended-XYZ key=value pairs (`write_extxyz`); not written to a LAMMPS dump.
+
+    Returns
+    -------
+    pathlib.Path
+        The file written.
+
+    Raises
+    ------
+    ValueError
+        For an unknown fmt, or as the writer of that format.
+    """
     if fmt not in FORMATS:
         raise ValueError(f"format: must be one of {', '.join(FORMATS)}, got {fmt!r}")
     if fmt == "extxyz":

@@ -269,17 +269,180 @@ def default_phi_bounds(delta: float, x_s: float) -> tuple[float, float]:
 LIMIT_FIELDS = {"fire_max_steps": 1_000_000}
 
 
+# --------------------------------------------------------------------------- what each field means
+
+#: units of the model (module docstring), as the field table and the store attributes write them
+UNIT_TIME = "(rho r_L^3 / kappa)^(1/2)"
+UNIT_RATE = "(kappa / (rho r_L^3))^(1/2)"  # packing fraction per unit time
+UNIT_VELOCITY = "r_L (kappa / (rho r_L^3))^(1/2)"
+UNIT_ENERGY = "kappa r_L^2"
+UNIT_DAMPING = "(rho r_L^3 kappa)^(1/2)"  # force per velocity
+
+
+@dataclass(frozen=True)
+class ValueRange:
+    """An interval of accepted values of a number; ``str()`` is how messages and the docs state it.
+
+    Parameters
+    ----------
+    low, high : float or None
+        The bounds; None: unbounded on that side.
+    low_open, high_open : bool
+        True when the bound itself is refused.
+    """
+
+    low: float | None = None
+    high: float | None = None
+    low_open: bool = False
+    high_open: bool = False
+
+    def __contains__(self, value) -> bool:
+        if self.low is not None and (value <= self.low if self.low_open else value < self.low):
+            return False
+        if self.high is not None and (value >= self.high if self.high_open else value > self.high):
+            return False
+        return True
+
+    def __str__(self) -> str:
+        if self.low is not None and self.high is not None:
+            return f"in {'(' if self.low_open else '['}{self.low:g}, {self.high:g}{')' if self.high_open else ']'}"
+        if self.low is not None:
+            return f"{'>' if self.low_open else '>='} {self.low:g}"
+        if self.high is not None:
+            return f"{'<' if self.high_open else '<='} {self.high:g}"
+        return "any"
+
+
+POSITIVE = ValueRange(0.0, low_open=True)
+NON_NEGATIVE = ValueRange(0.0)
+AT_LEAST_ONE = ValueRange(1)
+
+
+@dataclass(frozen=True)
+class FieldInfo:
+    """What one RunParams field is: the field table FIELD_INFO holds one per field.
+
+    Parameters
+    ----------
+    unit : str
+        Its unit in the model's units ("1": a dimensionless number).
+    meaning : str
+        What it sets, with the paper section or design-document section.
+    range : ValueRange or None
+        The values RunParams accepts on their own (its validation states this range).
+    choices : tuple of str
+        The accepted values of a string field.
+    constraint : str
+        Rules that involve other fields.
+    default : str
+        How RunParams resolves a default of None.
+    """
+
+    unit: str
+    meaning: str
+    range: ValueRange | None = None
+    choices: tuple[str, ...] = ()
+    constraint: str = ""
+    default: str = ""
+
+    @property
+    def valid(self) -> str:
+        """The accepted values in words: the range or choices, then the constraint."""
+        parts = [f"one of {', '.join(map(repr, self.choices))}"] if self.choices else []
+        if self.range is not None:
+            parts.append(str(self.range))
+        if self.constraint:
+            parts.append(self.constraint)
+        return "; ".join(parts)
+
+
+_PHI_BOUNDS_DEFAULT = "default_phi_bounds(delta, x_s): a measured node table (design.md \"Jamming diagram\")"
+
+#: the meaning, unit and accepted values of every RunParams field (docs/reference/spec-fields.md is
+#: generated from it; RunParams' validation messages state these ranges)
+FIELD_INFO = {
+    "n": FieldInfo("1", "number of particles N, large and small together (paper section 2)", ValueRange(2),
+                   constraint="the box edge at phi_max must exceed 2 (2 r_max + skin), the minimum-image limit"),
+    "delta": FieldInfo("1", "size ratio r_S / r_L of the small to the large radius (paper section 2)",
+                       ValueRange(0.0, 1.0, low_open=True)),
+    "x_s": FieldInfo("1", "volume concentration of small particles X_S = N_S delta^3 / (N_L + N_S delta^3); "
+                          "N_S is rounded to the nearest integer (paper section 2)", ValueRange(0.0, 1.0)),
+    "seed": FieldInfo("1", "seed of the random placement and initial velocities; runs that differ only in it "
+                           "are replicas", ValueRange(0)),
+    "kappa": FieldInfo("kappa", "stiffness of the linear spring F_n = kappa xi - gamma_n v_n of a contact with "
+                                "overlap xi (paper section 2); 1 sets the unit of force", POSITIVE),
+    "gamma_n": FieldInfo(UNIT_DAMPING, "normal dashpot coefficient of a contact (paper section 2)", NON_NEGATIVE,
+                         constraint="no pair type present may be overdamped: (gamma_n / (2 m_ij))^2 < kappa / m_ij"),
+    "gamma_b": FieldInfo(UNIT_DAMPING, "background damping: a force -gamma_b v on every particle (paper section 2)",
+                         NON_NEGATIVE),
+    "dt_fraction": FieldInfo("1", "time step dt as a fraction of the smallest contact time t_c,min of the pair "
+                                  "types present; quasi-static protocols: FIRE's initial step",
+                             ValueRange(0.0, DT_FRACTION_LIMIT, low_open=True)),
+    "phi_ini": FieldInfo("1", "packing fraction of the random placement (overlaps allowed)",
+                         ValueRange(0.0, 1.0, low_open=True, high_open=True), constraint="below phi_0"),
+    "phi_0": FieldInfo("1", "lowest packing fraction: end of the compression, start of the loading and end of the "
+                            "unloading; below the jamming densities", constraint="phi_ini < phi_0 < phi_max",
+                       default=_PHI_BOUNDS_DEFAULT),
+    "phi_max": FieldInfo("1", "highest packing fraction, where the loading turns into the unloading",
+                         ValueRange(high=1.0, high_open=True), constraint="above phi_0",
+                         default=_PHI_BOUNDS_DEFAULT),
+    "rate_compress": FieldInfo(UNIT_RATE, "compression rate from phi_ini to phi_0, in packing fraction per unit "
+                                          "time", POSITIVE),
+    "rate_load": FieldInfo(UNIT_RATE, "loading rate from phi_0 to phi_max (dynamic and quasistatic_unload)",
+                           POSITIVE),
+    "rate_unload": FieldInfo(UNIT_RATE, "unloading rate from phi_max back to phi_0 (dynamic)", POSITIVE,
+                             default="rate_load / 10, as in the paper"),
+    "phi_step": FieldInfo("1", "spacing of the sample grid phi = k phi_step on both branches; quasi-static "
+                               "protocols: the affine step", POSITIVE,
+                          constraint="at most (phi_max - phi_0) / 4, so that at least 4 samples lie between them"),
+    "v_ini": FieldInfo(UNIT_VELOCITY, "initial velocity components are uniform in [-v_ini, v_ini]", NON_NEGATIVE),
+    "relax_ke": FieldInfo(UNIT_ENERGY, "the relaxation at phi_0 ends when the kinetic energy per particle falls "
+                                       "below it (dynamic)", NON_NEGATIVE),
+    "relax_max_time": FieldInfo(UNIT_TIME, "longest relaxation at phi_0 (dynamic)", POSITIVE),
+    "skin": FieldInfo("r_L", "Verlet skin of the neighbour list; changes the cost of a run, not its result",
+                      POSITIVE, default="default_skin(delta, x_s): the measured fastest skin of the nearest "
+                                        "benchmark scene"),
+    "overlap_limit": FieldInfo("1", "a run fails when an overlap exceeds this multiple of the smaller radius "
+                                    "(after the compression)", POSITIVE),
+    "keep_every": FieldInfo("1", "spacing in phi of the coarse kept configurations of the unloading", POSITIVE),
+    "adaptive_speedup": FieldInfo("1", "the unloading runs this many times faster away from transitions; 1 is the "
+                                       "fixed-rate protocol (dynamic)", ValueRange(1.0)),
+    "near_distance": FieldInfo("1", "near a transition when the pressure extrapolated from the last two samples "
+                                    "vanishes within this distance in phi (dynamic)", POSITIVE),
+    "near_change": FieldInfo("1", "near a transition when the fraction of large or of small particles in contact "
+                                  "changed by more than this over the last grid interval; quasi-static: unloading "
+                                  "intervals with a larger change of n_L or n_S are bisected", POSITIVE),
+    "refine": FieldInfo("1", "sub-samples of the contact observables per grid interval near a transition: the "
+                             "run's fine series (dynamic)", AT_LEAST_ONE),
+    "protocol": FieldInfo("", "dynamic: MD at finite rates; quasistatic: affine steps with a FIRE 2.0 minimisation "
+                              "at every sample of both branches; quasistatic_unload: dynamic loading, quasi-static "
+                              "unloading (design.md \"Quasi-static protocol\")", choices=PROTOCOLS),
+    "fire_force_tol": FieldInfo("1", "a FIRE minimisation converges at max |F_i| <= fire_force_tol x the mean "
+                                     "contact force (quasi-static)", POSITIVE),
+    "fire_max_steps": FieldInfo("1", "most FIRE steps of one minimisation before the run fails (quasi-static); "
+                                     "not part of a run's identity: raising it keeps a store's done runs",
+                                AT_LEAST_ONE),
+    "phi_resolution": FieldInfo("1", "quasi-static unloading intervals where n_L or n_S changes by more than "
+                                     "near_change are bisected down to this spacing in phi", POSITIVE),
+}
+
+
 @dataclass(frozen=True)
 class RunParams:
     """All parameters of one (delta, x_s, seed) compression run, validated on creation.
 
-    Rates are packing-fraction changes per unit (dimensionless) time. phi_0 and phi_max
-    default to `default_phi_bounds(delta, x_s)`; rate_unload defaults to rate_load / 10.
+    Every field is a keyword argument with a default; FIELD_INFO holds the unit, accepted
+    values and meaning of each (the reference page "Spec fields" is made from it). Rates are
+    packing-fraction changes per unit (dimensionless) time. phi_0 and phi_max default to
+    `default_phi_bounds(delta, x_s)`; rate_unload defaults to rate_load / 10; skin (Verlet
+    skin, r_L) defaults to `default_skin(delta, x_s)`, the measured fastest skin of the
+    nearest benchmark scene (benchmarks/results/skin.json); it changes the cost of a run,
+    not its physics (the list always holds every contact).
 
     Adaptive unloading (granjam.protocol): away from a transition the unloading rate is
     raised by `adaptive_speedup` (1 = the fixed-rate protocol, the default). The default
     rates (rate_unload 3e-5, loading 10x faster) and 4 sub-samples near transitions are
-    justified by the speed-versus-error study (README "Speed against error"): the
+    justified by the speed-versus-error study (docs/studies/speed-vs-error.md): the
     adaptive option did not pay at delta >= 0.73. The packing counts as near
     a transition when the pressure, extrapolated linearly from the last two samples,
     vanishes within near_distance in phi, or when the fraction of large or of small
@@ -299,9 +462,11 @@ class RunParams:
     quasi-static loading's minimisations, through the loading's own jamming region, are
     three quarters of that protocol's FIRE steps (docs/design.md "Quasi-static protocol").
 
-    skin (Verlet skin, r_L) defaults to `default_skin(delta, x_s)`, the measured fastest
-    skin of the nearest benchmark scene (benchmarks/results/skin.json); it changes the
-    cost of a run, not its physics (the list always holds every contact).
+    Raises
+    ------
+    ParameterError
+        When a field has the wrong type or is outside its accepted values; the error's
+        `field` names it.
     """
 
     n: int = 6000
@@ -339,8 +504,8 @@ class RunParams:
         for f in fields(self):
             value = getattr(self, f.name)
             if f.name == "protocol":
-                if value not in PROTOCOLS:
-                    raise ParameterError("protocol", f"must be one of {', '.join(map(repr, PROTOCOLS))}, got {value!r}")
+                if value not in FIELD_INFO["protocol"].choices:
+                    raise ParameterError("protocol", f"must be {FIELD_INFO['protocol'].valid}, got {value!r}")
             elif f.name in ("n", "seed", "refine", "fire_max_steps"):
                 if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
                     raise ParameterError(f.name, f"must be an integer, got {value!r}")
@@ -352,40 +517,26 @@ class RunParams:
                 if not math.isfinite(value):
                     raise ParameterError(f.name, f"must be finite, got {value!r}")
                 set_(f.name, value)
-        if not 0.0 < self.delta <= 1.0:
-            raise ParameterError("delta", f"size ratio must be in (0, 1], got {self.delta}")
-        if not 0.0 <= self.x_s <= 1.0:
-            raise ParameterError("x_s", f"small-particle volume concentration must be in [0, 1], got {self.x_s}")
-        if self.n < 2:
-            raise ParameterError("n", f"need at least 2 particles, got {self.n}")
-        if self.seed < 0:
-            raise ParameterError("seed", f"must be >= 0, got {self.seed}")
+        self._check_range("delta", "size ratio ")
+        self._check_range("x_s", "small-particle volume concentration ")
+        if self.n not in FIELD_INFO["n"].range:
+            raise ParameterError("n", f"need at least {FIELD_INFO['n'].range.low} particles, got {self.n}")
+        self._check_range("seed")
         if self.skin is None:
             set_("skin", default_skin(self.delta, self.x_s))
-        for name in ("kappa", "rate_compress", "rate_load", "phi_step", "skin", "overlap_limit", "keep_every", "relax_max_time"):
-            if getattr(self, name) <= 0.0:
-                raise ParameterError(name, f"must be > 0, got {getattr(self, name)}")
-        for name in ("gamma_n", "gamma_b", "v_ini", "relax_ke"):
-            if getattr(self, name) < 0.0:
-                raise ParameterError(name, f"must be >= 0, got {getattr(self, name)}")
-        for name in ("fire_force_tol", "phi_resolution"):
-            if getattr(self, name) <= 0.0:
-                raise ParameterError(name, f"must be > 0, got {getattr(self, name)}")
-        if self.fire_max_steps < 1:
-            raise ParameterError("fire_max_steps", f"must be >= 1, got {self.fire_max_steps}")
-        if self.refine < 1:
-            raise ParameterError("refine", f"sub-samples per grid interval must be >= 1, got {self.refine}")
-        if self.adaptive_speedup < 1.0:
-            raise ParameterError("adaptive_speedup", f"must be >= 1 (1 = fixed rate), got {self.adaptive_speedup}")
-        if self.near_distance <= 0.0:
-            raise ParameterError("near_distance", f"must be > 0, got {self.near_distance}")
-        if self.near_change <= 0.0:
-            raise ParameterError("near_change", f"must be > 0, got {self.near_change}")
-        if not 0.0 < self.dt_fraction <= DT_FRACTION_LIMIT:
+        for name in ("kappa", "rate_compress", "rate_load", "phi_step", "skin", "overlap_limit", "keep_every",
+                     "relax_max_time", "gamma_n", "gamma_b", "v_ini", "relax_ke", "fire_force_tol", "phi_resolution",
+                     "fire_max_steps"):
+            self._check_range(name)
+        self._check_range("refine", "sub-samples per grid interval ")
+        self._check_range("adaptive_speedup", suffix=" (1 = fixed rate)")
+        self._check_range("near_distance")
+        self._check_range("near_change")
+        if self.dt_fraction not in FIELD_INFO["dt_fraction"].range:
             t_c = self._contact_time_min_or_nan()
             raise ParameterError(
                 "dt_fraction",
-                f"time step must be in (0, {DT_FRACTION_LIMIT}] of the smallest contact time "
+                f"time step must be {FIELD_INFO['dt_fraction'].range} of the smallest contact time "
                 f"t_c,min = {t_c:.4g}; {self.dt_fraction} gives dt = {self.dt_fraction * t_c:.4g}, "
                 f"the limit is dt = {DT_FRACTION_LIMIT * t_c:.4g}",
             )
@@ -396,16 +547,13 @@ class RunParams:
             set_("phi_max", phi_max)
         if self.rate_unload is None:
             set_("rate_unload", self.rate_load / 10.0)
-        if self.rate_unload <= 0.0:
-            raise ParameterError("rate_unload", f"must be > 0, got {self.rate_unload}")
-        if not 0.0 < self.phi_ini < 1.0:
-            raise ParameterError("phi_ini", f"must be in (0, 1), got {self.phi_ini}")
+        self._check_range("rate_unload")
+        self._check_range("phi_ini")
         if not self.phi_ini < self.phi_0:
             raise ParameterError("phi_0", f"must exceed phi_ini = {self.phi_ini}, got {self.phi_0}")
         if not self.phi_0 < self.phi_max:
             raise ParameterError("phi_0", f"must be below phi_max = {self.phi_max}, got {self.phi_0}")
-        if self.phi_max >= 1.0:
-            raise ParameterError("phi_max", f"must be < 1, got {self.phi_max}")
+        self._check_range("phi_max")
         if self.phi_step > (self.phi_max - self.phi_0) / 4:
             raise ParameterError("phi_step", f"{self.phi_step} leaves fewer than 4 samples between phi_0 and phi_max")
         n_large, n_small = self.counts
@@ -421,6 +569,12 @@ class RunParams:
             raise ParameterError("n", f"{self.n} particles give a box edge {box_min:.3g} at phi_max = {self.phi_max}, "
                                       f"below the minimum-image limit {need:.3g}; use more particles")
 
+    def _check_range(self, name: str, prefix: str = "", suffix: str = "") -> None:
+        """Raise a ParameterError naming `name` when its value is outside FIELD_INFO[name].range."""
+        value = getattr(self, name)
+        if value not in FIELD_INFO[name].range:
+            raise ParameterError(name, f"{prefix}must be {FIELD_INFO[name].range}{suffix}, got {value}")
+
     def _contact_time_min_or_nan(self) -> float:
         try:
             return min_contact_time(self.delta, *particle_counts(self.n, self.delta, self.x_s), self.kappa, self.gamma_n)
@@ -434,10 +588,12 @@ class RunParams:
 
     @property
     def r_small(self) -> float:
+        """Radius of a small particle in r_L (= delta)."""
         return self.delta
 
     @property
     def contact_time_min(self) -> float:
+        """Smallest contact time t_c of the pair types present, in (rho r_L^3 / kappa)^(1/2)."""
         return min_contact_time(self.delta, *self.counts, self.kappa, self.gamma_n)
 
     @property
@@ -456,7 +612,22 @@ class RunParams:
 
     @classmethod
     def from_dict(cls, values: dict) -> "RunParams":
-        """Build from a mapping; unknown keys raise a ParameterError naming them."""
+        """Build from a mapping of field names to values.
+
+        Parameters
+        ----------
+        values : dict
+            {field name: value}; fields left out take their defaults.
+
+        Returns
+        -------
+        RunParams
+
+        Raises
+        ------
+        ParameterError
+            For an unknown key (naming it) or an invalid value.
+        """
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(values) - known)
         if unknown:
@@ -464,6 +635,7 @@ class RunParams:
         return cls(**values)
 
     def replace(self, **changes) -> "RunParams":
+        """A copy with the given fields changed, validated again."""
         return dataclasses.replace(self, **changes)
 
 
@@ -487,7 +659,9 @@ def particle_volume(radius: np.ndarray) -> float:
 
 __all__ = [
     "LARGE", "SMALL", "PAIR_TYPES", "PROTOCOLS", "PHI_MONO", "DT_FRACTION_LIMIT", "SKIN_TABLE", "ParameterError",
-    "RunParams", "LIMIT_FIELDS", "particle_counts", "realised_x_s", "SPECIES_RTOL", "species_from_radius", "sphere_mass",
+    "RunParams", "LIMIT_FIELDS", "FIELD_INFO", "FieldInfo", "ValueRange", "UNIT_TIME", "UNIT_RATE", "UNIT_VELOCITY",
+    "UNIT_ENERGY", "UNIT_DAMPING",
+    "particle_counts", "realised_x_s", "SPECIES_RTOL", "species_from_radius", "sphere_mass",
     "effective_mass", "contact_time", "restitution", "pair_masses",
     "pair_types_present", "min_contact_time", "default_skin", "furnas_x_star", "furnas_lower", "furnas_upper",
     "furnas_phi_j", "furnas_second_line", "default_phi_bounds", "BOUNDS_DELTA", "BOUNDS_X_S", "radii_and_species",

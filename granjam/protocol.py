@@ -80,7 +80,27 @@ class RunInterrupted(RuntimeError):
 
 @dataclass(frozen=True)
 class Configuration:
-    """A kept packing; arrays in particle-id order, positions wrapped into [0, box)."""
+    """A kept packing; arrays in particle-id order, positions wrapped into [0, box).
+
+    Attributes
+    ----------
+    label : str
+        "phi_max", "coarse", "jump_L", "below_jump_L", "jump_S" or "below_jump_S".
+    branch : str
+        "load" or "unload".
+    phi : float
+        Packing fraction.
+    pos : numpy.ndarray
+        (N, 3) float64 particle centres in r_L.
+    radius : numpy.ndarray
+        (N,) float64 radii in r_L (1 large, delta small).
+    species : numpy.ndarray
+        (N,) int8, 0 large and 1 small.
+    box : float
+        Edge of the cubic periodic box in r_L.
+    q6 : numpy.ndarray
+        (N,) float64 per-particle q_6 over all contacts (paper eq. 3 before the average).
+    """
 
     label: str  # "phi_max", "coarse", "jump_L", "below_jump_L", "jump_S", "below_jump_S"
     branch: str
@@ -94,11 +114,24 @@ class Configuration:
 
 @dataclass(frozen=True)
 class RunResult:
-    """series: xarray.Dataset over (branch, phi); configs: kept `Configuration`s; stats:
-    cost and bookkeeping (steps, dt, wall_s, particle_steps, rebuilds, code_version, ...,
-    n_large, n_small and x_s_realised, the X_S of the rounded counts); fine: the unloading
-    contact observables at every grid point and sub-sample, over dim "sample" in the order
-    sampled (phi decreasing)."""
+    """What one run of the protocol returns.
+
+    Attributes
+    ----------
+    params : RunParams
+        The run's resolved parameters.
+    series : xarray.Dataset
+        The scalar series (SERIES_VARS) over (branch, phi), phi on the grid k phi_step.
+    configs : list of Configuration
+        The kept configurations.
+    stats : dict
+        Cost and bookkeeping: steps, dt, wall_s, cpu_s (CPU seconds of the calling thread),
+        particle_steps, rebuilds, code_version, ..., n_large, n_small and x_s_realised, the
+        X_S of the rounded counts.
+    fine : xarray.Dataset or None
+        The unloading contact observables at every grid point and sub-sample, over dim
+        "sample" in the order sampled (phi decreasing).
+    """
 
     params: RunParams
     series: "object"
@@ -165,6 +198,9 @@ class _Run:
         self.relax_time = 0.0
         self.wall_before = 0.0
         self.t_start = time.perf_counter()
+        # CPU seconds of the thread running the protocol (a Dask worker's other threads are not the run's)
+        self.cpu_before = 0.0
+        self.cpu_start = time.thread_time()
         self.last_checkpoint = time.perf_counter()
         self.energy_in = 0.0
         self.state = None
@@ -479,6 +515,7 @@ class _Run:
         """The last boundary's checkpoint, the minimisations finished since and the one under way."""
         out = dict(self.at_boundary)
         out["wall_s"] = np.array(self.wall_before + time.perf_counter() - self.t_start)
+        out["cpu_s"] = np.array(self.cpu_before + time.thread_time() - self.cpu_start)
         out["inside/finished"] = np.array(len(self.journal))
         for i, (steps, arrays) in enumerate(self.journal):
             out[f"inside/{i}/steps"] = np.array(steps)
@@ -579,6 +616,7 @@ class _Run:
             "phase": np.array(self.phase), "segment": np.array(self.segment), "relax_time": np.array(self.relax_time),
             "energy_in": np.array(self.energy_in), "best_drop": np.array([self.best_drop["L"], self.best_drop["S"]]),
             "wall_s": np.array(self.wall_before + time.perf_counter() - self.t_start),
+            "cpu_s": np.array(self.cpu_before + time.thread_time() - self.cpu_start),
         }
         for v in SERIES_VARS:
             out[f"series/{v}"] = self.series[v]
@@ -608,6 +646,8 @@ class _Run:
         self.relax_time, self.energy_in = float(s["relax_time"]), float(s["energy_in"])
         self.best_drop = {"L": float(s["best_drop"][0]), "S": float(s["best_drop"][1])}
         self.wall_before = float(s["wall_s"])
+        # a checkpoint written before CPU time was kept: its wall time bounds the CPU time of one thread
+        self.cpu_before = float(s["cpu_s"]) if "cpu_s" in s else self.wall_before
         for v in SERIES_VARS:
             self.series[v] = np.array(s[f"series/{v}"])
         for v in FINE_VARS:
@@ -649,7 +689,9 @@ class _Run:
         n_large, n_small = p.counts
         data = {v: (("branch", "phi"), self.series[v]) for v in SERIES_VARS}
         wall = self.wall_before + time.perf_counter() - self.t_start
-        stats = {"steps": self.state.steps, "dt": p.dt, "wall_s": wall, "particle_steps": self.state.steps * p.n,
+        cpu = self.cpu_before + time.thread_time() - self.cpu_start
+        stats = {"steps": self.state.steps, "dt": p.dt, "wall_s": wall, "cpu_s": cpu,
+                 "particle_steps": self.state.steps * p.n,
                  "rebuilds": self.state.rebuilds, "code_version": code_version(),
                  "relax_time": self.relax_time, "steps_per_sample_load": self.n_load,
                  "steps_per_sample_unload": self.n_unload, "steps_per_sample_fast": self.n_fast,
@@ -695,16 +737,45 @@ def run_protocol(params: RunParams, progress=None, checkpoint=None, checkpoint_i
                  resume: dict | None = None, stop=None) -> RunResult:
     """Run the full protocol for `params` and return its series and kept configurations.
 
-    progress(phase, phi, fraction) is called at every boundary and, in quasi-static runs,
-    every STOP_CHECK_FIRE_STEPS FIRE steps of a minimisation. checkpoint(state) is
-    called with a dict of numpy arrays at a boundary once checkpoint_interval_s of wall
-    time has passed since the last one, and in quasi-static runs also every
-    STOP_CHECK_FIRE_STEPS FIRE steps of a minimisation once that time has passed;
-    `run_protocol(params, resume=state)` continues from it and returns bit for bit what
-    the uninterrupted run returns (stats aside). stop() is asked at every boundary and
-    every STOP_CHECK_FIRE_STEPS steps of a minimisation, where True makes the run write a
-    checkpoint (if checkpoint is given) and raise RunInterrupted. Raises SimulationError
-    when the run becomes unstable.
+    The protocol (paper section 2; docs/design.md "Protocol" and "Quasi-static protocol"):
+    random placement at phi_ini, compression to phi_0, then loading to phi_max and unloading
+    back to phi_0, with the observables sampled on the grid phi = k phi_step. A run resumed
+    from one of its checkpoints (`resume`) returns bit for bit what the uninterrupted run
+    returns (stats aside).
+
+    Parameters
+    ----------
+    params : RunParams
+        The run's parameters.
+    progress : callable or None
+        progress(phase, phi, fraction), called at every boundary and, in quasi-static runs,
+        every STOP_CHECK_FIRE_STEPS FIRE steps of a minimisation.
+    checkpoint : callable or None
+        checkpoint(state), called with a dict of numpy arrays at a boundary once
+        checkpoint_interval_s of wall time has passed since the last one (quasi-static runs:
+        also inside a minimisation, every STOP_CHECK_FIRE_STEPS FIRE steps).
+    checkpoint_interval_s : float
+        Least wall-clock seconds between two checkpoints, >= 0.
+    resume : dict or None
+        A state that checkpoint was given, to continue from.
+    stop : callable or None
+        stop(), asked at every boundary and every STOP_CHECK_FIRE_STEPS steps of a
+        minimisation; True makes the run write a checkpoint (when checkpoint is given) and
+        raise RunInterrupted.
+
+    Returns
+    -------
+    RunResult
+        The series, the kept configurations, the cost and the fine series.
+
+    Raises
+    ------
+    SimulationError
+        When the run becomes unstable (non-finite values, runaway kinetic energy, an
+        overlap beyond overlap_limit) or a minimisation exceeds fire_max_steps; it names
+        the phase, the step and phi.
+    RunInterrupted
+        When stop() returned True.
     """
     if not isinstance(params, RunParams):
         raise TypeError(f"params: expected RunParams, got {type(params).__name__}")

@@ -13,6 +13,7 @@ from __future__ import annotations
 import functools
 import json
 import subprocess
+import sys
 from pathlib import Path
 
 from . import __version__
@@ -66,4 +67,27 @@ def code_version() -> str:
     return f"{__version__}+g{commit}" + (".dirty" if dirty else "")
 
 
-__all__ = ["code_version", "git_describe"]
+def add_version_argument(parser) -> None:
+    """Give an argparse parser ``--version``, printing the program and ``code_version()``.
+
+    Parameters
+    ----------
+    parser : argparse.ArgumentParser
+        The command's parser; its ``prog`` names the command in the printed line.
+    """
+    import argparse
+
+    class _Version(argparse.Action):
+        # the version is computed only when asked: code_version() runs git
+        def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS, help=None):
+            super().__init__(option_strings=option_strings, dest=dest, default=default, nargs=0, help=help)
+
+        def __call__(self, parser, namespace, values, option_string=None):
+            # stdout, as argparse's own "version" action prints (parser.exit's message goes to stderr)
+            parser._print_message(f"{parser.prog} (granjam {code_version()})\n", sys.stdout)
+            parser.exit()
+
+    parser.add_argument("--version", action=_Version, help="print the granjam version with its git commit and exit")
+
+
+__all__ = ["add_version_argument", "code_version", "git_describe"]

@@ -52,6 +52,10 @@ RUN_COORDINATES = {
     "dt": _a("time step", _TIME, "dt_fraction times the smallest contact time of the run's pair types"),
     "wall_s": _a("wall time of the run", "s",
                  "wall-clock seconds of the protocol on one single-threaded worker, Numba compilation excluded (compile_s)"),
+    "cpu_s": _a("CPU time of the run", "s",
+                "CPU seconds of the thread that ran the protocol (earlier attempts resumed from a checkpoint "
+                "included), Numba compilation excluded; the cost figure called core-hours. NaN for runs stored "
+                "before it was recorded"),
     "compile_s": _a("compile time of the run", "s",
                     "wall-clock seconds the run spent compiling or loading Numba kernels (first run on a fresh worker)"),
     "particle_steps": _a("particle-steps of the run", "1", "steps times the particle number N (the cost measure)"),
@@ -337,7 +341,7 @@ def describe_store(root, path, info: dict, spec, code_version: str) -> None:
     for name in RUN_COORDINATES:
         if name not in root:
             string = name in _STRINGS
-            root.create_array(name, shape=shape, chunks=shape, dtype=str if string else "float64",
+            _store.new_array(root, name, shape=shape, chunks=shape, dtype=str if string else "float64",
                               fill_value=_STRINGS[name] if string else math.nan, dimension_names=list(_store.CELL_DIMS))
         elif tuple(root[name].shape) != shape:
             root[name].resize(shape)

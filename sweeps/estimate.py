@@ -1,13 +1,15 @@
 """Cost estimate of a sweep before any compute (`python -m sweeps.run SPEC --dry-run`).
 
-Per run, `granjam.cost.estimate_run` (steps per protocol phase times a measured cost per
-particle-step); per spec, the total core-hours and the wall time on W single-core
-workers in the order the sweep submits them (`--order`, longest first by default). A store that already holds done runs is read, never
-written: those runs are counted apart. With [grid] x_s_refine, each refinement point
-that may be added is costed as the costliest grid run of its delta: the points land on
-the ends of the second line, where the minimisations next to merging transitions are
-longest, and measured they cost 0.8-6x the mean grid run of their delta but at most
-0.65x the costliest grid cell (benchmarks/refinement_cost_check.py).
+Per run, `granjam.cost.estimate_run` (steps per protocol phase times a measured CPU cost per
+particle-step); per spec, the total core-hours (CPU time) and the wall time on W single-core
+workers in the order the sweep submits them (`--order`, longest first by default). When the
+Numba cache lacks the runs' kernels (sweeps.kernels.cache_state), the one compilation the
+coordinator does before its workers start is added to both (granjam.cost.compile_s). A store
+that already holds done runs is read, never written: those runs are counted apart. With
+[grid] x_s_refine, each refinement point that may be added is costed as the costliest grid
+run of its delta: the points land on the ends of the second line, where the minimisations
+next to merging transitions are longest, and measured they cost 0.8-6x the mean grid run of
+their delta but at most 0.65x the costliest grid cell (benchmarks/refinement_cost_check.py).
 """
 
 from __future__ import annotations
@@ -15,14 +17,17 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from granjam.cost import CostModelError, estimate_run, makespan_s, measured_points, points_text
+from granjam.cost import CostModelError, compile_s, estimate_run, makespan_s, measured_points, points_text
 
 
 @dataclass
 class SpecEstimate:
     """rows: [(RunPoint, RunEstimate or None, done: bool)]; refine_runs / refine_core_s: the
     most the refinement may add; workers and order: the worker count and the submission
-    order (granjam.cost.run_order) of the wall-time estimate."""
+    order (granjam.cost.run_order) of the wall-time estimate; compile_s: CPU seconds of the
+    one compilation before the runs (0 when the cache is warm or the workers are not this
+    machine's); cache: "warm", "cold", "unknown" (counted as cold) or "remote" (a
+    --scheduler cluster's workers, which warm up on their own)."""
 
     rows: list
     workers: int
@@ -30,28 +35,39 @@ class SpecEstimate:
     refine_runs: int = 0
     refine_core_s: float = 0.0
     notes: list = field(default_factory=list)
+    compile_s: float = 0.0
+    cache: str = "warm"
 
     @property
     def todo(self) -> list:
         return [r for r in self.rows if not r[2]]
 
     @property
-    def core_s(self) -> float:
-        """Core-seconds of the runs not yet done (grid and planned refinement points)."""
+    def runs_core_s(self) -> float:
+        """Core-seconds (CPU) of the runs not yet done (grid and planned refinement points)."""
         return sum(e.core_s for _, e, _ in self.todo if e is not None)
 
     @property
+    def core_s(self) -> float:
+        """Core-seconds (CPU) of the runs not yet done and of the compilation, if any."""
+        return self.runs_core_s + (self.compile_s if self.todo else 0.0)
+
+    @property
     def wall_s(self) -> float:
-        return makespan_s([e.core_s for _, e, _ in self.todo if e is not None], self.workers, self.order)
+        """Wall seconds: the compilation (before the workers start), then the runs on the workers."""
+        runs = makespan_s([e.core_s for _, e, _ in self.todo if e is not None], self.workers, self.order)
+        return runs + (self.compile_s if self.todo else 0.0)
 
     @property
     def unknown(self) -> int:
         return sum(1 for _, e, _ in self.rows if e is None)
 
 
-def estimate_spec(spec, workers: int, store=None, order: str = "longest") -> SpecEstimate:
+def estimate_spec(spec, workers: int, store=None, order: str = "longest", local: bool = True) -> SpecEstimate:
     """Estimate every run of `spec`; runs the store at `store` (read only) holds as done are
-    marked; the wall time is for `workers` taking the runs in `order`."""
+    marked; the wall time is for `workers` taking the runs in `order`. local: the workers are
+    this machine's (a LocalCluster): a cold Numba cache adds one compilation (sweeps.kernels);
+    else (a --scheduler cluster) compilation is the workers' own and is not counted."""
     from sweeps import store as _store
 
     path = Path(store if store is not None else spec.store)
@@ -68,7 +84,10 @@ def estimate_spec(spec, workers: int, store=None, order: str = "longest") -> Spe
         if spec.x_s_refine is not None:
             from sweeps.refine import read_refinement, with_added
 
-            record = read_refinement(path)
+            try:
+                record = read_refinement(path)
+            except _store.StoreError:  # a damaged refinement.json: the sweep itself refuses it (exit 3)
+                record = None
             if record:
                 spec = with_added(spec, record.get("added", []))
     rows, notes, uncalibrated = [], [], {}
@@ -90,6 +109,16 @@ def estimate_spec(spec, workers: int, store=None, order: str = "longest") -> Spe
         notes.append(f"no {protocol} calibration near {points_text(points)} "
                      f"(measured: {measured_points(protocol)}; benchmarks/qs_cost_table.py adds rows)")
     out = SpecEstimate(rows=rows, workers=workers, order=order, notes=notes)
+    if not local:
+        out.cache = "remote"
+    else:
+        from sweeps.kernels import cache_state
+
+        protocols = {p.params.protocol for p, _, _ in out.todo}
+        warm = cache_state(protocols) if protocols else True
+        out.cache = {True: "warm", False: "cold", None: "unknown"}[warm]
+        if warm is not True:
+            out.compile_s = compile_s(protocols)
     if spec.x_s_refine is not None:
         per_delta = {}
         for p, est, _ in rows[: len(spec.delta) * spec.n_grid_x_s * len(spec.seeds)]:
@@ -103,6 +132,37 @@ def estimate_spec(spec, workers: int, store=None, order: str = "longest") -> Spe
     return out
 
 
+#: progress (fraction of a run's phases) from which a running run's own pace enters its remaining time
+PACE_FRACTION = 0.05
+
+
+def run_remaining_s(expected_s: float, fraction: float, so_far_s: float) -> float:
+    """Seconds a running run still needs.
+
+    Parameters
+    ----------
+    expected_s : float
+        The run's expected total seconds (the done runs of its cell, or the cost model).
+    fraction : float
+        Its progress, 0 to 1 (granjam.protocol's fraction of its phases).
+    so_far_s : float
+        Seconds it has run so far.
+
+    Returns
+    -------
+    float
+        The largest of: its unfinished share of expected_s; expected_s less its time so
+        far; once it is past PACE_FRACTION, its own pace (so_far_s / fraction) over the
+        unfinished share. A run slower than expected (a loaded machine) keeps its pace; no
+        run short of the end counts as 0.
+    """
+    fraction = min(max(float(fraction), 0.0), 1.0)
+    out = max(expected_s * (1.0 - fraction), expected_s - so_far_s)
+    if fraction >= PACE_FRACTION:
+        out = max(out, so_far_s / fraction * (1.0 - fraction))
+    return max(out, 0.0)
+
+
 def _hms(seconds: float) -> str:
     seconds = int(round(seconds))
     return f"{seconds // 3600:d}:{seconds // 60 % 60:02d}:{seconds % 60:02d}"
@@ -114,11 +174,17 @@ def summary_line(est: SpecEstimate) -> str:
     # runs without a cost model add nothing to core_s: say so in the figure itself, never a bare 0.00
     modelled = sum(1 for _, e, _ in todo if e is not None)
     scope = f" for the {modelled} with a cost model" if modelled < len(todo) else ""
+    compiling = ""
+    if est.compile_s and todo:
+        why = "the Numba cache is cold" if est.cache == "cold" else "the Numba cache's state is unknown"
+        compiling = f", {_hms(est.compile_s)} of it compiling the kernels once ({why})"
+    elif est.cache == "remote" and todo:
+        compiling = ", the workers' own compilation not counted (python -m cluster.warmup warms them)"
     line = (f"estimate: {len(todo)} run(s) to compute ({len(est.rows) - len(todo)} already done), "
-            f"{est.core_s / 3600:.2f} core-hours{scope}, wall {_hms(est.wall_s)} on {est.workers} worker(s) "
-            f"({'in grid order' if est.order == 'grid' else est.order + ' first'})")
+            f"{est.core_s / 3600:.2f} core-hours (CPU time){scope}, wall {_hms(est.wall_s)} on {est.workers} worker(s) "
+            f"({'in grid order' if est.order == 'grid' else est.order + ' first'}){compiling}")
     if est.refine_runs:
-        wall = (est.core_s + est.refine_core_s) / est.workers
+        wall = (est.runs_core_s + est.refine_core_s) / est.workers + (est.compile_s if todo else 0.0)
         line += (f"; refinement: up to {est.refine_runs} more run(s), ~{est.refine_core_s / 3600:.2f} core-hours "
                  f"(total at most ~{(est.core_s + est.refine_core_s) / 3600:.2f} core-hours, wall ~{_hms(max(wall, est.wall_s))})")
     if est.unknown:
@@ -149,4 +215,4 @@ def run_table(est: SpecEstimate):
     return table
 
 
-__all__ = ["SpecEstimate", "estimate_spec", "summary_line", "run_table"]
+__all__ = ["SpecEstimate", "estimate_spec", "summary_line", "run_table", "run_remaining_s", "PACE_FRACTION"]

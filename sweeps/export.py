@@ -5,7 +5,9 @@ dump (granjam.io). Without --label or --phi the packing at phi_max is written. E
 kept configuration lies on the unloading branch, so a phi names one packing (several
 labels may share it: jump_L and coarse at the same phi are the same packing). A
 selection that does not exist is refused (exit 2) with what the store has: its grid, or
-the labels and phi values kept for that run.
+the labels and phi values kept for that run. So is an --out in a folder that does not exist
+(it is never created) or that names a folder; a write the filesystem refuses (disk full,
+read-only, permission denied) is exit 5, and never leaves a half-written file.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ import sys
 from pathlib import Path
 
 from granjam.io import FORMATS, write_configuration
+from granjam.provenance import add_version_argument
 from sweeps import store as _store
 
 #: --phi matches a kept configuration within this distance (grid values are rounded to 1e-12)
@@ -33,6 +36,19 @@ def _grid_text(info: dict) -> str:
     seeds = sorted({int(s) for _, _, s in runs})
     return (f"delta in {{{', '.join(f'{d:g}' for d in deltas)}}}, x_s in {{{', '.join(f'{x:g}' for x in xs)}}}, "
             f"seed in {{{', '.join(str(s) for s in seeds)}}}")
+
+
+def check_out_path(out) -> Path:
+    """The file to write, refused (ValueError naming it) when its folder does not exist or is
+    not a folder, or when it is a folder itself: a mistyped --out is not made into folders."""
+    out = Path(out)
+    folder = out.parent
+    if not folder.is_dir():
+        what = "is not a folder" if folder.exists() else "does not exist"
+        raise ValueError(f"--out: the folder {folder} {what}; create it first or name another --out")
+    if out.is_dir():
+        raise ValueError(f"--out: {out} is a folder; name the file to write")
+    return out
 
 
 def kept_text(configs) -> str:
@@ -66,10 +82,12 @@ def export_configuration(store_path, delta: float, x_s: float, seed: int, out, f
     """Write one kept configuration of run (delta, x_s, seed) to `out` as fmt; returns the path.
 
     Raises StoreError (not a store), SelectionError (no such run, run not done, no such
-    configuration: the message lists what exists), ValueError (bad format).
+    configuration: the message lists what exists), ValueError (bad format; `out` in a
+    folder that does not exist, check_out_path), OSError (the write failed).
     """
     if fmt not in FORMATS:
         raise ValueError(f"--format: must be one of {', '.join(FORMATS)}, got {fmt!r}")
+    out = check_out_path(out)
     path = Path(store_path)
     info = _store.read_store_info(path)
     if info is None:
@@ -91,10 +109,13 @@ def export_configuration(store_path, delta: float, x_s: float, seed: int, out, f
     return write_configuration(out, config, fmt, info=meta)
 
 
-def main(argv=None) -> int:
+def build_parser() -> argparse.ArgumentParser:
+    """The command's argument parser (the docs generate the command reference from it)."""
     parser = argparse.ArgumentParser(
         prog="python -m sweeps.export",
-        description="Write one kept configuration of a done run as extended XYZ (ASE, OVITO) or a LAMMPS text dump.",
+        description="Write one kept configuration of a done run as extended XYZ (ASE, OVITO) or a LAMMPS text dump. "
+        "Exit codes: 0 written, 2 bad input, 5 storage error (the write was refused: disk full, read-only, permission "
+        "denied).",
     )
     parser.add_argument("store", help="the study store")
     parser.add_argument("--delta", type=float, required=True, help="size ratio of the run")
@@ -104,7 +125,15 @@ def main(argv=None) -> int:
     which.add_argument("--label", help="phi_max (default), jump_L, below_jump_L, jump_S, below_jump_S or coarse")
     which.add_argument("--phi", type=float, help="the packing fraction of a kept configuration")
     parser.add_argument("--format", choices=FORMATS, default="extxyz", help="extxyz (default) or lammps-dump")
-    parser.add_argument("--out", required=True, help="the file to write")
+    parser.add_argument("--out", required=True, help="the file to write (its folder must exist)")
+    add_version_argument(parser)
+    return parser
+
+
+def main(argv=None) -> int:
+    """The CLI; exit codes: 0 written, 2 bad input (no such run or configuration, a missing
+    --out folder), 5 storage error (the write was refused)."""
+    parser = build_parser()
     args = parser.parse_args(argv)
     if args.phi is not None and not math.isfinite(args.phi):
         print("error: --phi: must be a finite number", file=sys.stderr)
@@ -115,6 +144,10 @@ def main(argv=None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     except OSError as err:
+        if _store.is_storage_error(err):  # disk full, read-only, permission denied: exit 5
+            refused = _store.StorageError(OSError(err.errno, err.strerror), args.out)  # --out, not its temporary file
+            print(f"storage error: {refused}; nothing was written", file=sys.stderr)
+            return 5
         print(f"error: --out: cannot write {args.out}: {err}", file=sys.stderr)
         return 2
     print(f"wrote {out} ({args.format}, delta = {args.delta:g}, x_s = {args.x_s:g}, seed {args.seed})")

@@ -7,7 +7,9 @@ particles' contact fraction at the top of the unloading branch, particle-steps a
 time), keyed by (piece, run id), so that tables built from several stores, over several
 sessions and machines, lose no run whose store is gone. Runs are deterministic: a run that a
 store and the ledger both hold must agree on every RUN_VALUES value, and a difference is
-damage (LedgerConflict), never averaged over. docs/design.md, "Study ledgers".
+damage (LedgerConflict), never averaged over. A ledger file carries a sha256 of its
+content (write_ledger); read_ledger refuses a damaged one (LedgerDamaged). docs/design.md,
+"Study ledgers".
 """
 
 from __future__ import annotations
@@ -26,6 +28,33 @@ class LedgerConflict(RuntimeError):
     """A store's run and the ledger's record of the same run id disagree."""
 
 
+class LedgerDamaged(LedgerConflict):
+    """A ledger file is damaged (truncated, not UTF-8, its sha256 differs): one line naming the file."""
+
+
+def read_ledger(file) -> dict:
+    """The document of a committed ledger file ({} when there is none yet).
+
+    Ledgers are written by write_ledger with a sha256 of their content
+    (sweeps.store.write_checked_json); one written before that is read as it is. Raises
+    LedgerDamaged, naming the file, when it is truncated, not UTF-8, not a JSON object or
+    fails its sha256: the callers then write nothing (exit 3).
+    """
+    from sweeps.store import DamagedFileError, read_checked_json
+
+    try:
+        return read_checked_json(Path(file)) or {}
+    except DamagedFileError as err:
+        raise LedgerDamaged(str(err)) from None
+
+
+def write_ledger(file, document: dict) -> None:
+    """Write a ledger document atomically with its sha256 (sweeps.store.write_checked_json), keys in their order."""
+    from sweeps.store import write_checked_json
+
+    write_checked_json(Path(file), document)
+
+
 def cell(delta, x_s, seed) -> tuple[float, float, int]:
     return round(float(delta), 9), round(float(x_s), 9), int(seed)
 
@@ -37,8 +66,9 @@ def spec_run_ids(spec) -> dict:
 
 def jamming_records(path, piece: str) -> list[dict]:
     """One record per done run of the store at `path` (none if there is no store), labelled
-    `piece`: run_id, delta, x_s, seed, the RUN_VALUES and wall_s. phi_J follows the rules of
-    sweeps.reductions.jamming_lines (sub-grid values from the fine samples where stored)."""
+    `piece`: run_id, delta, x_s, seed, the RUN_VALUES, wall_s and (runs recorded with it) cpu_s.
+    phi_J follows the rules of sweeps.reductions.jamming_lines (sub-grid values from the fine
+    samples where stored)."""
     from granjam.params import particle_counts
     from sweeps import reductions
     from sweeps.store import load_fine_series, open_results
@@ -69,6 +99,8 @@ def jamming_records(path, piece: str) -> list[dict]:
         record["small_in_contact_at_top"] = float(n_s[finite[-1]]) * n / n_small if n_small and finite.size else math.nan
         record["particle_steps"] = float(one.particle_steps)
         record["wall_s"] = float(one.wall_s)
+        if "cpu_s" in one.coords and np.isfinite(float(one.cpu_s)):  # NaN for runs recorded before cpu_s
+            record["cpu_s"] = float(one.cpu_s)
         records.append(record)
     return records
 

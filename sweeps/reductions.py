@@ -235,7 +235,9 @@ def jamming_lines(ds: xr.Dataset, n: int | None = None, fine: dict | None = None
         run.update({name: (CELL_DIMS, values) for name, values in fine_out.items()})
     result = xr.Dataset(run, coords=coords)
     if "run_id" in ds.coords:  # runs of the store's spec(s) in each cell (the grid may be sparse)
-        result["n_runs"] = (ds["run_id"] != "").sum("seed").transpose("delta", "x_s").astype(np.int64)
+        n_runs = (ds["run_id"] != "").sum("seed").transpose("delta", "x_s").astype(np.int64)
+        n_runs.attrs = {}  # the comparison keeps run_id's attributes, which do not describe a count
+        result["n_runs"] = n_runs
     else:
         result["n_runs"] = xr.full_like(result["done"], True).sum("seed").astype(np.int64)
     result["n_done"] = result["done"].sum("seed").astype(np.int64)

@@ -4,7 +4,7 @@ docs/design.md "Jamming diagram: bounds, cost model, refinement").
 Per delta, the two-transition cells (sweeps.reductions rule: two transitions in more than
 half of the done seeds) form a run along X_S. Its two ends are what the paper's diagram
 needs: X*_S, where the gap phi_J^S - phi_J^L closes (between the last two-transition cell
-and the next done one), and X_S° (README: x_s_end), where the second line ends (between
+and the next done one), and X_S° (docs/guide/cost.md: x_s_end), where the second line ends (between
 the first cell of that run and the done cell below it). `refine_x_s` bisects those two
 intervals, one point each per call, until they are no wider than the [grid] interval
 they lie in divided by 2^L: with a grid spacing of 0.05 and L = 2 both ends are known to
@@ -14,13 +14,13 @@ intervals are narrow enough, or whose midpoints are already planned, it adds not
 `run_refined` is the shell: it runs the grid, then rounds of refinement points, each
 through `sweeps.run.run_sweep` on the same store. The added points and the state of the
 refinement are recorded in STORE/refinement.json (written before a round is computed, so
-an interrupted sweep resumes the same points), and the report lists them.
+an interrupted sweep resumes the same points, with a sha256 of its content that every reader
+checks: sweeps.store.write_checked_json), and the report lists them.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 from pathlib import Path
 
@@ -123,11 +123,24 @@ def refinement_path(store) -> Path:
 
 
 def read_refinement(store) -> dict | None:
-    """The store's refinement record ({"levels", "max_runs", "added": [...], "complete", "note"}), or None."""
-    try:
-        return json.loads(refinement_path(store).read_text())
-    except FileNotFoundError:
+    """The store's refinement record ({"levels", "max_runs", "added": [...], "complete", "note"}), or None.
+
+    Raises sweeps.store.DamagedFileError (a StoreError: exit 3 in sweeps.run), one line
+    naming the file, when refinement.json is truncated, not UTF-8, fails its sha256 or is
+    not a refinement record; files written before the checksum are read as they are.
+    """
+    from sweeps.store import DamagedFileError, read_checked_json
+
+    file = refinement_path(store)
+    record = read_checked_json(file)
+    if record is None:
         return None
+    added = record.get("added")
+    if not isinstance(added, list) or not all(isinstance(p, dict) and isinstance(p.get("delta"), (int, float))
+                                              and isinstance(p.get("x_s"), (int, float)) for p in added):
+        raise DamagedFileError(f"{file}: damaged: 'added' is not a list of points with delta and x_s; "
+                               "restore it from a backup, or remove it to plan the refinement anew")
+    return record
 
 
 def with_added(spec, added: list[dict]):
@@ -154,9 +167,9 @@ def _where(p: dict) -> str:
 
 
 def _write(store, record: dict) -> None:
-    from sweeps.store import write_json_atomic
+    from sweeps.store import write_checked_json
 
-    write_json_atomic(refinement_path(store), record)
+    write_checked_json(refinement_path(store), record, sort_keys=True)
 
 
 def _overrides(spec, point: dict, phi_low: float) -> dict:

@@ -4,7 +4,9 @@ The coordinator (this process) validates the spec, takes the store's lock, write
 extends the store template, submits one Dask task per run that is not done yet (longest
 estimated first unless --order says otherwise), shows
 progress while the results come in and prints a summary. Workers write each run's data
-themselves (sweeps.tasks.execute_run). Exit code 0 only if every run of the spec is done.
+themselves (sweeps.tasks.execute_run). Exit code 0 only if every run of the spec is done;
+a write that the filesystem refuses (disk full, read-only, permission denied: a storage
+error) stops the sweep as an interrupt does, with exit code 5.
 """
 
 from __future__ import annotations
@@ -13,7 +15,9 @@ import argparse
 import logging
 import os
 import signal
+import subprocess
 import sys
+import tempfile
 import threading
 import time
 import uuid
@@ -23,7 +27,7 @@ from pathlib import Path
 
 from granjam.cost import RUN_ORDERS, CostModelError, estimate_run, run_order
 from granjam.protocol import SERIES_VARS
-from granjam.provenance import code_version
+from granjam.provenance import add_version_argument, code_version
 from sweeps import attributes as _attributes
 from sweeps import store as _store
 from sweeps.spec import SpecError, SweepSpec, load_spec
@@ -47,6 +51,7 @@ class SweepReport:
     skipped: list = field(default_factory=list)  # run ids already done
     damaged: dict = field(default_factory=dict)  # run id -> problems of done runs found damaged (recomputed)
     elapsed_s: float = 0.0
+    warm_up: object = None  # sweeps.kernels.WarmUp of the kernel warm-up before the workers started, if any
 
     @property
     def done(self) -> int:
@@ -69,9 +74,18 @@ class Progress:
 
     Fed by the workers' progress events (topic PROGRESS_TOPIC) and by completed futures.
     On a terminal it is a rich live panel; otherwise a line every `interval_s`.
+
+    expected : [(run_id, seconds)] of the runs to do in submission order, the cost model's
+    core-seconds (None for a run without one); workers : how many run at once. The ETA is
+    the wall time of the runs left on the workers (granjam.cost.makespan_s): a running run
+    counts for what it still needs (sweeps.estimate.run_remaining_s), a queued one for its
+    expected seconds, both scaled by the measured speed (wall time of the runs finished so
+    far over their estimate) once one has finished. Without any cost model it extrapolates
+    the elapsed time over the progress made.
     """
 
-    def __init__(self, total: int, already_done: int, console=None, enabled: bool = True, interval_s: float = 10.0):
+    def __init__(self, total: int, already_done: int, console=None, enabled: bool = True, interval_s: float = 10.0,
+                 expected=None, workers: int = 1):
         from rich.console import Console
 
         self.total = total
@@ -80,6 +94,14 @@ class Progress:
         self.failed = 0
         self.fractions: dict[str, float] = {}
         self.t0 = time.monotonic()
+        known = [s for _, s in (expected or []) if s is not None]
+        fill = sum(known) / len(known) if known else None  # a run without a cost model: the mean of those with one
+        self.expected = {rid: (s if s is not None else fill) for rid, s in (expected or [])} if known else {}
+        self.queue = [rid for rid, _ in (expected or [])]
+        self.workers = max(1, int(workers))
+        self.started: dict[str, float] = {}
+        self.ended: set[str] = set()
+        self.measured_s = self.modelled_s = 0.0
         self.console = console or Console(stderr=True)
         self.enabled = enabled
         self.interval_s = interval_s
@@ -93,25 +115,50 @@ class Progress:
         with self._lock:
             if msg.get("event") == "end":
                 self.fractions.pop(msg["run_id"], None)
-            else:
+            elif msg["run_id"] not in self.ended:
+                self.started.setdefault(msg["run_id"], time.monotonic())
                 self.fractions[msg["run_id"]] = float(msg.get("fraction", 0.0))
 
-    def finished(self, run_id: str, status: str) -> None:
+    def finished(self, run_id: str, status: str, record: dict | None = None) -> None:
+        """A run's task ended with `status`; `record` (its status record) gives its wall time."""
         with self._lock:
             self.fractions.pop(run_id, None)
+            self.ended.add(run_id)
             if status == "done":
                 self.done += 1
             else:
                 self.failed += 1
+            wall = (record or {}).get("wall_s")
+            if status == "done" and isinstance(wall, (int, float)) and self.expected.get(run_id):
+                self.measured_s += float(wall)
+                self.modelled_s += self.expected[run_id]
+
+    def eta_s(self) -> float:
+        """Wall seconds until the runs left are done (class docstring); NaN when nothing tells yet."""
+        from granjam.cost import makespan_s
+        from sweeps.estimate import run_remaining_s
+
+        now = time.monotonic()
+        with self._lock:
+            fractions = dict(self.fractions)
+            ended = set(self.ended)
+            partial = sum(fractions.values())
+            finished_now = self.done - self.done_before + self.failed + partial
+            speed = self.measured_s / self.modelled_s if self.modelled_s > 0 else 1.0
+        if not self.expected:
+            elapsed = now - self.t0
+            remaining = self.total - self.done - self.failed - partial
+            return elapsed / finished_now * remaining if finished_now > 0.05 else float("nan")
+        busy = [run_remaining_s(self.expected[rid] * speed, f, now - self.started.get(rid, now))
+                for rid, f in fractions.items() if rid in self.expected]
+        queued = [self.expected[rid] * speed for rid in self.queue if rid not in ended and rid not in fractions]
+        return makespan_s(queued, max(self.workers, len(busy)), "grid", busy=busy)
 
     def line(self) -> str:
         with self._lock:
             running = len(self.fractions)
-            partial = sum(self.fractions.values())
         elapsed = time.monotonic() - self.t0
-        finished_now = self.done - self.done_before + self.failed + partial
-        remaining = self.total - self.done - self.failed - partial
-        eta = elapsed / finished_now * remaining if finished_now > 0.05 else float("nan")
+        eta = self.eta_s()
         eta_s = "--" if eta != eta else _hms(eta)
         return f"runs: {self.done} done, {running} running, {self.failed} failed of {self.total}  elapsed {_hms(elapsed)}  ETA {eta_s}"
 
@@ -194,9 +241,11 @@ def make_local_cluster(workers: int | None = None):
 
     n = workers or os.cpu_count() or 1
     warnings.filterwarnings("ignore", message=r"Port \d+ is already in use")  # it takes another port and says which below
+    # CRITICAL: the sweep says itself what went wrong (summary, status.json, one line and an exit
+    # code); a worker's "Compute Failed" lines for a task that raised (a refused write) would not be one line
     return LocalCluster(
         n_workers=n, threads_per_worker=1, processes=True, env=dict(WORKER_ENV),
-        dashboard_address=":8787", silence_logs=logging.ERROR,
+        dashboard_address=":8787", silence_logs=logging.CRITICAL,
     )
 
 
@@ -211,6 +260,16 @@ DASK_RETRY_SLACK = 10
 
 class ClusterUnreachable(RuntimeError):
     """The Dask scheduler named with --scheduler did not answer (exit code 4)."""
+
+
+class SweepStorageError(Exception):
+    """A write of the sweep was refused by the filesystem (exit code 5): the coordinator's or a
+    worker's (sweeps.store.STORAGE_ERRNOS). The sweep stopped as on an interrupt: runs done
+    before are kept, running ones were asked to checkpoint. `report` holds what was done."""
+
+    def __init__(self, report: "SweepReport", message: str, checkpointed: int, unsettled: int):
+        self.report, self.checkpointed, self.unsettled = report, checkpointed, unsettled
+        super().__init__(message)
 
 
 class SweepInterrupted(Exception):
@@ -257,15 +316,62 @@ def run_sweep(
 ) -> SweepReport:
     """Run every run of `spec` that the store does not hold as done; return the report.
 
-    client : a distributed.Client to use; otherwise one is made for `scheduler` (an
-    address, ClusterUnreachable after connect_timeout_s) or for a new LocalCluster of
-    `workers` processes (default: one per core). Everything that can be refused is
-    refused before the store is touched: StorePathError (bad path, unreadable store
-    files), StoreError (contradicting parameters, store locked), ClusterUnreachable.
-    SIGINT raises SweepInterrupted once running runs have checkpointed and the lock is released.
-    Done runs are checked first (file sizes; with verify also crc32); damaged ones are recomputed.
-    The runs to do are submitted in `order` of their estimated cost (granjam.cost.run_order:
-    "longest" first, "cheapest" first or "grid"); the order changes no result.
+    Everything that can be refused is refused before the store is touched. Done runs are
+    checked first (sizes, series chunks' crc32; with verify every file's crc32); damaged ones are recomputed. The
+    runs to do are submitted in `order` of their estimated cost (granjam.cost.run_order);
+    the order changes no result. SIGINT raises SweepInterrupted once running runs have
+    checkpointed and the lock is released. Without a client (its own LocalCluster) and with
+    the default runner, the kernels are compiled or loaded once before the workers start
+    (warm_up_once, one line on standard output; report.warm_up says how).
+
+    Parameters
+    ----------
+    spec : SweepSpec
+        The validated sweep (`sweeps.load_spec`, `sweeps.parse_spec`).
+    store : str or os.PathLike or None
+        The store path; None: the spec's [sweep] store.
+    client : distributed.Client or None
+        A client to run the tasks on; None: one is made for `scheduler`, or for a new
+        LocalCluster of `workers` processes.
+    scheduler : str or None
+        Address of a running Dask scheduler, e.g. "tcp://127.0.0.1:8786".
+    workers : int or None
+        LocalCluster worker processes (default: one per core); with scheduler: wait for this many.
+    runner : str
+        "module:function" that runs one protocol (default granjam.protocol:run_protocol).
+    progress : bool
+        Show the live progress display.
+    console : rich.console.Console or None
+        Where progress and messages go (default: stderr).
+    connect_timeout_s : float
+        Seconds to wait for the scheduler to answer.
+    verify : bool
+        Also check the crc32 of every file of every done run.
+    order : str
+        Submission order: "longest" first, "cheapest" first or "grid" (the spec's order).
+
+    Returns
+    -------
+    SweepReport
+        The records of all the spec's runs, the run ids computed and skipped, the damaged
+        runs found and the elapsed time.
+
+    Raises
+    ------
+    StorePathError
+        For a bad store path or unreadable store files.
+    StoreError
+        When the store holds runs of contradicting parameters or is locked by another coordinator.
+    ClusterUnreachable
+        When the scheduler does not answer within connect_timeout_s.
+    SweepInterrupted
+        On SIGINT, after the running runs have checkpointed.
+    SweepStorageError
+        When a worker's write is refused (disk full, read-only, permission denied), after
+        the running runs were asked to checkpoint; an OSError of a refused write of the
+        coordinator itself (sweeps.store.is_storage_error) is raised as it is.
+    ValueError
+        For an unknown order.
     """
     import dask
     import distributed  # noqa: F401 - loads its config defaults before dask.config.set below
@@ -273,10 +379,7 @@ def run_sweep(
     if order not in RUN_ORDERS:
         raise ValueError(f"order: must be one of {', '.join(RUN_ORDERS)}, got {order!r}")
     path = Path(store if store is not None else spec.store)
-    _store.check_store_path(path)
-    info = _store.read_store_info(path)
-    if info is not None:
-        _store.check_compatible(info, spec)  # refuse before taking the lock or starting anything
+    info = check_store(path, spec)  # refuse before taking the lock or starting anything
     t0 = time.monotonic()
     points = spec.points()
     own_client = own_cluster = None
@@ -292,7 +395,7 @@ def run_sweep(
             cells = _store.prepare_store(path, spec, variables, code_version())
             records = {p.run_id: _store.read_status(path, p.run_id) for p in points}
             damaged = {}
-            for p in points:  # a done run is done only while its files are intact (sizes; crc32 with verify)
+            for p in points:  # a done run is done only while its files are intact (store.check_run_files)
                 record = records[p.run_id]
                 if record and record.get("status") == "done":
                     problems = _store.check_run_files(path, record, verify)
@@ -308,6 +411,8 @@ def run_sweep(
                                  skipped=[p.run_id for p in points if p.run_id not in todo_ids])
             if todo:
                 if client is None:
+                    if runner == DEFAULT_RUNNER:  # before the workers: they load from the cache what this compiles
+                        report.warm_up = warm_up_once({p.params.protocol for p in todo})
                     allowed = spec.max_worker_losses + DASK_RETRY_SLACK
                     with dask.config.set({"distributed.scheduler.allowed-failures": allowed}), _sigint_ignored():
                         own_cluster = make_local_cluster(workers)  # its worker processes inherit SIGINT ignored
@@ -322,15 +427,83 @@ def run_sweep(
     return report
 
 
+def check_store(path: Path, spec: SweepSpec, probe: bool = False) -> dict | None:
+    """What a sweep refuses before it takes the store's lock, also with --dry-run; leaves nothing.
+
+    Returns the store's attributes (None: no store there yet). Raises StorePathError (a
+    file, under a file, not writable, unreadable zarr.json) and StoreError (not a sweep
+    store, parameters that contradict the store's). probe (the dry run, which takes no
+    lock): a store that does not exist yet must be creatable where the lock would create
+    it; a folder is made there and removed at once.
+    """
+    _store.check_store_path(path)
+    if probe and not path.exists():
+        parent = next(p for p in path.parents if p.exists())
+        try:
+            os.rmdir(tempfile.mkdtemp(dir=parent, prefix=".granjam-dry-run-"))
+        except OSError as err:  # what the lock would meet: StoreLock says the same
+            raise _store.StorePathError(f"store {path}: cannot be created or locked ({err.strerror or err}); "
+                                        "name another --store") from None
+    info = _store.read_store_info(path)
+    if info is not None:
+        _store.check_compatible(info, spec)
+    return info
+
+
 def _in_order(todo: list, order: str) -> list:
     """The runs to do in submission order (granjam.cost.run_order on their estimated core-seconds)."""
-    costs = []
+    costs = [cost for _, cost in _expected(todo)]
+    return [todo[i] for i in run_order(costs, order)]
+
+
+def _expected(todo: list) -> list:
+    """[(run_id, estimated core-seconds or None)] of these runs (granjam.cost.estimate_run)."""
+    out = []
     for p in todo:
         try:
-            costs.append(estimate_run(p.params).core_s)
+            out.append((p.run_id, estimate_run(p.params).core_s))
         except CostModelError:
-            costs.append(None)
-    return [todo[i] for i in run_order(costs, order)]
+            out.append((p.run_id, None))
+    return out
+
+
+#: protocol sets whose kernels this process has warmed up already (a refined sweep runs several rounds)
+_WARMED: set = set()
+#: seconds after which the warm-up subprocess is given up (the workers then compile for themselves)
+WARM_UP_TIMEOUT_S = 1800.0
+
+
+def warm_up_once(protocols, console=None):
+    """Compile or load the Numba kernels of these protocols once, before a LocalCluster starts
+    (sweeps.kernels.warm_up_kernels, in one subprocess with WORKER_ENV), and print one line
+    on `console` (default: standard output, as the estimate line, so that standard error
+    ends with the one message line): how long it took and whether it compiled. Skipped
+    (None) when this process did it already; a failed warm-up is named on that line and the
+    sweep goes on (each worker then compiles for itself). Returns the WarmUp, or None."""
+    from rich.console import Console
+
+    from sweeps.kernels import warm_up_kernels
+
+    key = frozenset(protocols)
+    if key in _WARMED:
+        return None
+    console = console or Console()
+    try:
+        warm = warm_up_kernels(key, env=WORKER_ENV, timeout_s=WARM_UP_TIMEOUT_S)
+    except (RuntimeError, OSError, ValueError, subprocess.TimeoutExpired) as err:
+        _say(console, "kernel warm-up failed", "bold yellow", f"{err}; each worker compiles the kernels itself")
+        return None
+    _WARMED.add(key)
+    console.print(warm.line(), highlight=False, markup=False, soft_wrap=True)
+    return warm
+
+
+def _worker_count(client) -> int:
+    """Threads of the client's workers (one run each), at least 1."""
+    try:
+        return max(1, sum(client.nthreads().values()))
+    except Exception:  # noqa: BLE001 - only the ETA uses it
+        return 1
 
 
 def _client_of(cluster):
@@ -391,7 +564,8 @@ def _compute(spec, path, todo, cells, client, runner, report, progress, console)
     from distributed import as_completed
     from distributed.client import FutureCancelledError
 
-    display = Progress(report.total, report.total - len(todo), console=console, enabled=progress)
+    display = Progress(report.total, report.total - len(todo), console=console, enabled=progress,
+                       expected=_expected(todo), workers=_worker_count(client))
     link = getattr(client, "dashboard_link", None)
     if link:  # at start, whether or not progress is shown
         display.console.print(f"dask dashboard: {link}", highlight=False, markup=False)
@@ -421,21 +595,45 @@ def _compute(spec, path, todo, cells, client, runner, report, progress, console)
                 for future in as_completed(submitted, raise_errors=False):
                     pending.discard(future)
                     p = futures[future.key]
-                    record = _collect(future, p, path, FutureCancelledError)
+                    try:
+                        record = _collect(future, p, path, FutureCancelledError)
+                    except OSError as err:
+                        if not _store.is_storage_error(err):
+                            raise
+                        _storage_stop(err, p, stop_file, pending, futures, path, report, client)
                     report.records[p.run_id] = record
                     _record_coordinates(path, cells[p.key], p.run_id)
-                    display.finished(p.run_id, record.get("status", "failed"))
+                    display.finished(p.run_id, record.get("status", "failed"), record)
             except KeyboardInterrupt:
                 _STOPPING.set()
                 stop_file.touch()
                 checkpointed, unsettled = _settle(pending, futures, path, report, client)
                 raise SweepInterrupted(report, checkpointed, unsettled) from None
     finally:
-        stop_file.unlink(missing_ok=True)
+        try:
+            stop_file.unlink(missing_ok=True)
+        except OSError:  # a read-only store (EROFS even for a missing file): there is none to remove
+            pass
         try:
             client.unsubscribe_topic(PROGRESS_TOPIC)
         except Exception:  # noqa: BLE001 - the client may be gone already
             pass
+
+
+def _storage_stop(err: OSError, point, stop_file, pending, futures, path, report, client):
+    """A write of run `point` (its worker's, or the coordinator's record of it) was refused:
+    the storage of the sweep failed, not the run. Every other run would meet the same disk, so
+    the sweep stops as on an interrupt (running runs checkpoint where they still can, queued
+    ones do not start) and raises SweepStorageError; a rerun once the store is writable resumes."""
+    error = _store.StorageError(err, path)
+    try:
+        _store.running_path(path, point.run_id).unlink(missing_ok=True)  # its attempt is over
+        stop_file.touch()
+    except OSError:  # a read-only store: the running tasks are cancelled, their last checkpoints stay
+        pass
+    checkpointed, unsettled = _settle(pending, futures, path, report, client)
+    where = f"run {point.run_id} (delta={point.delta:g}, x_s={point.x_s:g}, seed={point.seed})"
+    raise SweepStorageError(report, f"{error} while storing {where}", checkpointed, unsettled) from None
 
 
 def _record_coordinates(path, cell, run_id: str) -> None:
@@ -480,6 +678,8 @@ def _collect(future, point, path, cancelled_error) -> dict:
         err = future.exception()
     except cancelled_error as exc:
         err = exc
+    if _store.is_storage_error(err):  # the worker could not write the run (sweeps.tasks): a storage error
+        raise err
     reason = f"{type(err).__name__}: {err}"
     if type(err).__name__ == "KilledWorker":
         reason = f"worker lost too many times while running it ({err})"
@@ -504,6 +704,20 @@ def _say(console, label: str, style: str, message: str) -> None:
     console.print(Text.assemble((label + ":", style), " ", message), highlight=False, soft_wrap=True)
 
 
+def _cpu_text(report: SweepReport) -> str:
+    """", X core-hours of CPU (...)": the CPU time of the runs this invocation computed (cpu_s) and of its
+    kernel compilation; "" when it computed none."""
+    done = [report.records.get(rid) or {} for rid in report.computed]
+    done = [r for r in done if r.get("status") == "done"]
+    warm = report.warm_up
+    compiled = warm.cpu_s if warm is not None and warm.cold else 0.0
+    if not done and not compiled:
+        return ""
+    cpu = sum(float(r.get("cpu_s") if r.get("cpu_s") is not None else r.get("wall_s") or 0.0) for r in done)
+    parts = [f"{len(done)} run(s)"] + ([f"{compiled:.0f} CPU-s compiling the kernels"] if compiled else [])
+    return f"; {(cpu + compiled) / 3600:.3g} core-hours of CPU ({', '.join(parts)})"
+
+
 def _estimate(spec, args, console) -> bool:
     """Print the cost estimate (sweeps/estimate.py): per run and in total with --dry-run
     (then True: nothing else is done), one line at the start of a real sweep."""
@@ -511,7 +725,8 @@ def _estimate(spec, args, console) -> bool:
 
     from sweeps.estimate import estimate_spec, run_table, summary_line
 
-    est = estimate_spec(spec, args.workers or os.cpu_count() or 1, store=args.store, order=args.order)
+    est = estimate_spec(spec, args.workers or os.cpu_count() or 1, store=args.store, order=args.order,
+                        local=not args.scheduler)
     if args.dry_run:
         out = Console(width=None if console.is_terminal else 160)
         out.print(run_table(est))
@@ -521,14 +736,14 @@ def _estimate(spec, args, console) -> bool:
     return False
 
 
-def main(argv=None) -> int:
-    """The CLI; exit codes: 0 all runs done, 1 some runs failed, 2 bad input, 3 store conflict,
-    4 cluster unreachable, 130 interrupted (see README "Exit codes")."""
+def build_parser() -> argparse.ArgumentParser:
+    """The command's argument parser (the docs generate the command reference from it)."""
     parser = argparse.ArgumentParser(
         prog="python -m sweeps.run",
         description="Run a granjam sweep: one Dask task per (delta, x_s, seed) not yet done in the store; "
         "re-running resumes, a larger grid extends the store. Exit codes: 0 all runs done, 1 some runs failed, "
-        "2 bad input, 3 store conflict, 4 cluster unreachable, 130 interrupted.",
+        "2 bad input, 3 store conflict, 4 cluster unreachable, 5 storage error (a write refused: disk full, "
+        "read-only, permission denied), 130 interrupted.",
     )
     parser.add_argument("spec", nargs="?", help="sweep spec (TOML); default: the embedded sweeps/default.toml")
     parser.add_argument("--store", help="store path (default: [sweep] store of the spec)")
@@ -536,7 +751,8 @@ def main(argv=None) -> int:
     parser.add_argument("--scheduler", help="address of a running Dask scheduler, e.g. tcp://127.0.0.1:8786")
     parser.add_argument("--connect-timeout", type=float, default=CONNECT_TIMEOUT_S,
                         help=f"seconds to wait for --scheduler to answer (default {CONNECT_TIMEOUT_S:g}); then exit code 4")
-    parser.add_argument("--verify", action="store_true", help="check the crc32 of every file of every done run (sizes are always checked)")
+    parser.add_argument("--verify", action="store_true", help="check the crc32 of every file of every done run (sizes, "
+                        "and the crc32 of the series chunks, are always checked)")
     parser.add_argument("--order", choices=RUN_ORDERS, default="longest",
                         help="submission order of the runs by estimated cost: longest first (default: the shortest wall time), "
                         "cheapest first (whole results earliest, for a study run in pieces) or grid (the spec's order)")
@@ -544,7 +760,19 @@ def main(argv=None) -> int:
     parser.add_argument("--no-report", action="store_true", help="do not write the report (python -m sweeps.report) at the end")
     parser.add_argument("--dry-run", action="store_true", help="validate the spec, print each run's estimated steps and "
                         "core-seconds, the total and the wall time for the workers; create nothing")
+    parser.add_argument("--force", action="store_true",
+                        help="lift the spec limits (particles, seeds, runs, samples per run, estimated core-hours: "
+                        "sweeps.spec.SpecLimits, [sweep] limits) for a sweep larger than any study asks; "
+                        "every other check stays")
     parser.add_argument("--runner", default=DEFAULT_RUNNER, help=argparse.SUPPRESS)
+    add_version_argument(parser)
+    return parser
+
+
+def main(argv=None) -> int:
+    """The CLI; exit codes: 0 all runs done, 1 some runs failed, 2 bad input, 3 store conflict,
+    4 cluster unreachable, 5 storage error, 130 interrupted (docs/guide/running.md "Exit codes")."""
+    parser = build_parser()
     args = parser.parse_args(argv)
     from rich.console import Console
 
@@ -560,7 +788,7 @@ def main(argv=None) -> int:
 
 def _main(args, console) -> int:
     try:
-        spec = load_spec(args.spec)
+        spec = load_spec(args.spec, enforce_limits=not args.force)
     except SpecError as err:
         _say(console, "invalid spec", "bold red", str(err))
         return 2
@@ -572,9 +800,12 @@ def _main(args, console) -> int:
         return 2
     for note in spec.notes:
         _say(console, "note", "bold", note)
-    if _estimate(spec, args, console):
-        return 0
+    store_path = Path(args.store if args.store is not None else spec.store)
     try:
+        if args.dry_run:
+            check_store(store_path, spec, probe=True)  # refused as the real sweep would refuse it (exit 2, 3)
+        if _estimate(spec, args, console):
+            return 0
         sweep_kwargs = dict(store=args.store, scheduler=args.scheduler, workers=args.workers, runner=args.runner,
                             progress=not args.no_progress, console=console, connect_timeout_s=args.connect_timeout,
                             verify=args.verify, order=args.order)
@@ -596,6 +827,18 @@ def _main(args, console) -> int:
     except ClusterUnreachable as err:
         _say(console, "cluster unreachable", "bold red", str(err))
         return 4
+    except SweepStorageError as stop:
+        _say(console, "storage error", "bold red",
+             f"{stop}; {stop.report.done}/{stop.report.total} runs done and kept, {stop.checkpointed} running run(s) "
+             f"checkpointed, lock released; free space or make the store writable, then run the same command again "
+             f"to resume (store {stop.report.store})")
+        return 5
+    except OSError as err:  # a refused write of the coordinator: the template, a status record, the refinement record
+        if not _store.is_storage_error(err):
+            raise
+        _say(console, "storage error", "bold red", f"{_store.StorageError(err, store_path)}; the runs already stored "
+             "are kept; free space or make the store writable, then run the same command again")
+        return 5
     except SweepInterrupted as stop:
         done = stop.report.done
         busy = f", {stop.unsettled} still running (they resume from their last checkpoint)" if stop.unsettled else ""
@@ -614,8 +857,8 @@ def _main(args, console) -> int:
         _say(console, "damaged", "bold yellow", f"{problems[0]}" + (f" (and {len(problems) - 1} more)" if len(problems) > 1 else "")
              + f"; run {rid} recomputed")
     of_them = f" ({len(report.damaged)} of them damaged)" if report.damaged else ""
-    out.print(f"{len(report.computed)} run(s) computed{of_them}, {len(report.skipped)} already done, in {_hms(report.elapsed_s)}",
-              highlight=False, markup=False)
+    out.print(f"{len(report.computed)} run(s) computed{of_them}, {len(report.skipped)} already done, "
+              f"in {_hms(report.elapsed_s)}{_cpu_text(report)}", highlight=False, markup=False, soft_wrap=True)
     if not args.no_report:
         from sweeps.report import write_report
 

@@ -5,7 +5,12 @@ Reads only files: the store's run list, each run's status.json (its status strin
 generically: done, failed, damaged or whatever a later tool writes), running.json (a
 worker is on the run: phase, phi, fraction, last checkpoint; updated every
 sweeps.tasks.RUNNING_INTERVAL_S) and sweep.lock.json (the lock holder and its start time).
-A running.json left by a dead process on this host counts as missing ("interrupted").
+A run without a status whose last state is its checkpoint (checkpoints/<run_id>.npz, no
+running.json or one left by a dead process on this host: a sweep stopped by Ctrl-C or
+killed) is "checkpointed": the next sweep resumes it there. A running.json left by a dead
+process without a checkpoint counts as missing ("interrupted"). The remaining time is never
+below what the running runs still need (sweeps.estimate.run_remaining_s), and is one answer:
+a time, or, with nothing running, the runs and core-hours (CPU time) left.
 Where open_results reports a run status other than done / failed / missing (e.g. a
 damaged run), that status is used. Exit 0; 2 when STORE is not a sweep store.
 """
@@ -22,11 +27,14 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from granjam.provenance import add_version_argument
 from sweeps import store as _store
 from sweeps.lock import owner_alive, owner_path
 
 #: statuses always shown as columns, in this order; any other status found gets a column too
-STATUS_COLUMNS = ("done", "running", "failed", "damaged", "missing")
+STATUS_COLUMNS = ("done", "running", "checkpointed", "failed", "damaged", "missing")
+#: statuses of the runs left to do (their cost enters the remaining time)
+LEFT = ("running", "checkpointed", "missing")
 
 
 @dataclass
@@ -56,6 +64,8 @@ class SweepStatus:
     remaining_s: float | None
     coordinator: dict | None
     notes: list[str] = field(default_factory=list)
+    left_runs: int = 0  # runs running, checkpointed or missing
+    left_core_s: float | None = None  # their CPU seconds (core-hours x 3600) still to spend; None: unknown
 
 
 def _parse_time(text) -> _dt.datetime | None:
@@ -122,13 +132,14 @@ def sweep_status(store_path, now: _dt.datetime | None = None) -> SweepStatus:
         dead = running is not None and running.get("host") == host and not _pid_alive(running.get("pid"))
         if record is not None and not _retrying(record, running, dead):
             state.status = str(record.get("status") or "missing")
-        elif running is not None:
-            if dead:
-                state.note = "interrupted"
-            else:
-                state.status = "running"
-                if record is not None:
-                    state.note = f"rerun of a {record.get('status')} run"
+        elif running is not None and not dead:
+            state.status = "running"
+            if record is not None:
+                state.note = f"rerun of a {record.get('status')} run"
+        elif _store.checkpoint_path(path, rid).exists():
+            state.status = "checkpointed"  # stopped at its checkpoint (Ctrl-C, a killed sweep): resumes there
+        elif dead:
+            state.note = "interrupted"
         if rid in from_dataset:
             state.status = from_dataset[rid]
         runs.append(state)
@@ -142,8 +153,9 @@ def sweep_status(store_path, now: _dt.datetime | None = None) -> SweepStatus:
     if coordinator is not None and not owner_alive(coordinator):
         coordinator = None  # left by a killed coordinator: its lock is gone with it
     elapsed = _elapsed(runs, coordinator, now)
-    remaining, notes = _remaining(runs, now, _modelled_core_s(info, runs))
-    return SweepStatus(path, runs, columns, counts, totals, elapsed, remaining, coordinator, notes)
+    left = _remaining(runs, now, _modelled_core_s(info, runs))
+    return SweepStatus(path, runs, columns, counts, totals, elapsed, left.wall_s, coordinator, list(left.notes),
+                       left_runs=left.runs, left_core_s=left.core_s)
 
 
 def _elapsed(runs, coordinator, now) -> float | None:
@@ -173,7 +185,7 @@ def _modelled_core_s(info: dict, runs) -> dict[str, float]:
 
     out = {}
     for r in runs:
-        if r.status not in ("running", "missing"):
+        if r.status not in LEFT:
             continue
         try:
             params = RunParams.from_dict({**info.get("run_params", {}), "delta": r.delta, "x_s": r.x_s, "seed": r.seed})
@@ -184,62 +196,103 @@ def _modelled_core_s(info: dict, runs) -> dict[str, float]:
     return out
 
 
-def _remaining(runs, now, modelled: dict | None = None) -> tuple[float | None, list[str]]:
-    """Wall seconds left: the missing and running runs' expected cost over the running workers.
+@dataclass(frozen=True)
+class Remaining:
+    """The runs left (running, checkpointed, missing) and what they need.
+
+    wall_s: seconds until they are done on the workers now running (None: no estimate for
+    some run, or nothing running); core_s: their CPU seconds still to spend (None: no
+    estimate for some run); runs: how many; notes: where the figures come from.
+    """
+
+    wall_s: float | None
+    core_s: float | None
+    runs: int
+    notes: tuple[str, ...] = ()
+
+
+def _mean(values) -> float:
+    return sum(values) / len(values)
+
+
+def _remaining(runs, now, modelled: dict | None = None) -> Remaining:
+    """What the runs left need (Remaining).
 
     A run's expected wall time is the mean wall_s of the done runs of its (delta, x_s),
     else the cost model's core-seconds for it (`modelled`: {run_id: core_s}), else the mean
-    wall_s of all done runs, else the mean projected total (elapsed / fraction) of the
-    running runs that are past 1 %. A running run counts for its unfinished fraction, or,
-    on the cost model, for the model's time less its time so far (a quasi-static run's
-    fraction counts phases, not FIRE steps, so it says little inside its last phase).
+    wall_s of all done runs, else the mean projected total (time so far / fraction) of the
+    running runs past 1 %; its CPU time likewise from the done runs' cpu_s (their wall_s for
+    runs recorded before cpu_s). A running run counts for what it still needs
+    (sweeps.estimate.run_remaining_s: never less than its unfinished share or its
+    expectation less its time so far, and at its own pace once past 5 %, so never 0 short
+    of its end); the others are queued behind the running workers (granjam.cost.makespan_s).
+    A checkpointed run counts whole (its checkpoint's progress is not read).
     """
+    from granjam.cost import makespan_s
+    from sweeps.estimate import run_remaining_s
+
     modelled = modelled or {}
-    by_cell: dict[tuple[float, float], list[float]] = {}
+    wall_by_cell: dict[tuple[float, float], list[float]] = {}
+    cpu_by_cell: dict[tuple[float, float], list[float]] = {}
+    wall_for_cpu = 0  # done runs recorded before cpu_s: their wall time stands in
     for r in runs:
-        if r.status == "done" and (r.record or {}).get("wall_s"):
-            by_cell.setdefault((r.delta, r.x_s), []).append(float(r.record["wall_s"]))
-    overall = [w for ws in by_cell.values() for w in ws]
-    left = [r for r in runs if r.status in ("running", "missing")]
+        record = r.record or {}
+        if r.status == "done" and record.get("wall_s"):
+            wall_by_cell.setdefault((r.delta, r.x_s), []).append(float(record["wall_s"]))
+            cpu = record.get("cpu_s")
+            wall_for_cpu += cpu is None
+            cpu_by_cell.setdefault((r.delta, r.x_s), []).append(float(record["wall_s"] if cpu is None else cpu))
+    overall_wall = [w for ws in wall_by_cell.values() for w in ws]
+    overall_cpu = [c for cs in cpu_by_cell.values() for c in cs]
+    left = [r for r in runs if r.status in LEFT]
     if not left:
-        return 0.0, []
-    fraction = {r.run_id: min(max(float((r.running or {}).get("fraction") or 0.0), 0.0), 1.0) for r in left}
-    projected = []
+        return Remaining(0.0, 0.0, 0)
+    fraction, so_far = {}, {}
     for r in left:
-        started = _parse_time((r.running or {}).get("started"))
-        if r.status == "running" and fraction[r.run_id] > 0.01 and started is not None:
-            projected.append((now - started).total_seconds() / fraction[r.run_id])
-    work, unknown, from_model, past_model = 0.0, 0, 0, 0
+        if r.status == "running":
+            fraction[r.run_id] = min(max(float((r.running or {}).get("fraction") or 0.0), 0.0), 1.0)
+            started = _parse_time((r.running or {}).get("started"))
+            so_far[r.run_id] = max(0.0, (now - started).total_seconds()) if started is not None else 0.0
+    projected = [so_far[rid] / f for rid, f in fraction.items() if f > 0.01]
+    busy, queued, cpu_left = [], [], 0.0
+    unknown = from_model = slower = 0
     for r in left:
-        walls = by_cell.get((r.delta, r.x_s))
-        if not walls and r.run_id in modelled:
+        cell = (r.delta, r.x_s)
+        if cell in wall_by_cell:
+            wall, cpu = _mean(wall_by_cell[cell]), _mean(cpu_by_cell[cell])
+        elif r.run_id in modelled:
+            wall = cpu = modelled[r.run_id]
             from_model += 1
-            started = _parse_time((r.running or {}).get("started")) if r.status == "running" else None
-            so_far = (now - started).total_seconds() if started is not None else 0.0
-            past_model += so_far > modelled[r.run_id]
-            work += max(0.0, modelled[r.run_id] - so_far)
-            continue
-        walls = walls or overall or projected
-        if walls:
-            done_part = fraction[r.run_id] if r.status == "running" else 0.0
-            work += sum(walls) / len(walls) * (1.0 - done_part)
+        elif overall_wall:
+            wall, cpu = _mean(overall_wall), _mean(overall_cpu)
+        elif projected:
+            wall = cpu = _mean(projected)
         else:
             unknown += 1
-    workers = sum(1 for r in runs if r.status == "running")
+            continue
+        if r.status == "running":
+            need = run_remaining_s(wall, fraction[r.run_id], so_far[r.run_id])
+            slower += need > max(wall * (1.0 - fraction[r.run_id]), wall - so_far[r.run_id]) + 1e-9
+            busy.append(need)
+            cpu_left += cpu * (1.0 - fraction[r.run_id])
+        else:
+            queued.append(wall)
+            cpu_left += cpu
     notes = []
     if from_model:
         notes.append(f"estimate from the cost model (granjam.cost) for {from_model} run(s) of (delta, x_s) cells "
-                     "without a done run" + (f"; {past_model} running run(s) already past their estimate" if past_model else ""))
-    if not overall and projected and from_model < len(left):
+                     "without a done run")
+    if slower:
+        notes.append(f"{slower} running run(s) slower than expected: counted at their own pace")
+    if not overall_wall and projected and from_model < len(left):
         notes.append("estimate from the running runs' progress so far (no done run yet)")
     if unknown:
-        notes.append(f"no estimate yet for {unknown} run(s): no done run and no running run past 1 %")
-        return None, notes
-    if workers == 0:
-        notes.append(f"nothing is running: {len(left)} run(s) left, about {work / 3600:.3g} core-hours; "
-                     "run the sweep's spec again to complete them")
-        return None, notes
-    return work / workers, notes
+        notes.append(f"no estimate yet for {unknown} run(s): no done run, no cost model and no running run past 1 %")
+        return Remaining(None, None, len(left), tuple(notes))
+    if wall_for_cpu and not busy:
+        notes.append(f"core-hours from the wall time of {wall_for_cpu} done run(s) recorded before cpu_s")
+    wall = makespan_s(queued, len(busy), busy=busy) if busy else None
+    return Remaining(wall, cpu_left, len(left), tuple(notes))
 
 
 def _hms(seconds) -> str:
@@ -277,41 +330,64 @@ def format_status(status: SweepStatus) -> str:
                          f"{100 * float(info.get('fraction') or 0):.0f}%", info.get("last_checkpoint") or "none yet",
                          info.get("updated") or "-"])
         out += _aligned(["run_id", "delta", "x_s", "seed", "worker", "phase", "phi", "done", "last checkpoint", "updated"], rows)
+    checkpointed = [r for r in status.runs if r.status == "checkpointed"]
+    if checkpointed:
+        out += ["", f"checkpointed (stopped at their last checkpoint; the next sweep resumes them there): "
+                    f"{', '.join(r.run_id for r in checkpointed)}"]
     interrupted = [r for r in status.runs if r.note == "interrupted"]
     if interrupted:
-        out += ["", f"interrupted (counted as missing; they resume from their checkpoint): "
+        out += ["", f"interrupted before a checkpoint (counted as missing; they start again): "
                     f"{', '.join(r.run_id for r in interrupted)}"]
-    failed = [r for r in status.runs if r.status not in ("done", "running", "missing")]
+    failed = [r for r in status.runs if r.status not in ("done", "running", "checkpointed", "missing")]
     if failed:
         out += ["", "not done:"]
         out += [f"  {r.run_id} (delta {r.delta:g}, x_s {r.x_s:g}, seed {r.seed}) {r.status}: "
                 f"{(r.record or {}).get('reason', '')}".rstrip() for r in failed]
-    out += ["", f"elapsed {_hms(status.elapsed_s)}, estimated remaining {_hms(status.remaining_s)}"]
+    out += ["", f"elapsed {_hms(status.elapsed_s)}, {remaining_text(status)}"]
     out += status.notes
     t = status.totals
-    out.append(f"{t['done']} done, {t['running']} running, {t['failed']} failed, {t['damaged']} damaged, "
-               f"{t['missing']} missing of {sum(t.values())} runs")
+    out.append(", ".join(f"{t[c]} {c}" for c in cols) + f" of {sum(t.values())} runs")
     return "\n".join(out)
 
 
+def remaining_text(status: SweepStatus) -> str:
+    """The one answer on the time left: "estimated remaining H:MM:SS"; with nothing running, the
+    runs and core-hours (CPU time) left; "estimated remaining unknown" (the notes say why)."""
+    if status.remaining_s is not None:
+        return f"estimated remaining {_hms(status.remaining_s)}"
+    if status.left_runs and status.left_core_s is not None:
+        return (f"nothing is running: {status.left_runs} run(s) left, about {status.left_core_s / 3600:.3g} "
+                "core-hours (CPU time); run the sweep's spec again to complete them")
+    return "estimated remaining unknown"
+
+
 def to_json(status: SweepStatus) -> dict:
-    """A JSON-friendly summary: totals, per-cell counts, running runs, elapsed_s, remaining_s."""
+    """A JSON-friendly summary: totals, per-cell counts, running runs, elapsed_s, remaining_s (wall
+    seconds; null when unknown or nothing runs), left_runs and left_core_s (CPU seconds still to spend)."""
     return {
         "store": str(status.store), "totals": status.totals,
         "cells": [{"delta": d, "x_s": x, **cell} for (d, x), cell in status.counts.items()],
         "running": [{"run_id": r.run_id, "delta": r.delta, "x_s": r.x_s, "seed": r.seed, **(r.running or {})}
                     for r in status.runs if r.status == "running"],
-        "elapsed_s": status.elapsed_s, "remaining_s": status.remaining_s, "notes": status.notes,
+        "elapsed_s": status.elapsed_s, "remaining_s": status.remaining_s, "left_runs": status.left_runs,
+        "left_core_s": status.left_core_s, "notes": status.notes,
     }
 
 
-def main(argv=None) -> int:
+def build_parser() -> argparse.ArgumentParser:
+    """The command's argument parser (the docs generate the command reference from it)."""
     parser = argparse.ArgumentParser(prog="python -m sweeps.status",
-                                     description="Counts of done, running, failed, damaged and missing runs of a store "
-                                     "per (delta, x_s); the running runs' phase, phi and last checkpoint; elapsed and "
-                                     "estimated remaining time.")
+                                     description="Counts of done, running, checkpointed, failed, damaged and missing "
+                                     "runs of a store per (delta, x_s); the running runs' phase, phi and last "
+                                     "checkpoint; elapsed and estimated remaining time.")
     parser.add_argument("store", help="the study store")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the tables")
+    add_version_argument(parser)
+    return parser
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
     args = parser.parse_args(argv)
     try:
         status = sweep_status(args.store)

@@ -9,6 +9,8 @@ Layout of a store directory ``PATH``::
          branch, phi
     PATH/<variable>             one array per scalar series, dims (delta, x_s, seed,
                                 branch, phi), chunks (1, 1, 1, 2, n_phi), fill NaN
+    PATH/creating.json          present only while the template is being created (a
+                                creation cut short is made again by the next sweep)
     PATH/run_id, status, steps, per-run coordinates over (delta, x_s, seed): the
          dt, wall_s,            coordinator's copy of each status.json, so that plain
          particle_steps         xarray sees them (sweeps.attributes; every array and the
@@ -23,6 +25,7 @@ Layout of a store directory ``PATH``::
                                 says so and those files are intact
         running.json            present while an attempt runs (pid, host, start time)
     PATH/checkpoints/<run_id>.npz   the latest checkpoint of an unfinished run
+    PATH/checkpoints/<run_id>.rejected-<n>.npz   a checkpoint that did not belong to its run, set aside
     PATH/sweep.lock             flock held by the coordinator writing the store (sweeps.lock)
     PATH/sweep.lock.json        that coordinator's pid, host and start (for messages only)
     PATH/stop-<token>           present while an interrupted coordinator stops its runs
@@ -30,18 +33,28 @@ Layout of a store directory ``PATH``::
 One writer per chunk: a run's worker writes only its own (delta, x_s, seed) chunks and its
 own runs/<run_id>/ folder; only the coordinator creates or extends arrays and writes
 attributes, then consolidates the metadata.
+
+Every array the store creates ends its codec pipeline with a crc32c checksum (zarr's
+``crc32c`` codec after ``zstd``), so any Zarr reader, plain ``xarray.open_zarr`` included,
+refuses a chunk whose bytes changed; arrays of stores made before keep their codecs and
+read, grow and resume as they are.
 """
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
+import errno
 import functools
+import hashlib
 import json
 import math
 import os
 import tempfile
 import warnings
 import zlib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -78,11 +91,78 @@ CELL_DIMS = ("delta", "x_s", "seed")
 SERIES_DIMS = CELL_DIMS + ("branch", "phi")
 ATTRS_KEY = "granjam_sweep"
 #: per-run metadata that open_results attaches as (delta, x_s, seed) coordinates
-RUN_FIELDS = ("steps", "dt", "wall_s", "compile_s", "particle_steps", "x_s_realised")
+RUN_FIELDS = ("steps", "dt", "wall_s", "cpu_s", "compile_s", "particle_steps", "x_s_realised")
 
 
 class StoreReadError(StoreError):
     """A stored file cannot be read back; the message names the run id, the variable and the file."""
+
+
+class DamagedFileError(StoreError):
+    """A checksummed JSON file (write_checked_json) is damaged, truncated or not UTF-8; the message names it."""
+
+
+class RunStatusError(ValueError):
+    """A runs/<run_id>/status.json that is not a run record (the message says what is wrong)."""
+
+
+#: errno values of a write that the filesystem refused: disk full or over quota, read-only
+#: filesystem, permission denied, I/O error, file too large (a CLI then exits with code 5)
+STORAGE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.EIO, errno.EFBIG})
+
+
+def is_storage_error(err: BaseException) -> bool:
+    """Whether `err` is an OSError of a refused write (its errno in STORAGE_ERRNOS)."""
+    return isinstance(err, OSError) and err.errno in STORAGE_ERRNOS
+
+
+class StorageError(Exception):
+    """A write that the filesystem refused (STORAGE_ERRNOS; exit code 5).
+
+    Parameters
+    ----------
+    err : OSError
+        The refused write.
+    where : str or Path
+        The file or folder being written, named when the OSError names no file (a write
+        that fails on a full disk names none).
+    """
+
+    def __init__(self, err: OSError, where):
+        self.errno = err.errno
+        self.path = Path(err.filename) if err.filename is not None else Path(where)
+        name = errno.errorcode.get(err.errno, str(err.errno))
+        super().__init__(f"cannot write {self.path}: {err.strerror or err} ({name})")
+
+
+@contextlib.contextmanager
+def writing(where):
+    """Inside: an OSError of a refused write (is_storage_error) is raised as StorageError(err, where)."""
+    try:
+        yield
+    except OSError as err:
+        if not is_storage_error(err):
+            raise
+        raise StorageError(err, where) from None
+
+
+#: new arrays end their codec pipeline with a crc32c checksum (tests switch it off to make old-layout stores)
+CHUNK_CHECKSUMS = True
+
+
+def chunk_compressors() -> tuple:
+    """The bytes-to-bytes codecs of an array the store creates: zarr's default zstd (level 0), then crc32c.
+
+    The checksum is the last codec, so a reader checks it before it decompresses anything,
+    and any zarr 3 reader refuses a chunk with a changed byte. Without CHUNK_CHECKSUMS: zstd alone.
+    """
+    zstd = zarr.codecs.ZstdCodec(level=0, checksum=False)
+    return (zstd, zarr.codecs.Crc32cCodec()) if CHUNK_CHECKSUMS else (zstd,)
+
+
+def new_array(group, name: str, **kwargs):
+    """group.create_array(name, ...) with the store's codecs (chunk_compressors)."""
+    return group.create_array(name, compressors=chunk_compressors(), **kwargs)
 
 
 # --------------------------------------------------------------------------- paths
@@ -143,6 +223,11 @@ def write_json_atomic(file: Path, obj) -> None:
     _write_atomic(file, lambda handle: json.dump(obj, handle, indent=1, sort_keys=True, default=_json_default))
 
 
+def write_binary_atomic(file: Path, write) -> None:
+    """Write `file` through write(handle), a binary file handle, atomically (sweeps.archive writes zips so)."""
+    _write_atomic(file, write, mode="wb")
+
+
 def _json_default(value):
     if isinstance(value, np.generic):
         return value.item()
@@ -151,14 +236,174 @@ def _json_default(value):
     raise TypeError(f"not JSON serialisable: {type(value).__name__}")
 
 
-def read_status(path, run_id: str) -> dict | None:
-    """The status record of a run, or None when it has none (never run, or still running)."""
+#: the field of a checksummed JSON file (write_checked_json) that holds its sha256
+CHECKSUM_FIELD = "sha256"
+
+
+def json_digest(document: dict) -> str:
+    """sha256 (hex) of the canonical JSON of `document` less its CHECKSUM_FIELD: keys sorted,
+    no spaces, ASCII, floats as Python writes them (NaN and inf included), so that a file
+    parsed back gives the digest it was written with."""
+    body = {k: v for k, v in document.items() if k != CHECKSUM_FIELD}
+    text = json.dumps(body, sort_keys=True, separators=(",", ":"), ensure_ascii=True, default=_json_default)
+    return hashlib.sha256(text.encode("ascii")).hexdigest()
+
+
+def write_checked_json(file: Path, document: dict, sort_keys: bool = False) -> None:
+    """Write a JSON object atomically with a CHECKSUM_FIELD (json_digest of the rest), indent 1.
+
+    The one writer of the checksummed files (refinement.json, the study ledgers, the
+    quasi-static cost table); read_checked_json verifies them. Keys keep their order unless
+    sort_keys; the checksum comes last.
+    """
+    plain = json.loads(json.dumps(document, default=_json_default))  # numpy values as a reader sees them
+    plain.pop(CHECKSUM_FIELD, None)
+    plain[CHECKSUM_FIELD] = json_digest(plain)
+    write_text_atomic(file, json.dumps(plain, indent=1, sort_keys=sort_keys) + "\n")
+
+
+def read_checked_json(file: Path) -> dict | None:
+    """The JSON object of a file written by write_checked_json, or None when there is no file.
+
+    Raises DamagedFileError, one line naming the file, when it is not UTF-8, not JSON
+    (truncated, say), not an object, or its CHECKSUM_FIELD does not match the rest. A file
+    without that field (written before checksums) is accepted as it is.
+    """
+    file = Path(file)
     try:
-        return json.loads(status_path(path, run_id).read_text())
+        raw = file.read_bytes()
     except FileNotFoundError:
         return None
-    except (OSError, json.JSONDecodeError):
-        return None  # unreadable: treated as missing, the run is redone
+    except OSError as err:
+        raise DamagedFileError(f"{file}: unreadable ({err.strerror or err})") from None
+    restore = "restore it from version control or a backup"
+    try:
+        document = json.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError as err:
+        raise DamagedFileError(f"{file}: damaged: not UTF-8 text (byte {err.start}); {restore}") from None
+    except json.JSONDecodeError as err:
+        raise DamagedFileError(f"{file}: damaged: not JSON ({err.msg} at line {err.lineno}, column {err.colno}; "
+                               f"truncated?); {restore}") from None
+    if not isinstance(document, dict):
+        raise DamagedFileError(f"{file}: damaged: a JSON {_json_type(document)}, not an object; {restore}")
+    recorded = document.get(CHECKSUM_FIELD)
+    if recorded is not None and recorded != json_digest(document):
+        raise DamagedFileError(f"{file}: damaged: its {CHECKSUM_FIELD} does not match its content (altered since "
+                               f"it was written); {restore}")
+    return document
+
+
+#: numeric fields of a run record: a number or null where present
+_NUMERIC_FIELDS = RUN_FIELDS + ("rebuilds", "n_large", "n_small", "write_s", "checkpoints_written")
+
+
+@dataclass(frozen=True)
+class RunStatus:
+    """A run's status record (runs/<run_id>/status.json), validated by from_dict.
+
+    run_id : the run; status : "done", "failed", "damaged" or what a later tool writes;
+    reason : why it is not done ("" when done; None when the record has none); files :
+    {store-relative path: (size in bytes, zlib.crc32)} of every file a done run wrote, None
+    for records written before checksums; record : every field as stored (these included).
+    """
+
+    run_id: str
+    status: str
+    reason: str | None = None
+    files: Mapping[str, tuple[int, int]] | None = None
+    record: Mapping[str, object] = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        """The record as status.json holds it (a new dict; the run_id filled in where it had none)."""
+        return {**self.record, "run_id": self.run_id, "status": self.status}
+
+    @classmethod
+    def from_dict(cls, data, run_id: str | None = None) -> RunStatus:
+        """Validate a parsed status.json; RunStatusError names what is wrong.
+
+        run_id : the run the file belongs to (its folder): a record naming another run is
+        refused, one naming none gets it. A record needs a non-empty "status" string;
+        "run_id" and "reason" are strings, "files" maps paths to [size, crc32] (non-negative
+        integers), the numeric fields (steps, dt, wall_s, ...) are numbers or null, where present.
+        """
+        if not isinstance(data, dict):
+            raise RunStatusError(f"not a run record: a JSON {_json_type(data)}, not an object")
+        state = data.get("status")
+        if not isinstance(state, str) or not state:
+            raise RunStatusError("not a run record: no 'status' string" if "status" not in data
+                                 else f"not a run record: 'status' is {state!r}, not a non-empty string")
+        rid = data.get("run_id", run_id)
+        if not isinstance(rid, str) or not rid:
+            raise RunStatusError(f"'run_id' is {rid!r}, not a run id")
+        if run_id is not None and rid != run_id:
+            raise RunStatusError(f"the record is run {rid}'s, not run {run_id}'s")
+        reason = data.get("reason")
+        if reason is not None and not isinstance(reason, str):
+            raise RunStatusError(f"'reason' is a JSON {_json_type(reason)}, not a string")
+        files = data.get("files")
+        if files is not None:
+            if not isinstance(files, dict):
+                raise RunStatusError(f"'files' is a JSON {_json_type(files)}, not an object")
+            for name, digest in files.items():
+                if not (isinstance(digest, (list, tuple)) and len(digest) == 2
+                        and all(isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in digest)):
+                    raise RunStatusError(f"'files' entry {name!r} is {digest!r}, not [size, crc32]")
+            files = {name: (int(size), int(crc)) for name, (size, crc) in files.items()}
+        for name in _NUMERIC_FIELDS:
+            value = data.get(name)
+            if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float))):
+                raise RunStatusError(f"{name!r} is {value!r}, not a number")
+        return cls(run_id=rid, status=state, reason=reason, files=files, record=dict(data))
+
+
+def _json_type(value) -> str:
+    return {dict: "object", list: "array", str: "string", bool: "boolean", type(None): "null"}.get(
+        type(value), "number")
+
+
+def load_status(path, run_id: str) -> RunStatus | None:
+    """The validated status record of a run; None when it has none (never run, or still running).
+
+    Raises RunStatusError, naming the file, when status.json exists but is not a run record
+    (not UTF-8, not JSON, not an object, no status string, another run's record, ...).
+    """
+    file = status_path(path, run_id)
+    try:
+        raw = file.read_bytes()
+    except FileNotFoundError:
+        return None
+    except OSError as err:
+        raise RunStatusError(f"{file}: unreadable ({err.strerror or err})") from None
+    try:
+        return RunStatus.from_dict(json.loads(raw.decode("utf-8")), run_id)
+    except UnicodeDecodeError:
+        raise RunStatusError(f"{file}: not UTF-8 text") from None
+    except json.JSONDecodeError as err:
+        raise RunStatusError(f"{file}: not JSON ({err})") from None
+    except RunStatusError as err:
+        raise RunStatusError(f"{file}: {err}") from None
+
+
+def status_problem(path, run_id: str) -> str | None:
+    """Why run_id's status.json is not a run record (it counts as missing), or None (absent or valid)."""
+    try:
+        load_status(path, run_id)
+    except RunStatusError as err:
+        return str(err)
+    return None
+
+
+def read_status(path, run_id: str) -> dict | None:
+    """The status record of a run as a dict (RunStatus.to_dict), or None when it has none.
+
+    Every reader of status.json comes here: a file that is not a run record (status_problem
+    says why) is None too, so the run counts as missing everywhere and a sweep redoes it.
+    """
+    try:
+        record = load_status(path, run_id)
+    except RunStatusError:
+        return None
+    return None if record is None else record.to_dict()
 
 
 def now_iso() -> str:
@@ -188,6 +433,21 @@ def load_checkpoint(path, run_id: str) -> dict | None:
 
 def remove_checkpoint(path, run_id: str) -> None:
     checkpoint_path(path, run_id).unlink(missing_ok=True)
+
+
+def reject_checkpoint(path, run_id: str) -> Path | None:
+    """Set a run's checkpoint aside as checkpoints/<run_id>.rejected-<n>.npz (n: the first free
+    number from 1), so that the run starts from the beginning and the file stays for a look.
+    Returns the new path, or None when the run has no checkpoint."""
+    file = checkpoint_path(path, run_id)
+    n = 1
+    while (target := file.with_name(f"{run_id}.rejected-{n}.npz")).exists():
+        n += 1
+    try:
+        os.replace(file, target)
+    except FileNotFoundError:
+        return None
+    return target
 
 
 # --------------------------------------------------------------------------- template (coordinator)
@@ -231,6 +491,8 @@ def read_store_info(path) -> dict | None:
     Raises StorePathError when the store's zarr.json cannot be read or parsed.
     """
     meta = Path(path) / "zarr.json"
+    if creation_marker(path).exists():
+        return None  # being created, or its creation was cut short: prepare_store makes it anew
     if not meta.exists():
         return None
     try:
@@ -241,8 +503,65 @@ def read_store_info(path) -> dict | None:
         raise StorePathError(f"store {path}: cannot read {meta} ({type(err).__name__}: {err}); "
                              "restore it from a backup or name a new store") from None
     if info is None:
+        if _half_made(path, root):
+            return None  # a template whose creation (by a version without creating.json) was cut short
         raise StoreError(f"{path} is a Zarr group but not a granjam sweep store (no '{ATTRS_KEY}' attribute)")
     return dict(info)
+
+
+#: what a store folder may hold besides its template's arrays before its creation ends
+_BESIDE_TEMPLATE = ("zarr.json", "sweep.lock", "sweep.lock.json", "runs", "creating.json")
+
+
+def creation_marker(path) -> Path:
+    """PATH/creating.json: written before a new store's template, removed once it is whole."""
+    return Path(path) / "creating.json"
+
+
+def _template_names(variables=()) -> set[str]:
+    """Names of the arrays a template may hold: coordinates, per-run arrays, known and given series."""
+    return set(CELL_DIMS) | {"branch", "phi"} | set(_attributes.RUN_COORDINATES) | set(_attributes.SERIES) | set(
+        variables)
+
+
+def _half_made(path, root) -> bool:
+    """A root group without attributes holding nothing but template arrays and an empty runs/:
+    a creation cut short before the study attributes were written (they are written last)."""
+    path = Path(path)
+    if dict(root.attrs):
+        return False
+    allowed = _template_names() | set(_BESIDE_TEMPLATE)
+    for entry in path.iterdir():
+        if entry.name not in allowed or (entry.name == "runs" and any(entry.iterdir())):
+            return False
+        if entry.name in _template_names() and not entry.is_dir():
+            return False  # a file where the template has an array
+    return True
+
+
+def _discard_template(path) -> None:
+    """Remove what a creation cut short left (zarr.json, the template arrays); the lock stays.
+
+    Coordinator only, under the lock. Refuses (StoreError) a folder whose runs/ holds
+    anything: runs start only once a store is whole, so such a folder is no half-made template.
+    """
+    import shutil
+
+    path = Path(path)
+    runs = runs_dir(path)
+    if runs.is_dir() and any(runs.iterdir()):
+        raise StoreError(f"store {path}: {creation_marker(path).name} says its creation was cut short, but runs/ holds "
+                         "runs; remove the marker if the store is whole, or name a new store")
+    try:
+        variables = json.loads(creation_marker(path).read_text()).get("series_variables", [])
+    except (OSError, ValueError, AttributeError):
+        variables = []
+    for name in sorted(_template_names(variables) | {"zarr.json"}):
+        entry = path / name
+        if entry.is_dir():
+            shutil.rmtree(entry)
+        elif entry.exists():
+            entry.unlink()
 
 
 def check_compatible(info: dict, spec) -> None:
@@ -293,21 +612,14 @@ def prepare_store(path, spec, variables, code_version: str = "unknown") -> dict[
     k_lo, k_hi = spec_phi_range(points, phi_step)
     info = read_store_info(path)
     axes = {"delta": list(spec.delta), "x_s": list(spec.x_s), "seed": list(spec.seeds)}
-    if info is None:
+    creating = info is None
+    if creating:
+        # creation: the marker first, the template, the study attributes, the marker removed last;
+        # whatever step a kill, MemoryError or ENOSPC stops, the next sweep finds the marker
+        # (or, from a version without it, a half-made template) and makes the store anew
         path.mkdir(parents=True, exist_ok=True)
-        root = zarr.open_group(str(path), mode="a", zarr_format=3)
-        for name in CELL_DIMS:
-            dtype = "int64" if name == "seed" else "float64"
-            arr = root.create_array(name, shape=(len(axes[name]),), chunks=(256,), dtype=dtype, fill_value=0, dimension_names=[name])
-            arr[:] = np.asarray(axes[name], dtype=dtype)
-        branch = root.create_array("branch", shape=(2,), dtype=str, dimension_names=["branch"])
-        branch[:] = np.asarray(BRANCHES)
-        phi = phi_grid(k_lo, k_hi, phi_step)
-        arr = root.create_array("phi", shape=phi.shape, chunks=phi.shape, dtype="float64", fill_value=0.0, dimension_names=["phi"])
-        arr[:] = phi
-        shape = tuple(len(axes[d]) for d in CELL_DIMS) + (2, phi.size)
-        for name in variables:
-            root.create_array(name, shape=shape, chunks=(1, 1, 1, 2, phi.size), dtype="float64", fill_value=np.nan, dimension_names=list(SERIES_DIMS))
+        if (path / "zarr.json").exists() or creation_marker(path).exists():
+            _discard_template(path)
         info = {
             "schema": spec_schema(),
             "run_params": spec.run_defaults,
@@ -317,6 +629,24 @@ def prepare_store(path, spec, variables, code_version: str = "unknown") -> dict[
             "created": now_iso(),
             "code_version": code_version,
         }
+        write_json_atomic(creation_marker(path), {"series_variables": list(variables), "started": info["created"],
+                                                  "pid": os.getpid()})
+        root = zarr.open_group(str(path), mode="a", zarr_format=3)
+        for name in CELL_DIMS:
+            dtype = "int64" if name == "seed" else "float64"
+            arr = new_array(root, name, shape=(len(axes[name]),), chunks=(256,), dtype=dtype, fill_value=0,
+                             dimension_names=[name])
+            arr[:] = np.asarray(axes[name], dtype=dtype)
+        branch = new_array(root, "branch", shape=(2,), dtype=str, dimension_names=["branch"])
+        branch[:] = np.asarray(BRANCHES)
+        phi = phi_grid(k_lo, k_hi, phi_step)
+        arr = new_array(root, "phi", shape=phi.shape, chunks=phi.shape, dtype="float64", fill_value=0.0,
+                         dimension_names=["phi"])
+        arr[:] = phi
+        shape = tuple(len(axes[d]) for d in CELL_DIMS) + (2, phi.size)
+        for name in variables:
+            new_array(root, name, shape=shape, chunks=(1, 1, 1, 2, phi.size), dtype="float64", fill_value=np.nan,
+                       dimension_names=list(SERIES_DIMS))
     else:
         check_compatible(info, spec)
         # the store's shared parameters name the step caps of its latest sweep (each run's own are in its status)
@@ -327,8 +657,8 @@ def prepare_store(path, spec, variables, code_version: str = "unknown") -> dict[
         for name in variables:
             if name not in info["series_variables"] and shape is not None:
                 # a series the code returns now but did not when the store was made: NaN for old runs
-                root.create_array(name, shape=shape, chunks=root[info["series_variables"][0]].chunks, dtype="float64",
-                                  fill_value=np.nan, dimension_names=list(SERIES_DIMS))
+                new_array(root, name, shape=shape, chunks=root[info["series_variables"][0]].chunks, dtype="float64",
+                           fill_value=np.nan, dimension_names=list(SERIES_DIMS))
                 info["series_variables"].append(name)
         variables = info["series_variables"]
         stored_k = np.rint(root["phi"][:] / phi_step).astype(np.int64)
@@ -357,6 +687,8 @@ def prepare_store(path, spec, variables, code_version: str = "unknown") -> dict[
     _attributes.describe_store(root, path, info, spec, code_version)  # per-run coordinates, CF attributes
     runs_dir(path).mkdir(exist_ok=True)
     consolidate(path)
+    if creating:
+        creation_marker(path).unlink()  # last: the store is whole
     return cells
 
 
@@ -437,8 +769,8 @@ def write_configurations(path, run_id: str, configs) -> None:
         "box": np.asarray([c.box for c in configs], np.float64),
     }
     for name, values in stacks.items():
-        arr = group.create_array(name, shape=values.shape, chunks=values.shape, dtype=values.dtype,
-                                 attributes=_attributes.CONFIGURATIONS[name])
+        arr = new_array(group, name, shape=values.shape, chunks=values.shape, dtype=values.dtype,
+                         attributes=_attributes.CONFIGURATIONS[name])
         arr[...] = values
 
 
@@ -451,7 +783,8 @@ def write_fine_series(path, run_id: str, fine) -> None:
     fine = fine.copy()
     for name in fine.variables:
         fine[name].attrs = {**fine[name].attrs, **_attributes.FINE.get(name, {})}
-    fine.to_zarr(str(target), mode="w", zarr_format=3, consolidated=False)
+    encoding = {name: {"compressors": chunk_compressors()} for name in fine.variables}
+    fine.to_zarr(str(target), mode="w", zarr_format=3, consolidated=False, encoding=encoding)
 
 
 # --------------------------------------------------------------------------- integrity (docs/design.md "Store integrity")
@@ -502,8 +835,11 @@ def variable_of(name: str) -> str:
 def check_run_files(path, record: dict, verify: bool = False) -> list[str]:
     """What is wrong with the files a done run recorded (empty: intact).
 
-    Sizes always; with verify, the crc32 of every file too. Each problem names the run id,
-    the variable and the file. A record without "files" (written before checksums) passes.
+    Always the size of every file and the crc32 of the run's series chunks (a few kB per
+    run: a rerun or status finds a changed byte there without verify); with verify the
+    crc32 of every file too (configurations/ and fine/: a few MB per run). Each problem
+    names the run id, the variable and the file. A record without "files" (written before
+    checksums) passes.
     """
     path = Path(path)
     problems = []
@@ -518,8 +854,8 @@ def check_run_files(path, record: dict, verify: bool = False) -> list[str]:
             continue
         if have != size:
             problems.append(f"{where}: {have} bytes, {size} recorded")
-        elif verify and file_digest(file)[1] != crc:
-            problems.append(f"{where}: checksum mismatch (crc32 {file_digest(file)[1]:08x}, {crc:08x} recorded)")
+        elif (verify or not name.startswith("runs/")) and (got := file_digest(file)[1]) != crc:
+            problems.append(f"{where}: checksum mismatch (crc32 {got:08x}, {crc:08x} recorded)")
     return problems
 
 
@@ -602,20 +938,40 @@ def run_records(path) -> dict[str, dict]:
 def open_results(path, only_done: bool = True, verify: bool = False) -> xr.Dataset:
     """The study's scalar series as one labelled, lazily loaded (dask) Dataset.
 
-    Dimensions (delta, x_s, seed, branch, phi), sorted coordinates; per-run coordinates
-    over (delta, x_s, seed): run_id, status ("done", "damaged", "failed", "missing") and
-    the run metadata steps, dt, wall_s, compile_s, particle_steps and x_s_realised (the X_S
-    of the run's rounded particle counts; NaN for runs stored before it was recorded). A done run whose recorded
-    files are missing or of another size (with verify: or another crc32) is "damaged": its
-    chunks are never read. With only_done, values of runs that are not done are NaN (a
-    partially written run is never visible). Every chunk read is checked against its
-    recorded crc32; a mismatch raises StoreReadError naming the run id, variable and file.
-
     The recommended reader. Plain ``xarray.open_zarr(path)`` sees the same variables,
     attributes and per-run coordinates, but those coordinates are the copy the sweep
     coordinator keeps as runs finish (stale if it died; the next sweep on the store
     refreshes them), and it masks nothing; this function reads every run's status.json,
     the source of truth, checks the runs' files, and masks the runs that are not done.
+    A done run whose recorded files are missing or of another size (with verify: or
+    another crc32) is "damaged": its chunks are never read. Every chunk read is checked
+    against its recorded crc32.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The study store.
+    only_done : bool
+        Values of runs that are not done are NaN (a partially written run is never visible).
+    verify : bool
+        Also compare the crc32 of every recorded file before reading (sizes are always compared).
+
+    Returns
+    -------
+    xarray.Dataset
+        The series over (delta, x_s, seed, branch, phi), sorted coordinates, with per-run
+        coordinates over (delta, x_s, seed): run_id, status ("done", "damaged", "failed",
+        "missing") and the run metadata steps, dt, wall_s, cpu_s, compile_s, particle_steps
+        and x_s_realised (the X_S of the run's rounded particle counts; x_s_realised and cpu_s
+        are NaN for runs stored before they were recorded). Variables and units: the
+        reference page "Store schema".
+
+    Raises
+    ------
+    StoreError
+        When path holds no sweep store.
+    StoreReadError
+        When a chunk read does not match its recorded crc32; names the run id, variable and file.
     """
     path = Path(path)
     info = read_store_info(path)
@@ -700,10 +1056,29 @@ def find_run_id(path, delta: float, x_s: float, seed: int) -> str:
 
 @_quiet_zarr
 def load_configurations(path, delta: float, x_s: float, seed: int) -> list:
-    """Kept configurations of run (delta, x_s, seed), as granjam.protocol.Configuration objects.
+    """Kept configurations of run (delta, x_s, seed).
 
-    Each has label, branch, phi, pos (N, 3) float64 in r_L, radius (N,), species (N,) int8,
-    box (edge in r_L) and q6 (N,). Raises KeyError when the run is absent or not done.
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The study store.
+    delta, x_s : float
+        Size ratio and small-particle concentration of the run (its grid values).
+    seed : int
+        Seed of the run.
+
+    Returns
+    -------
+    list of granjam.protocol.Configuration
+        Each with label, branch, phi, pos (N, 3) float64 in r_L, radius (N,) in r_L, species
+        (N,) int8, box (edge in r_L) and q6 (N,).
+
+    Raises
+    ------
+    KeyError
+        When the store has no such run or the run is not done.
+    StoreReadError
+        When a file of the run's configurations is missing, altered or unreadable.
     """
     from granjam.protocol import Configuration
 
@@ -739,10 +1114,30 @@ def load_configurations(path, delta: float, x_s: float, seed: int) -> list:
 
 @_quiet_zarr
 def load_fine_series(path, delta: float, x_s: float, seed: int):
-    """The unloading `fine` series of run (delta, x_s, seed): observables at every grid point
-    and at the sub-samples taken near transitions (dim "sample", phi decreasing), loaded
-    into memory; attrs["resolution"] is the finest spacing. None when the run stored none.
-    Raises KeyError when the run is absent or not done.
+    """The unloading `fine` series of run (delta, x_s, seed), loaded into memory.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The study store.
+    delta, x_s : float
+        Size ratio and small-particle concentration of the run (its grid values).
+    seed : int
+        Seed of the run.
+
+    Returns
+    -------
+    xarray.Dataset or None
+        The observables at every grid point and at the sub-samples taken near transitions
+        (dim "sample", phi decreasing); attrs["resolution"] is the finest phi spacing. None
+        when the run stored none.
+
+    Raises
+    ------
+    KeyError
+        When the store has no such run or the run is not done.
+    StoreReadError
+        When a file of the run's fine series is missing, altered or unreadable.
     """
     rid = find_run_id(path, delta, x_s, seed)
     record = read_status(path, rid)
@@ -771,5 +1166,7 @@ __all__ = [
     "BRANCHES", "SERIES_DIMS", "StoreError", "StoreLockedError", "StoreLock", "open_results", "load_configurations",
     "find_run_id", "run_records", "read_status", "prepare_store", "read_store_info", "check_compatible",
     "write_run_series", "write_configurations", "write_fine_series", "load_fine_series", "save_checkpoint",
-    "load_checkpoint", "remove_checkpoint",
+    "load_checkpoint", "remove_checkpoint", "reject_checkpoint", "RunStatus", "RunStatusError", "load_status",
+    "status_problem", "DamagedFileError", "write_checked_json", "read_checked_json", "json_digest", "CHUNK_CHECKSUMS",
+    "chunk_compressors", "new_array", "creation_marker",
 ]

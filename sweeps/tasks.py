@@ -10,12 +10,14 @@ from __future__ import annotations
 
 import importlib
 import json
+import logging
 import os
 import socket
 import time
 import traceback
 from dataclasses import dataclass
 
+import numpy as np
 from numba.core.event import TimingListener, install_listener
 
 from sweeps import store as _store
@@ -43,6 +45,23 @@ class RunTask:
     runner: str = DEFAULT_RUNNER
     invocation: str = ""  # token of the coordinator's invocation (worker-loss count, stop requests)
     max_worker_losses: int = 3  # attempts of this invocation lost with their worker before the run is failed
+
+
+class _CompileClock(TimingListener):
+    """Wall seconds (`duration`, as TimingListener) and CPU seconds of this thread (`cpu_s`)
+    spent inside Numba's compiler lock: compiling kernels or loading them from the cache."""
+
+    cpu_s = 0.0
+
+    def on_start(self, event):
+        if self._depth == 0:
+            self._cpu_start = time.thread_time()
+        super().on_start(event)
+
+    def on_end(self, event):
+        super().on_end(event)
+        if self._depth == 0:
+            self.cpu_s += time.thread_time() - self._cpu_start
 
 
 def _resolve(runner: str):
@@ -92,7 +111,8 @@ def execute_run(task: RunTask) -> dict:
     _store.write_json_atomic(_store.running_path(task.store, task.run_id), running)
     _log_event({"run_id": task.run_id, "event": "start", "fraction": 0.0})
 
-    resume = _store.load_checkpoint(task.store, task.run_id)
+    notes: list[str] = []  # checkpoints set aside (written into the run's status record)
+    resume = usable_checkpoint(task, notes)
     checkpoints = {"n": 0}
 
     def checkpoint(state):
@@ -129,24 +149,36 @@ def execute_run(task: RunTask) -> dict:
             asked["t"], asked["stop"] = now, stop_file.exists()
         return asked["stop"]
 
-    compiling = TimingListener()
+    compiling = _CompileClock()
     try:
         run_protocol = _resolve(task.runner)
         params = RunParams.from_dict(task.params)
-        with install_listener("numba:compiler_lock", compiling):
-            result = run_protocol(params, progress=progress, checkpoint=checkpoint, checkpoint_interval_s=task.checkpoint_interval_s,
-                                  resume=resume, stop=stop)
+        cpu_start = time.thread_time()  # for a runner whose stats carry no cpu_s
+        while True:
+            try:
+                with install_listener("numba:compiler_lock", compiling):
+                    result = run_protocol(params, progress=progress, checkpoint=checkpoint,
+                                          checkpoint_interval_s=task.checkpoint_interval_s, resume=resume, stop=stop)
+                break
+            except ValueError as err:  # "resume: ...": the checkpoint is not this run's (granjam.protocol)
+                if resume is None or not str(err).startswith("resume:"):
+                    raise
+                notes.append(_set_aside(task, str(err).removeprefix("resume:").strip()))
+                resume = None
     except RunInterrupted as err:  # the coordinator was interrupted: its last checkpoint stays, no status
         _store.running_path(task.store, task.run_id).unlink(missing_ok=True)
         _log_event({"run_id": task.run_id, "event": "end", "status": "interrupted"})
         return {**base, "status": "interrupted", "reason": str(err), "checkpoints_written": checkpoints["n"]}
     except Exception as err:  # noqa: BLE001 - every failure of a run is recorded, the sweep goes on
+        if _store.is_storage_error(err):  # a checkpoint the disk refused: the sweep's storage failed, not the run
+            raise  # (sweeps.run stops the sweep with exit code 5; the last checkpoint written stays)
         record = {
             **base,
             "status": "failed",
             "reason": _failure_reason(err),
             "traceback": traceback.format_exc(limit=8),
             "resumed": resume is not None,
+            **({"notes": notes} if notes else {}),
             "started": _dt_iso(t_start),
             "finished": _store.now_iso(),
         }
@@ -155,6 +187,7 @@ def execute_run(task: RunTask) -> dict:
         _log_event({"run_id": task.run_id, "event": "end", "status": "failed"})
         return record
 
+    cpu_end = time.thread_time()
     t_io = time.perf_counter()
     missing = _store.write_run_series(task.store, task.cell, result.series, task.phi_step)
     _store.write_configurations(task.store, task.run_id, result.configs)
@@ -163,10 +196,15 @@ def execute_run(task: RunTask) -> dict:
     compile_s = compiling.duration if compiling.done else 0.0
     if stats.get("wall_s") is not None:
         stats["wall_s"] = max(0.0, stats["wall_s"] - compile_s)  # compute time only: compile_s is apart
+    # CPU seconds of the run's own thread: a task runs on one thread, the worker's others are Dask's (comm,
+    # heartbeats, profiler), which process_time would add; earlier attempts are counted through the
+    # checkpoint (granjam.protocol's cpu_s); compilation is apart as for wall_s
+    cpu_s = stats.get("cpu_s")
+    stats["cpu_s"] = max(0.0, float(cpu_end - cpu_start if cpu_s is None else cpu_s) - compiling.cpu_s)
     bracket = _bracket(params, result.series)
     record = {
         **base,
-        **{k: stats.get(k) for k in ("steps", "dt", "wall_s", "particle_steps", "rebuilds", "code_version",
+        **{k: stats.get(k) for k in ("steps", "dt", "wall_s", "cpu_s", "particle_steps", "rebuilds", "code_version",
                                      "n_large", "n_small", "x_s_realised")},
         # quasi-static runs: the minimiser's counts (benchmarks/qs_cost_table.py calibrates granjam.cost on them)
         # and its longest minimisation, where a run's time often goes
@@ -176,6 +214,7 @@ def execute_run(task: RunTask) -> dict:
         "status": "done",
         "reason": "",
         "resumed": resume is not None,
+        **({"notes": notes} if notes else {}),
         "checkpoints_written": checkpoints["n"],
         "unstored_variables": missing,
         "configurations": [f"{c.branch}/{c.label}@{c.phi:.4f}" for c in result.configs],
@@ -192,6 +231,75 @@ def execute_run(task: RunTask) -> dict:
     _store.running_path(task.store, task.run_id).unlink(missing_ok=True)
     _log_event({"run_id": task.run_id, "event": "end", "status": "done"})
     return record
+
+
+#: what granjam.protocol's from_checkpoint reads from every checkpoint (older ones included)
+CHECKPOINT_KEYS = ("params", "pos", "vel", "force", "radius", "species", "ids", "box_state", "counters", "phase",
+                   "segment", "relax_time", "energy_in", "best_drop", "wall_s", "slow_intervals", "n_configs")
+#: what it reads per kept configuration (config<c>/<name>, and previous/<name> where previous_fractions is)
+CONFIG_KEYS = ("label", "branch", "phi", "box", "pos", "radius", "species", "q6")
+#: arrays of a checkpoint whose every value must be finite (a NaN or inf state cannot go on)
+FINITE_KEYS = ("pos", "vel", "force", "radius", "box_state")
+
+
+def checkpoint_problem(saved: dict) -> str:
+    """Why a checkpoint (dict of arrays, granjam.protocol's format) cannot resume a run; "" when it can.
+
+    Checks the keys from_checkpoint reads (series/<v>, fine/<v> of the protocol's variables,
+    each kept configuration) and that the state (positions, velocities, forces, radii, box)
+    is finite. Whether it is this run's checkpoint (its parameters) is from_checkpoint's own
+    check, which raises ValueError("resume: ...").
+    """
+    from granjam.protocol import FINE_VARS, SERIES_VARS
+
+    keys = list(CHECKPOINT_KEYS) + [f"series/{v}" for v in SERIES_VARS] + [f"fine/{v}" for v in FINE_VARS]
+    try:
+        keys += [f"config{c}/{name}" for c in range(int(saved["n_configs"])) for name in CONFIG_KEYS]
+    except (KeyError, TypeError, ValueError):
+        pass  # n_configs itself is missing or not a number: named below
+    if "previous_fractions" in saved:
+        keys += [f"previous/{name}" for name in CONFIG_KEYS]
+    if any(k.startswith("inside/") for k in saved):  # written inside a minimisation (quasi-static runs)
+        keys += ["inside/finished", "inside/now/fire_params", "inside/now/fire_count"]
+        try:
+            keys += [f"inside/{i}/steps" for i in range(int(saved["inside/finished"]))]
+        except (KeyError, TypeError, ValueError):
+            pass
+    missing = [k for k in keys if k not in saved]
+    if missing:
+        return f"misses {len(missing)} key(s): {', '.join(missing[:6])}{', ...' if len(missing) > 6 else ''}"
+    for name in FINITE_KEYS:
+        try:
+            values = np.asarray(saved[name], dtype=np.float64)
+        except (TypeError, ValueError):
+            return f"{name} is not numeric"
+        if not np.isfinite(values).all():
+            return f"{name} holds {int(np.size(values) - np.isfinite(values).sum())} NaN or inf value(s)"
+    return ""
+
+
+def usable_checkpoint(task: RunTask, notes: list[str]) -> dict | None:
+    """The run's checkpoint to resume from, or None: none, or set aside (unreadable, or
+    checkpoint_problem), then with a note in `notes`."""
+    file = _store.checkpoint_path(task.store, task.run_id)
+    if not file.exists():
+        return None
+    saved = _store.load_checkpoint(task.store, task.run_id)
+    problem = "not a readable .npz archive" if saved is None else checkpoint_problem(saved)
+    if not problem:
+        return saved
+    notes.append(_set_aside(task, problem))
+    return None
+
+
+def _set_aside(task: RunTask, problem: str) -> str:
+    """Set the run's checkpoint aside (sweeps.store.reject_checkpoint), log a warning, return the note."""
+    moved = _store.reject_checkpoint(task.store, task.run_id)
+    where = f"set aside as {moved.name}" if moved is not None else "gone already"
+    note = f"checkpoint {_store.checkpoint_path(task.store, task.run_id).name} rejected ({problem}); {where}, " \
+           "the run restarted from the beginning"
+    logging.getLogger(__name__).warning("run %s: %s", task.run_id, note)
+    return note
 
 
 def worker_losses(task: RunTask) -> int:

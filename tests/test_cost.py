@@ -55,6 +55,16 @@ def test_makespan_puts_the_longest_runs_first():
         makespan_s([1.0], 0)
 
 
+def test_makespan_queues_the_runs_behind_the_busy_workers():
+    # one worker busy for 5 s more: the queued run goes to the idle one, the next waits for the sooner free
+    assert makespan_s([2.0], 2, busy=[5.0]) == 5.0
+    assert makespan_s([2.0, 2.0], 2, busy=[5.0]) == 5.0
+    assert makespan_s([4.0, 4.0], 2, busy=[5.0]) == 8.0  # both on the idle worker (free at 4, before 5)
+    assert makespan_s([], 2, busy=[3.0, 1.0]) == 3.0
+    with pytest.raises(ValueError, match="busy"):
+        makespan_s([1.0], 1, busy=[1.0, 1.0])
+
+
 def test_run_order_sorts_by_estimate_and_counts_an_unknown_cost_as_the_largest():
     costs = [2.0, None, 1.0, 3.0, 1.0]
     assert run_order(costs, "longest") == [1, 3, 0, 2, 4]  # ties keep the given order
@@ -106,10 +116,34 @@ def test_quasistatic_table_is_the_calibration_file_and_refuses_far_parameters():
         count = 1 + (intervals if loading else 1) + intervals + row[5]
         assert est.steps["minimise"] == round(count * row[4])
         assert ("load" in est.steps) == (not loading)
-        assert est.core_s == pytest.approx(est.particle_steps * row[6])
+        # priced at the measured CPU cost of a quasi-static particle-step, analysis per sample apart
+        assert est.samples == 2 * (intervals + 1) + row[5]
+        assert est.core_s == pytest.approx(est.particle_steps * cost.seconds_per_particle_step(row[1], protocol)
+                                           + est.samples * row[3] * cost.QS_SAMPLE_S)
     assert all(abs(r[1] - 0.45) > cost.QS_REACH_DELTA for r in cost.QS_FIRE_STEPS)
     with pytest.raises(CostModelError, match="no quasistatic calibration near delta = 0.45"):
         estimate_run(RunParams(n=2000, delta=0.45, x_s=0.3, protocol="quasistatic"))
+
+
+def test_the_cpu_cost_constants_are_the_calibration_files():
+    """granjam.cost's CPU-time constants are copies of what benchmarks/cpu_cost_calibration.py measured:
+    per particle-step by delta (dynamic and quasi-static), per particle and sample, and the compilation."""
+    results = Path(__file__).parents[1] / "benchmarks" / "results"
+    measured = json.loads((results / "cpu_cost_calibration.json").read_text())
+    assert [list(row) for row in cost.CALIBRATION] == measured["calibration"]
+    assert [list(row) for row in cost.QS_CALIBRATION] == measured["qs_calibration"]
+    assert cost.SAMPLE_S == measured["sample_s"] and cost.QS_SAMPLE_S == measured["qs_sample_s"]
+    assert cost.COMPILE_S == measured["compile_s"]
+    assert set(measured["commands"]) == {"runs", "compile"}
+    assert all(c.startswith("python benchmarks/cpu_cost_calibration.py") for c in measured["commands"].values())
+    # every delta of the dynamic table was measured at two X_S (one at delta 1), the quasi-static ones at N = 1000
+    runs = measured["runs"]
+    assert sorted({r["delta"] for r in runs["dynamic"]}) == [row[0] for row in cost.CALIBRATION]
+    assert {r["n"] for r in runs["quasistatic"]} == {1000}
+    assert cost.compile_s({"dynamic"}) == cost.COMPILE_S["dynamic"]
+    both = cost.COMPILE_S["dynamic"] + cost.COMPILE_S["quasistatic"]
+    assert cost.compile_s({"dynamic", "quasistatic_unload"}) == both
+    assert cost.compile_s(set()) == 0.0
 
 
 def _only_n(row) -> bool:
@@ -132,17 +166,16 @@ def test_quasistatic_fire_steps_scale_with_n_as_the_measured_exponent(monkeypatc
              ("quasistatic_unload", 0.3, 0.2, 4000, 4000, 20, 3e-7, 3))
     monkeypatch.setattr(cost, "QS_FIRE_STEPS", table)
     monkeypatch.setattr(cost, "QS_N_EXPONENT", 0.5)
-    expected = {  # n: (FIRE steps per minimisation, bisection points, seconds per particle-step)
-        1000: (1000, 10, 1e-7), 4000: (4000, 20, 3e-7),
-        2000: (2000, 15, 2e-7),  # halfway in log N
-        500: (1000 * 0.5 ** 0.5, 10, 1e-7), 8000: (4000 * 2 ** 0.5, 20, 3e-7),  # QS_N_EXPONENT beyond
+    expected = {  # n: (FIRE steps per minimisation, bisection points)
+        1000: (1000, 10), 4000: (4000, 20),
+        2000: (2000, 15),  # halfway in log N
+        500: (1000 * 0.5 ** 0.5, 10), 8000: (4000 * 2 ** 0.5, 20),  # QS_N_EXPONENT beyond
     }
-    for n, (per_minimisation, bisections, seconds) in expected.items():
+    for n, (per_minimisation, bisections) in expected.items():
         params = RunParams(n=n, delta=0.3, x_s=0.2, protocol="quasistatic_unload")
-        assert cost._quasistatic_row(params) == pytest.approx((per_minimisation, bisections, seconds))
+        assert cost._quasistatic_row(params) == pytest.approx((per_minimisation, bisections))
         est = estimate_run(params)
         assert est.steps["minimise"] == round(cost.minimisations(params, bisections) * per_minimisation)
-        assert est.core_s == pytest.approx(est.particle_steps * seconds)
 
 
 def test_dry_run_writes_nothing_and_its_estimate_is_within_2x_of_the_measured_cost(tmp_path, monkeypatch, capsys):
@@ -181,7 +214,7 @@ def test_dry_run_names_the_runs_its_core_hours_leave_out(tmp_path, monkeypatch, 
     assert main([str(spec_file), "--dry-run", "--workers", "1"]) == 0
     out = " ".join(capsys.readouterr().out.split())
     assert "estimate: 4 run(s) to compute (0 already done)" in out
-    assert "core-hours for the 2 with a cost model" in out and "2 run(s) without a cost model" in out
+    assert "core-hours (CPU time) for the 2 with a cost model" in out and "2 run(s) without a cost model" in out
     # two seeds at one uncalibrated point: the point and the table are named once
     assert out.count("calibration near") == 1 and out.count("measured:") == 1
     assert f"no quasistatic_unload calibration near delta 0.45 at x_s 0.4 (measured: {measured_points('quasistatic_unload')};" in out
@@ -238,6 +271,7 @@ def test_the_calibration_keeps_the_runs_of_stores_that_are_gone(tmp_path, monkey
     out = tmp_path / "qs_cost_table.json"
     # as written before the file kept each run's parameters: they are rebuilt from the row
     legacy = json.loads(committed.read_text())
+    legacy.pop("sha256", None)  # edited below, as a file written before checksums
     legacy["runs"] = [{k: v for k, v in r.items() if k != "params"} for r in legacy["runs"]]
     out.write_text(json.dumps(legacy))
     table_script = _qs_cost_table()

@@ -1,5 +1,7 @@
 """The compression protocol: determinism, checkpoints, safety stops, the jamming jump."""
 
+import time
+
 import numpy as np
 import pytest
 
@@ -93,6 +95,21 @@ def test_resume_from_a_checkpoint_with_the_older_counter_layout(tiny_run):
     assert saved["counters"].shape == (integrate.N_COUNTERS,) and integrate.IMAGE_PAIRS == 5
     saved["counters"] = saved["counters"][:5].copy()
     assert_same_result(result, run_protocol(RunParams(**TINY), resume=saved))
+
+
+def test_cpu_time_counts_the_earlier_attempts_through_the_checkpoint(tiny_run):
+    """stats cpu_s is the CPU time of the thread that ran the protocol: a resumed run adds its own to the
+    checkpoint's cpu_s; a checkpoint written before cpu_s was kept counts its wall_s instead (an upper bound)."""
+    result, _, checkpoints = tiny_run
+    assert 0 < result.stats["cpu_s"] <= result.stats["wall_s"] * 1.05
+    saved = next(c for c in checkpoints if int(c["phase"]) == 3)
+    assert 0 < float(saved["cpu_s"]) <= float(saved["wall_s"]) * 1.05
+    t0 = time.thread_time()
+    resumed = run_protocol(RunParams(**TINY), resume=saved)
+    own = time.thread_time() - t0
+    assert float(saved["cpu_s"]) < resumed.stats["cpu_s"] <= float(saved["cpu_s"]) + own
+    older = {k: v for k, v in saved.items() if k != "cpu_s"}
+    assert run_protocol(RunParams(**TINY), resume=older).stats["cpu_s"] > float(saved["wall_s"])
 
 
 def test_resume_refuses_other_parameters(tiny_run):

@@ -65,7 +65,7 @@ def test_stats_name_the_longest_minimisation_and_its_phi(qs_run, monkeypatch):
     assert len(seen) == stats["minimizations"] and sum(s for s, _ in seen) == stats["fire_steps"]
     steps, phi = max(seen, key=lambda x: x[0])
     assert stats["fire_steps_longest"] == steps and stats["phi_longest_minimization"] == phi
-    assert stats == qs_run[0].stats | {"wall_s": stats["wall_s"]}
+    assert stats == qs_run[0].stats | {"wall_s": stats["wall_s"], "cpu_s": stats["cpu_s"]}  # timings vary
 
 
 def test_bisection_places_the_jump_to_phi_resolution(qs_run):

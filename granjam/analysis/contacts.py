@@ -85,13 +85,31 @@ def pair_overlaps(pos, radius, box, pair_i, pair_j) -> np.ndarray:
 def find_contacts(pos, radius, box):
     """Every overlapping pair of a periodic packing.
 
-    pos : (N, 3) float64, length in r_L, anywhere (wrapped internally);
-    radius : (N,) float64, in r_L; box : cubic box edge in r_L (> 4 r_max).
-    Returns (pair_i, pair_j, overlap): (M,) int64 with i < j sorted by (i, j), and (M,)
-    float64 overlap xi = r_i + r_j - |r_ij| > 0 (minimum image). Candidates come from
-    scipy cKDTree searches per pair of species (`params.species_from_radius`; LL within
-    2 r_L, SS within twice the largest small radius, LS as a cross query); the overlap rule
-    itself is applied exactly to every candidate, so any radii (polydisperse too) work.
+    Candidates come from scipy cKDTree searches per pair of species
+    (`params.species_from_radius`; LL within 2 r_L, SS within twice the largest small
+    radius, LS as a cross query); the overlap rule itself is applied exactly to every
+    candidate, so any radii (polydisperse too) work.
+
+    Parameters
+    ----------
+    pos : numpy.ndarray
+        (N, 3) float64 particle centres in r_L, anywhere (wrapped into the box internally).
+    radius : numpy.ndarray
+        (N,) float64 radii in r_L.
+    box : float
+        Edge of the cubic periodic box in r_L (> 4 r_max).
+
+    Returns
+    -------
+    pair_i, pair_j : numpy.ndarray
+        (M,) int64 particle indices of the contacts, i < j, sorted by (i, j).
+    overlap : numpy.ndarray
+        (M,) float64 overlap xi = r_i + r_j - |r_ij| > 0 of each contact in r_L (minimum image).
+
+    Raises
+    ------
+    ValueError
+        For arrays of the wrong shape, non-finite values, non-positive radii or a box too small.
     """
     pos, radius, box = _validate_packing(pos, radius, box)
     n = pos.shape[0]
@@ -278,14 +296,31 @@ def validate_species(species, n=None):
 
 
 def contact_summary(pair_i, pair_j, overlap, species) -> dict:
-    """Per-sample contact observables of one packing (N = len(species)); floats keyed by SUMMARY_KEYS.
+    """Per-sample contact observables of one packing (paper section 3).
 
-    z: mean coordination 2M/N (every contact); overlap_mean, overlap_max (0 without
-    contacts); contacts_LL, contacts_SS, contacts_LS: pair counts per configuration;
-    n_L, n_S: fraction of all N particles that are large / small with at least one
-    contact (paper: n_L = N^c_L / N); n_L_nr, n_S_nr: the same for the backbone left
-    after iterative rattler removal (module docstring); rattlers: particles removed,
-    contactless ones included.
+    Parameters
+    ----------
+    pair_i, pair_j : numpy.ndarray
+        (M,) int64 contact pairs (`find_contacts`).
+    overlap : numpy.ndarray
+        (M,) float64 overlaps in r_L.
+    species : numpy.ndarray
+        (N,) int8, 0 large and 1 small; N = len(species) is the particle number.
+
+    Returns
+    -------
+    dict
+        Floats keyed by SUMMARY_KEYS: z, the mean coordination 2M/N (every contact);
+        overlap_mean, overlap_max in r_L (0 without contacts); contacts_LL, contacts_SS,
+        contacts_LS, the pair counts per configuration; n_L, n_S, the fraction of all N
+        particles that are large / small with at least one contact (n_L = N^c_L / N);
+        n_L_nr, n_S_nr, the same for the backbone left after iterative rattler removal
+        (module docstring); rattlers, the particles removed, contactless ones included.
+
+    Raises
+    ------
+    ValueError
+        For pairs out of range or of unequal shape, or species other than 0 and 1.
     """
     species = validate_species(species)
     pair_i, pair_j = validate_pairs(pair_i, pair_j, species.shape[0])
@@ -306,8 +341,24 @@ def contacts_per_particle(pair_i, pair_j, n: int) -> np.ndarray:
 def backbone(pair_i, pair_j, n: int, min_contacts: int = RATTLER_MIN_CONTACTS):
     """Rigid backbone after iterative rattler removal.
 
-    Returns (alive, backbone_contacts): (n,) bool, True for non-rattlers, and (n,) int64,
-    each non-rattler's contacts with other non-rattlers (0 for rattlers).
+    Particles with fewer than min_contacts contacts are removed, and so on, until every
+    remaining particle has at least min_contacts contacts with the others remaining.
+
+    Parameters
+    ----------
+    pair_i, pair_j : numpy.ndarray
+        (M,) int64 contact pairs.
+    n : int
+        Particle number N.
+    min_contacts : int
+        Fewest contacts of a particle of the backbone (4, RATTLER_MIN_CONTACTS: d + 1 in 3D).
+
+    Returns
+    -------
+    alive : numpy.ndarray
+        (n,) bool, True for non-rattlers.
+    backbone_contacts : numpy.ndarray
+        (n,) int64, each non-rattler's contacts with other non-rattlers (0 for rattlers).
     """
     pair_i, pair_j = validate_pairs(pair_i, pair_j, n)
     degree = np.empty(n, np.int64)

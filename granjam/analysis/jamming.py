@@ -1,6 +1,6 @@
 """Jamming densities from n_L(phi) and n_S(phi), bulk modulus, Furnas model (paper section 3).
 
-This docstring is the one statement of the detection rule (README and reports point here).
+This docstring is the one statement of the detection rule (the docs and reports point here).
 
 A *step* of a species' contact fraction y = n / share (n_L / (N_L/N), n_S / (N_S/N)) on
 the unloading branch is a local maximum of dy/dphi, the derivative taken with the
@@ -68,9 +68,25 @@ def _uniform_spacing(phi):
 def five_point_derivative(phi, y) -> np.ndarray:
     """dy/dphi on a uniform grid, fourth order everywhere (exact for polynomials of degree <= 4).
 
-    Interior: (y[i-2] - 8 y[i-1] + 8 y[i+1] - y[i+2]) / (12 h); the first and last two
-    points use the one-sided five-point stencils of the same order. phi, y : (n,), n >= 5;
-    phi may be increasing or decreasing (h is signed).
+    Interior: (y[i-2] - 8 y[i-1] + 8 y[i+1] - y[i+2]) / (12 h); the first and last two points
+    use the one-sided five-point stencils of the same order.
+
+    Parameters
+    ----------
+    phi : numpy.ndarray
+        (n,) uniform grid, n >= 5, increasing or decreasing (h is signed).
+    y : numpy.ndarray
+        (n,) values on the grid.
+
+    Returns
+    -------
+    numpy.ndarray
+        (n,) float64 derivative dy/dphi.
+
+    Raises
+    ------
+    ValueError
+        For fewer than 5 points, a non-uniform grid or shapes that differ.
     """
     h = _uniform_spacing(phi)
     y = np.asarray(y, dtype=np.float64)
@@ -113,10 +129,22 @@ class PeakResult:
 
 @dataclass(frozen=True)
 class JammingDensities:
-    """phi_J of large and small particles from the unloading branch (NaN when not found).
+    """The jamming densities of the large and the small particles of one unloading branch.
 
-    two_transitions: both found and separated by more than `separation_threshold`;
-    resolution: grid spacing dphi of the data used.
+    Attributes
+    ----------
+    phi_j_L, phi_j_S : float
+        phi_J^L and phi_J^S, packing fractions (NaN when not found).
+    found_L, found_S : bool
+        Whether a step of that species passed the module's tests.
+    two_transitions : bool
+        Both found and |phi_J^S - phi_J^L| > separation_threshold.
+    resolution : float
+        Grid spacing dphi of the data used.
+    separation_threshold : float
+        max(min_separation, 3 dphi): the separation above which the two are distinct.
+    reason_L, reason_S : str
+        Why a species' transition was not found ("" when found).
     """
 
     phi_j_L: float
@@ -232,15 +260,47 @@ def find_phi_j(phi, n_large, n_small, peak_ratio=3.0, min_jump=0.02, jump_window
                valley_ratio=0.5, min_jump_small=0.2) -> JammingDensities:
     """Jamming densities phi_J^L and phi_J^S from the unloading branch (paper section 3).
 
-    phi : (n,) uniform grid of packing fractions (either order); n_large, n_small : (n,)
-    fractions n_L = N^c_L / N and n_S = N^c_S / N; NaN outside the run's range is
-    dropped (the longest finite contiguous part is used). Rules: module docstring.
-    share_large, share_small : N_L / N and N_S / N. min_jump applies to n / share, the
-    fraction of that species in contact: at delta = 0.15, X_S = 0.4 the large particles
-    are 0.5 % of N, so n_L itself never rises by more than 0.005. n : total particle
-    number N; with it each species' count round(share N) sets the one-particle floor of
-    the tests (module rules); phi_j_S is the highest-phi step of n_S that raises n_S / share
-    by at least min_jump_small.
+    The rules are the module docstring's. min_jump applies to n / share, the fraction of
+    that species in contact: at delta = 0.15, X_S = 0.4 the large particles are 0.5 % of N,
+    so n_L itself never rises by more than 0.005.
+
+    Parameters
+    ----------
+    phi : numpy.ndarray
+        (n,) uniform grid of packing fractions (either order).
+    n_large, n_small : numpy.ndarray
+        (n,) fractions n_L = N^c_L / N and n_S = N^c_S / N; NaN outside the run's range
+        is dropped (the longest finite contiguous part is used).
+    peak_ratio : float
+        A step's dy/dphi must be at least this multiple of the background.
+    min_jump : float
+        Least rise of n / share across the step.
+    jump_window : float
+        Half-width in phi of the window over which the rise is taken.
+    min_separation : float
+        Least |phi_J^S - phi_J^L| of two transitions (and at least 3 dphi).
+    share_large, share_small : float
+        N_L / N and N_S / N, in (0, 1].
+    n : int or None
+        Total particle number N; with it each species' count round(share N) sets the
+        one-particle floor of the tests.
+    min_particles : int
+        Least rise of a step, in particles of the species.
+    valley_ratio : float
+        Two steps are distinct only when dy/dphi falls below this multiple of the lower
+        peak between them.
+    min_jump_small : float
+        Least rise of n_S / share of the step taken as phi_J^S (its highest-phi step).
+
+    Returns
+    -------
+    JammingDensities
+        phi_J^L, phi_J^S, whether each was found, and whether they are two transitions.
+
+    Raises
+    ------
+    ValueError
+        For shapes that differ, shares outside (0, 1], n < 1 or a non-uniform grid.
     """
     phi = np.asarray(phi, dtype=np.float64)
     for name, arr in (("n_large", n_large), ("n_small", n_small)):
@@ -338,8 +398,23 @@ def sharpest_step(phi, y, around: float, window: float, min_rise: float = 0.0) -
 def bulk_modulus(phi, pressure) -> np.ndarray:
     """Bulk modulus K = phi dP/dphi along one branch (five-point derivative).
 
-    phi : (n,) uniform grid; pressure : (n,) in kappa / r_L units. NaN outside the longest
-    finite contiguous part (and everywhere if it has fewer than 5 points).
+    Parameters
+    ----------
+    phi : numpy.ndarray
+        (n,) uniform grid of packing fractions.
+    pressure : numpy.ndarray
+        (n,) pressure in kappa / r_L.
+
+    Returns
+    -------
+    numpy.ndarray
+        (n,) float64 K in kappa / r_L; NaN outside the longest finite contiguous part (and
+        everywhere when it has fewer than 5 points).
+
+    Raises
+    ------
+    ValueError
+        For shapes that differ or a non-uniform grid.
     """
     phi = np.asarray(phi, dtype=np.float64)
     pressure = np.asarray(pressure, dtype=np.float64)

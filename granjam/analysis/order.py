@@ -211,10 +211,33 @@ def _validate_ells(ells):
 def particle_q(pos, box, species, pair_i, pair_j, ells=ELLS) -> np.ndarray:
     """Per-particle q_l (paper eq. 3 before the 1/N sum) for three neighbour classes.
 
-    pos : (N, 3) float64, length in r_L; box : cubic box edge in r_L;
-    species : (N,) int8 (0 large, 1 small); pair_i, pair_j : (M,) int64 contacts.
-    Returns (N, 3, len(ells)) float64: [:, 0] all contacts, [:, 1] only large contacts,
-    [:, 2] only small contacts; 0 where the particle has no such contact.
+    q_l(i) = sqrt(4 pi / (2l + 1) sum_m |(1 / N_c^i) sum_j Y_lm(r^_ij)|^2) over the contacts j
+    of i of each class (module docstring).
+
+    Parameters
+    ----------
+    pos : numpy.ndarray
+        (N, 3) float64 particle centres in r_L.
+    box : float
+        Edge of the cubic periodic box in r_L.
+    species : numpy.ndarray
+        (N,) int8, 0 large and 1 small.
+    pair_i, pair_j : numpy.ndarray
+        (M,) int64 contact pairs (`granjam.analysis.contacts.find_contacts`).
+    ells : tuple of int
+        Degrees l, each in [0, 30].
+
+    Returns
+    -------
+    numpy.ndarray
+        (N, 3, len(ells)) float64: [:, 0] over all contacts, [:, 1] over the large
+        contacts only, [:, 2] over the small contacts only; 0 where the particle has no
+        such contact.
+
+    Raises
+    ------
+    ValueError
+        For arrays of the wrong shape, degrees out of range, a bad box or coincident contacts.
     """
     ells = _validate_ells(ells)
     pos = np.ascontiguousarray(pos, dtype=np.float64)
@@ -248,13 +271,34 @@ def particle_q(pos, box, species, pair_i, pair_j, ells=ELLS) -> np.ndarray:
 def q_tilde(pos, box, species, pair_i, pair_j, ells=ELLS):
     """Partial local contact orientational order Q~_l (paper eq. 3) and per-particle q_6.
 
-    pos : (N, 3) float64, length in r_L; box : cubic box edge in r_L;
-    species : (N,) int8 (0 large, 1 small); pair_i, pair_j : (M,) int64 contact pairs.
-    Returns (table, q6): table (5, len(ells)) float64, rows CONFIGS = ("all", "LL", "SS",
-    "LS", "SL"), columns ells (default ELLS = (3, 4, 6, 8)), each (1/N) sum_i q_l(i) with
-    N the total particle count; q6 (N,) float64 = q_6(i) over all contacts (0 without).
-    Rows of a configuration whose species is absent (LL, LS, SL without large particles;
-    SS, LS, SL without small ones) are NaN: undefined, not "no order"."""
+    Parameters
+    ----------
+    pos : numpy.ndarray
+        (N, 3) float64 particle centres in r_L.
+    box : float
+        Edge of the cubic periodic box in r_L.
+    species : numpy.ndarray
+        (N,) int8, 0 large and 1 small.
+    pair_i, pair_j : numpy.ndarray
+        (M,) int64 contact pairs (`granjam.analysis.contacts.find_contacts`).
+    ells : tuple of int
+        Degrees l of the table's columns (default ELLS = (3, 4, 6, 8)).
+
+    Returns
+    -------
+    table : numpy.ndarray
+        (5, len(ells)) float64, rows CONFIGS = ("all", "LL", "SS", "LS", "SL"), columns
+        ells, each Q~_l = (1/N) sum_i q_l(i) with N the total particle count. Rows of a
+        configuration whose species is absent (LL, LS, SL without large particles; SS, LS,
+        SL without small ones) are NaN: undefined, not "no order".
+    q6 : numpy.ndarray
+        (N,) float64, q_6(i) over all contacts of each particle (0 without contacts).
+
+    Raises
+    ------
+    ValueError
+        As `particle_q`.
+    """
     ells = _validate_ells(ells)
     work_ells = ells if 6 in ells else ells + (6,)
     q = particle_q(pos, box, species, pair_i, pair_j, work_ells)

@@ -46,9 +46,19 @@ from granjam.params import LARGE
 
 @dataclass(frozen=True)
 class StructureFactors:
-    """Shell-averaged structure factors: q (n_shells,) in 1/r_L (mean |q| of the vectors
-    used), s_ll, s_ss, s_ls, s (total), each (n_shells,); n_vectors (n_shells,) int64, the
-    half-space vectors averaged per shell (all of them by default)."""
+    """Shell-averaged structure factors of one packing (paper eq. 2), one value per shell of |q|.
+
+    Attributes
+    ----------
+    q : numpy.ndarray
+        (n_shells,) float64 wave number in 1/r_L: the mean |q| of the vectors used.
+    s_ll, s_ss, s_ls : numpy.ndarray
+        (n_shells,) float64 partial structure factors S_LL, S_SS, S_LS, normalised by all N.
+    s : numpy.ndarray
+        (n_shells,) float64 total S = S_LL + S_SS + 2 S_LS.
+    n_vectors : numpy.ndarray
+        (n_shells,) int64 half-space wave vectors averaged per shell (all of them by default).
+    """
 
     q: np.ndarray
     s_ll: np.ndarray
@@ -324,14 +334,39 @@ def _exact_shell_sums(pos, box, species, width, n_shells):
 
 
 def structure_factors(pos, box, species, q_max=15.0, shell_width=None, max_vectors_per_shell=None, seed=0) -> StructureFactors:
-    """Shell-averaged partial and total structure factors (paper eq. 2) up to q_max (1/r_L).
+    """Shell-averaged partial and total structure factors (paper eq. 2) up to q_max.
 
-    pos : (N, 3) float64, length in r_L; box : cubic box edge in r_L; species : (N,) int8.
-    Shells one reciprocal spacing 2 pi / box wide by default (shell_width in 1/r_L). Default
-    (max_vectors_per_shell None): the exact mean over every wave vector of each shell.
-    max_vectors_per_shell = M: a random subsample of at most M vectors per shell (seed),
+    Default (max_vectors_per_shell None): the exact mean over every wave vector of each
+    shell. max_vectors_per_shell = M: a random subsample of at most M vectors per shell,
     relative error about sqrt((1 - M / V) / M) per shell of V vectors in a disordered
     packing (7 % at M = 192); see the module docstring. Shells without vectors are left out.
+
+    Parameters
+    ----------
+    pos : numpy.ndarray
+        (N, 3) float64 particle centres in r_L.
+    box : float
+        Edge of the cubic periodic box in r_L.
+    species : numpy.ndarray
+        (N,) int8, 0 large and 1 small.
+    q_max : float
+        Largest wave number in 1/r_L.
+    shell_width : float or None
+        Width of a shell of |q| in 1/r_L; None: one reciprocal spacing 2 pi / box.
+    max_vectors_per_shell : int or None
+        None: every vector (exact); M: at most M vectors per shell, sampled.
+    seed : int
+        Seed of the subsample (used only with max_vectors_per_shell).
+
+    Returns
+    -------
+    StructureFactors
+        q, s_ll, s_ss, s_ls, s and n_vectors per shell.
+
+    Raises
+    ------
+    ValueError
+        For arrays of the wrong shape, non-finite positions or invalid shell settings.
     """
     pos = np.ascontiguousarray(pos, dtype=np.float64)
     if pos.ndim != 2 or pos.shape[1] != 3:

@@ -43,8 +43,15 @@ def write_report(store_path, out_dir=None, sq_deltas=None, max_x_s: int = MAX_X_
     are shown as missing); out_dir : default `default_out_dir(store_path)`; sq_deltas :
     size ratios for the S(q) and P(Q~6) figures (the store's nearest delta to each;
     default PAPER_SQ_DELTAS); max_x_s : X_S values per such figure. Raises StoreError
-    when store_path is not a sweep store.
+    when store_path is not a sweep store, StorageError (sweeps.store) naming the file or
+    folder when a write is refused (a read-only store: its reductions; a full disk).
     """
+    out = Path(out_dir) if out_dir is not None else default_out_dir(store_path)
+    with _store.writing(out):
+        return _write_report(store_path, out, sq_deltas, max_x_s, q_max)
+
+
+def _write_report(store_path, out_dir, sq_deltas, max_x_s: int, q_max: float) -> Path:
     t0 = time.perf_counter()
     path = Path(store_path)
     info = _store.read_store_info(path)
@@ -54,7 +61,8 @@ def write_report(store_path, out_dir=None, sq_deltas=None, max_x_s: int = MAX_X_
     records = _store.run_records(path)
     jam = jamming_with_fine(path, ds, info["run_params"]["n"])
     q = R.q_tilde_at_jamming(ds, jam)
-    reduction_paths = R.write_reductions(path, {"jamming": jam, "q_tilde": q})
+    with _store.writing(path / R.REDUCTIONS_DIR):  # before the report folder: a refused write leaves it as it was
+        reduction_paths = R.write_reductions(path, {"jamming": jam, "q_tilde": q})
 
     out = Path(out_dir) if out_dir is not None else default_out_dir(path)
     out.mkdir(parents=True, exist_ok=True)
@@ -99,11 +107,13 @@ SOURCE_FILE = "report.json"
 
 
 def write_source(out: Path, path: Path, info: dict, notes: dict) -> Path:
-    """OUT/report.json: the store's path, run parameters and code version, and the cell notes
-    ({(delta, x_s): [text]}) of its jamming table; with jamming.csv it is all a combined
-    diagram needs of the store."""
-    source = {"store": str(Path(path).resolve()), "run_params": info.get("run_params", {}),
-              "code_version": info.get("code_version"),
+    """OUT/report.json: the store's folder name, run parameters and code version, when the
+    store was created and the report written, and the cell notes ({(delta, x_s): [text]}) of
+    its jamming table; with jamming.csv it is all a combined diagram needs of the store.
+    The store is named, not located: a committed report names no machine's paths."""
+    source = {"store": Path(path).resolve().name, "run_params": info.get("run_params", {}),
+              "code_version": info.get("code_version"), "store_created": info.get("created"),
+              "written": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
               "cell_notes": [{"delta": d, "x_s": x, "notes": list(n)} for (d, x), n in sorted(notes.items())]}
     target = out / SOURCE_FILE
     target.write_text(json.dumps(source, indent=1, sort_keys=True))
@@ -167,8 +177,8 @@ def _index_text(path, info, ds, jam, records, tables, figures, csvs, reduction_p
     lines = [
         f"# Sweep report: {path.name}",
         "",
-        f"Store `{path.resolve()}`, created {info.get('created', '?')}; report written "
-        f"{_dt.datetime.now(_dt.timezone.utc).isoformat(timespec='seconds')} in {elapsed:.1f} s.",
+        f"Store `{path.resolve().name}`; report written in {elapsed:.1f} s (when, and when the store was "
+        f"created: {SOURCE_FILE}).",
         "",
         "## Spec",
         "",
@@ -186,7 +196,11 @@ def _index_text(path, info, ds, jam, records, tables, figures, csvs, reduction_p
         "",
         f"- store created by granjam {info.get('code_version', '?')}; report by granjam {code_version()}",
         versions_section(records),
-        f"- compute (done runs): {cost['core_hours']:.4g} core-hours ({cost['wall_s']:.1f} s of single-threaded workers), "
+        f"- compute (done runs): {cost['core_hours']:.4g} core-hours of CPU time ({cost['cpu_s']:.1f} CPU-s; "
+        f"{cost['wall_s']:.1f} s wall of single-threaded workers"
+        + (f"; {cost['wall_only']} run(s) recorded before cpu_s counted at their wall time"
+           if cost["wall_only"] else "")
+        + "), "
         f"{cost['particle_steps']:.4g} particle-steps"
         + (f", {cost['rate']:.3g} particle-steps/s per core" if math.isfinite(cost["rate"]) else ""),
         "",

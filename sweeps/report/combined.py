@@ -6,7 +6,9 @@ transitions (low delta; docs/design.md "Reductions and report") and the cheaper 
 protocol elsewhere. `combined_diagram` reduces every store exactly as its own report does
 (sweeps.reductions.jamming_lines, fine samples included), joins the per-cell results over
 the union of (delta, X_S) (each cell from exactly one store: a cell in two stores is
-refused, never averaged), finds X*_S and X°_S on the joined cells and writes into OUT:
+refused, never averaged; a delta whose cells come from stores with different run parameters
+is refused too, never one line of two protocols), finds X*_S and X°_S on the joined cells
+and writes into OUT:
 
     diagram.md                 Fig. 6 with every delta, the jamming table with the store,
                                protocol and N of each cell (and its store's notes: range
@@ -32,6 +34,7 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
+from granjam.params import LIMIT_FIELDS
 from sweeps import reductions as R
 from sweeps import store as _store
 from sweeps.report.build import SOURCE_FILE, protocol_text
@@ -111,9 +114,12 @@ def join_stores(parts: list[tuple[str, dict, xr.Dataset]]) -> tuple[xr.Dataset, 
     parts : (label, store info, jamming_lines Dataset) per store. Every (delta, x_s) cell
     with runs in a store's spec is taken from that store; X*_S, X*_S (grid) and X°_S are
     then found on the joined cells (reductions.meeting_points), so a delta may take its
-    low X_S from one store and its high X_S from another. Returns (joined Dataset,
+    low X_S from one store and its high X_S from another when the two stores' run
+    parameters agree (`protocol_difference`). Returns (joined Dataset,
     {(delta, x_s): (label, run_params)}); cells no store has are NaN with zero runs.
-    Raises StoreError when one cell is in two stores.
+    Raises StoreError when one cell is in two stores, or a delta's cells come from stores
+    whose run parameters differ (its line, X*_S and X°_S would mix two protocols); nothing
+    is written then.
     """
     owner: dict = {}
     for label, info, jam in parts:
@@ -129,6 +135,7 @@ def join_stores(parts: list[tuple[str, dict, xr.Dataset]]) -> tuple[xr.Dataset, 
                 owner[key] = (label, info["run_params"])
     if not owner:
         raise StoreError("no store has a run in its spec")
+    _check_one_protocol_per_delta(owner)
     deltas = sorted({d for d, _ in owner})
     x_values = sorted({x for _, x in owner})
     cells = [_cell_part(jam) for _, _, jam in parts]
@@ -152,6 +159,32 @@ def join_stores(parts: list[tuple[str, dict, xr.Dataset]]) -> tuple[xr.Dataset, 
     for name, values in (("x_star", x_star), ("x_star_grid", x_grid), ("x_s_end", x_end)):
         joined[name] = ("delta", values)
     return joined, owner
+
+
+def protocol_difference(a: dict, b: dict) -> list[str]:
+    """The run parameters (store run_params dicts) in which two stores differ, "name: a vs b"
+    each; empty when their runs could share one store (sweeps.store.check_compatible's rule:
+    step caps, granjam.params.LIMIT_FIELDS, decide only whether a run fails)."""
+    names = sorted(k for k in set(a) | set(b) if k not in LIMIT_FIELDS and a.get(k) != b.get(k))
+    return [f"{k}: {a.get(k)!r} vs {b.get(k)!r}" for k in names]
+
+
+def _check_one_protocol_per_delta(owner: dict) -> None:
+    """StoreError naming the delta, its cells per store and the differing parameters when the
+    cells of one delta come from stores whose run parameters differ."""
+    by_delta: dict = {}
+    for (delta, x_s), (label, params) in owner.items():
+        by_delta.setdefault(delta, {}).setdefault(label, (params, []))[1].append(x_s)
+    for delta, stores in sorted(by_delta.items()):
+        (first, (params, _)), *others = stores.items()
+        for label, (other, _) in others:
+            differ = protocol_difference(params, other)
+            if differ:
+                cells = "; ".join(f"X_S {', '.join(f'{x:g}' for x in sorted(xs))} from {name}"
+                                  for name, (_, xs) in stores.items())
+                raise StoreError(f"delta = {delta:g}: its cells come from stores with different run parameters "
+                                 f"({', '.join(differ)}; {first} vs {label}): {cells}; one line of the diagram is one "
+                                 "protocol: leave one store out, or run those cells with the other's parameters")
 
 
 def second_line_onset(joined: xr.Dataset) -> dict:

@@ -7,13 +7,26 @@ import math
 from sweeps.report.tables import md_table
 
 
+def cpu_seconds(record: dict) -> tuple[float, bool]:
+    """(CPU seconds of a run, whether they are its wall time): its cpu_s, or for a run recorded
+    before cpu_s its wall_s (an upper bound: one thread uses at most its wall time)."""
+    cpu = record.get("cpu_s")
+    if cpu is None:
+        return float(record.get("wall_s") or 0.0), True
+    return float(cpu), False
+
+
 def compute_cost(records: dict) -> dict:
-    """Sums over the done runs' records: wall seconds, core-hours, particle-steps and their rate."""
+    """Sums over the done runs' records: wall and CPU seconds, core-hours (CPU time), particle-steps
+    and their rate per CPU second; wall_only: the done runs without cpu_s, counted at their wall time."""
     done = [r for r in records.values() if r.get("status") == "done"]
     wall = float(sum(r.get("wall_s") or 0.0 for r in done))
+    timed = [cpu_seconds(r) for r in done]
+    cpu = float(sum(c for c, _ in timed))
     steps = int(sum(r.get("particle_steps") or 0 for r in done))
-    return {"runs": len(done), "wall_s": wall, "core_hours": wall / 3600.0, "particle_steps": steps,
-            "rate": steps / wall if wall > 0 else math.nan}
+    return {"runs": len(done), "wall_s": wall, "cpu_s": cpu, "core_hours": cpu / 3600.0,
+            "wall_only": sum(1 for _, w in timed if w), "particle_steps": steps,
+            "rate": steps / cpu if cpu > 0 else math.nan}
 
 
 def versions_by_group(records: dict) -> dict[tuple[float, float], dict[str, int]]:

@@ -55,7 +55,7 @@ def test_restitution_matches_formula_at_fine_time_step(delta):
 def test_default_time_step_deviation_over_contact_phases():
     """At dt = t_c/50 (delta = 0.15) the restitution error depends on where in a step the
     contact begins: SS from 1.6 % low (mid-step start) to 1.4 % high (start at a step),
-    LS -0.8 % ... +1.3 %, LL -0.01 % ... +0.17 % (README "Engine performance"). The error
+    LS -0.8 % ... +1.3 %, LL -0.01 % ... +0.17 % (docs/studies/engine-performance.md). The error
     is first order in dt (the contact switches on inside a step): halving dt halves it."""
     bounds = {"LL": (-0.0005, 0.002), "SS": (-0.017, 0.015), "LS": (-0.009, 0.014)}
     for name, r_i, r_j, m_ij in cases(0.15):

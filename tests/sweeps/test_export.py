@@ -12,6 +12,7 @@ import sweeps
 from granjam import analyze
 from granjam.io import SPECIES_SYMBOLS
 from granjam.params import particle_counts
+from storage_faults import in_private_mounts, private_mounts_work, subprocess_env
 from sweeps.export import export_configuration, main
 
 ase_io = pytest.importorskip("ase.io")
@@ -82,3 +83,53 @@ def test_bad_selections_name_what_exists(faulty_store, tmp_path, capsys):
 def main_err(path, tmp_path, capsys, seed):
     assert main([str(path), "--delta", "0.73", "--x-s", "0.1", "--seed", seed, "--out", str(tmp_path / "y")]) == 2
     return capsys.readouterr().err
+
+
+@pytest.mark.parametrize("case", ["missing", "under_file", "a_folder"])
+def test_an_out_in_a_missing_folder_is_refused_and_no_folder_is_made(faulty_store, tmp_path, capsys, case):
+    path, _ = faulty_store
+    (tmp_path / "afile").write_text("x")
+    (tmp_path / "adir").mkdir()
+    out, expected = {
+        "missing": (tmp_path / "missing" / "dir" / "x.extxyz",
+                    f"error: --out: the folder {tmp_path / 'missing' / 'dir'} does not exist; create it first or name "
+                    "another --out"),
+        "under_file": (tmp_path / "afile" / "x.extxyz",
+                       f"error: --out: the folder {tmp_path / 'afile'} is not a folder; "),
+        "a_folder": (tmp_path / "adir", f"error: --out: {tmp_path / 'adir'} is a folder; name the file to write"),
+    }[case]
+    before = sorted(tmp_path.rglob("*"))
+    assert main([str(path), "--delta", "0.73", "--x-s", "0.1", "--seed", "0", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith(expected)
+    assert sorted(tmp_path.rglob("*")) == before
+
+
+def test_a_refused_export_write_is_exit_5_and_leaves_no_file(faulty_store, tmp_path):
+    """The write refused with ENOSPC (storage_faults wraps granjam.io's writer): one line naming --out, no file."""
+    path, _ = faulty_store
+    out = tmp_path / "x.extxyz"
+    cli = subprocess.run([sys.executable, "-m", "storage_faults", "granjam.io:_write", "ENOSPC", "sweeps.export",
+                          str(path), "--delta", "0.73", "--x-s", "0.1", "--seed", "0", "--out", str(out)],
+                         env=subprocess_env(), capture_output=True, text=True, timeout=300)
+    assert cli.returncode == 5, cli.stderr
+    assert cli.stderr.strip() == (f"storage error: cannot write {out}: No space left on device (ENOSPC); "
+                                  "nothing was written")
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.skipif(not private_mounts_work(), reason="needs unshare and mount (a tmpfs in a private mount namespace)")
+def test_an_export_onto_a_full_disk_is_exit_5_and_leaves_no_half_file(faulty_store, tmp_path):
+    """A real ENOSPC: --out on a 8 kB tmpfs (in a mount namespace of the test's own), too small for the file."""
+    path, _ = faulty_store
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    script = (f"mount -t tmpfs -o size=8k tmpfs {disk} || exit 99\n"
+              f"{sys.executable} -m sweeps.export {path} --delta 0.73 --x-s 0.1 --seed 0 --out {disk / 'x.extxyz'} "
+              f"2> {tmp_path / 'err'}; echo $? > {tmp_path / 'rc'}; ls -A {disk} > {tmp_path / 'left'}")
+    done = in_private_mounts(script, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert (tmp_path / "rc").read_text().strip() == "5", (tmp_path / "err").read_text()
+    assert (tmp_path / "err").read_text().strip() == (f"storage error: cannot write {disk / 'x.extxyz'}: No space left "
+                                                      "on device (ENOSPC); nothing was written")
+    assert (tmp_path / "left").read_text() == ""

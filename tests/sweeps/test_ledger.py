@@ -100,7 +100,8 @@ def test_the_study_reduce_keeps_a_gone_stores_runs_and_refuses_a_contradiction(f
 
     # a row of a reduce older than the ledger (no per-run records, no source), whose store is gone
     legacy = {k: v for k, v in rows[0.1].items() if k != "source"} | {"x_s": 0.5, "done": 3}
-    (results / "second_line_study.json").write_text(json.dumps({**first, "command": "an old reduce",
+    old_reduce = {k: v for k, v in first.items() if k != "sha256"}  # as written before ledgers had checksums
+    (results / "second_line_study.json").write_text(json.dumps({**old_reduce, "command": "an old reduce",
                                                                 "rows": first["rows"] + [legacy]}))
     assert study.main(argv) == 0
     first = json.loads((results / "second_line_study.json").read_text())
@@ -114,8 +115,10 @@ def test_the_study_reduce_keeps_a_gone_stores_runs_and_refuses_a_contradiction(f
     same = lambda a, b: json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)  # NaN-safe
     assert same(second["runs"], first["runs"]) and same(second["rows"], first["rows"])
 
+    assert "sha256" in second  # the ledger carries its checksum: a changed byte is refused (test_store_integrity.py)
     shutil.copytree(path, store)  # a store whose run disagrees with the committed record: damage
     second["runs"][0]["phi_j_L"] += 1e-3
+    second.pop("sha256")  # edited by hand, as a ledger written before checksums
     (results / "second_line_study.json").write_text(json.dumps(second))
     before = {p.name: p.read_bytes() for p in results.iterdir()}
     assert study.main(argv) == 3

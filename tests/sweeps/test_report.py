@@ -108,7 +108,7 @@ def test_report_writes_tables_figures_and_reductions_without_touching_the_store(
     # compute cost: the sums of the run records
     records = sweeps.run_records(path)
     assert f"{sum(r['particle_steps'] for r in records.values()):.4g} particle-steps" in text
-    assert f"{sum(r['wall_s'] for r in records.values()) / 3600:.4g} core-hours" in text
+    assert f"{sum(r['cpu_s'] for r in records.values()) / 3600:.4g} core-hours of CPU time" in text  # CPU, not wall
     # every figure the index embeds exists and is a non-blank image
     from matplotlib.image import imread
 

@@ -27,9 +27,9 @@ protocol = "{protocol}"
 """
 
 
-def _store(tmp, name, delta, protocol, client, x_s="[0.05, 0.2, 0.4]"):
+def _store(tmp, name, delta, protocol, client, x_s="[0.05, 0.2, 0.4]", extra=""):
     path = tmp / f"{name}.zarr"
-    spec = sweeps.parse_spec(SPEC.format(name=name, delta=delta, protocol=protocol, x_s=x_s), f"{name}.toml")
+    spec = sweeps.parse_spec(SPEC.format(name=name, delta=delta, protocol=protocol, x_s=x_s) + extra, f"{name}.toml")
     # synthetic runner (tests/sweeps/synthetic_jamming.py): second line at 0.12 < X_S < 0.33 for delta < 0.6
     assert run_sweep(spec, store=path, client=client, runner="synthetic_jamming:run_protocol", progress=False).ok
     return path
@@ -92,10 +92,20 @@ def test_cli_with_several_stores_needs_out(stores, tmp_path, capsys):
     assert out == [f"combined diagram of 2 sources (2 stores): {tmp_path / 'diagram' / 'diagram.md'}"]
 
 
-def test_one_delta_from_two_stores_at_different_x_s(stores, tmp_path):
-    """delta = 0.3 takes X_S <= 0.4 from the quasi-static store and X_S = 0.6 from a dynamic one:
-    the meeting points are found on the joined cells."""
-    low, _, _, high_x = stores
+@pytest.fixture(scope="module")
+def protocol_stores(tmp_path_factory, dask_client):
+    """delta = 0.3 at X_S = 0.6 with the low store's parameters; delta = 0.73 at two unloading rates."""
+    tmp = tmp_path_factory.mktemp("protocols")
+    return (_store(tmp, "high_x_same", "[0.3]", "quasistatic_unload", dask_client, x_s="[0.6]"),
+            _store(tmp, "rate_3e-5", "[0.73]", "dynamic", dask_client, x_s="[0.05, 0.2]", extra="rate_unload = 3e-5\n"),
+            _store(tmp, "rate_5e-5", "[0.73]", "dynamic", dask_client, x_s="[0.4, 0.6]", extra="rate_unload = 5e-5\n"))
+
+
+def test_one_delta_from_two_stores_at_different_x_s(stores, protocol_stores, tmp_path):
+    """delta = 0.3 takes X_S <= 0.4 from one store and X_S = 0.6 from another with the same run
+    parameters: the meeting points are found on the joined cells."""
+    low, *_ = stores
+    high_x = protocol_stores[0]
     parts = [(str(p), *store_jamming(p)) for p in (low, high_x)]
     joined, owner = join_stores(parts)
     assert list(joined.x_s.values) == [0.05, 0.2, 0.4, 0.6]
@@ -103,7 +113,34 @@ def test_one_delta_from_two_stores_at_different_x_s(stores, tmp_path):
     assert int(joined.n_runs.sel(delta=0.5, x_s=0.6)) == 0 and np.isnan(float(joined.phi_j_mean.sel(delta=0.5, x_s=0.6)))
     assert float(joined.x_s_end.sel(delta=0.3)) == 0.2 and float(joined.x_star_grid.sel(delta=0.3)) == 0.4
     text = combined_diagram([low, high_x], tmp_path / "out").read_text()
-    assert f"| 0.3 | 0.6 | {high_x} | dynamic |" in text and "δ = 0.3 (X_S 0.05–0.4), δ = 0.5 (X_S 0.05–0.4)" in text
+    assert f"| 0.3 | 0.6 | {high_x} | quasistatic_unload |" in text
+    assert "δ = 0.3 (X_S 0.05–0.4), δ = 0.5 (X_S 0.05–0.4)" in text
+
+
+@pytest.mark.parametrize("case", ["protocol", "rate"])
+def test_one_delta_under_two_sets_of_run_parameters_is_refused_naming_them(stores, protocol_stores, tmp_path, capsys,
+                                                                          case):
+    """A delta's line, X*_S and X°_S are one protocol's: delta = 0.3 from a quasi-static and a
+    dynamic store, or delta = 0.73 unloaded at 3e-5 and at 5e-5, is refused (exit 2), nothing written."""
+    low, _, _, dynamic_0_3 = stores
+    _, slow, fast = protocol_stores
+    sources, expected = {
+        "protocol": ([low, dynamic_0_3], f"delta = 0.3: its cells come from stores with different run parameters "
+                     f"(protocol: 'quasistatic_unload' vs 'dynamic'; {low} vs {dynamic_0_3}): X_S 0.05, 0.2, 0.4 from "
+                     f"{low}; X_S 0.6 from {dynamic_0_3}; one line of the diagram is one protocol"),
+        "rate": ([slow, fast], f"delta = 0.73: its cells come from stores with different run parameters "
+                 f"(rate_unload: 3e-05 vs 5e-05; {slow} vs {fast}): X_S 0.05, 0.2 from {slow}; "
+                 f"X_S 0.4, 0.6 from {fast}; "),
+    }[case]
+    before = [(p / "zarr.json").read_bytes() for p in sources]
+    with pytest.raises(StoreError) as info:
+        combined_diagram(sources, tmp_path / "out")
+    assert str(info.value).startswith(expected)
+    assert main([*map(str, sources), "--out", str(tmp_path / "cli")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"error: {expected}") and "\n" not in err
+    assert not (tmp_path / "out").exists() and not (tmp_path / "cli").exists()
+    assert [(p / "zarr.json").read_bytes() for p in sources] == before
 
 
 def test_each_stores_cell_notes_reach_the_combined_table(stores, tmp_path, dask_client):
@@ -148,7 +185,7 @@ def test_a_committed_report_folder_stands_in_for_its_store(stores, tmp_path, das
     from_folder = combined_diagram([folder, high], tmp_path / "from_folder")
     assert _table_cells(from_folder.read_text(), str(folder)) == _table_cells(from_stores.read_text(), str(path))
     assert any("refined (x_star, level 1)" in line for line in _table_cells(from_folder.read_text(), str(folder)))
-    assert f"{folder} (the report of `{path.resolve()}`)" in from_folder.read_text()
+    assert f"{folder} (the report of `{path.name}`)" in from_folder.read_text()
     x_star = [line for line in from_folder.read_text().split("## X*_S and X°_S")[1].splitlines() if line.startswith("| 0.5")]
     assert x_star == [line for line in from_stores.read_text().split("## X*_S and X°_S")[1].splitlines() if line.startswith("| 0.5")]
     # the folder keeps standing in once its store is gone

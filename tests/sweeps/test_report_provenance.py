@@ -24,4 +24,9 @@ def test_several_versions_are_named_per_group():
     assert "| 0.15 | 0.1 | 0.1.0+gaaaa (1), 0.1.0+gbbbb.dirty (1) |" in text
     assert "| 0.73 | 0.4 | 0.1.0+gaaaa (2) |" in text
     cost = compute_cost(records)
+    # records without cpu_s (written before it) count their wall time, and say how many did
     assert cost["runs"] == 4 and cost["particle_steps"] == 4000 and cost["core_hours"] == 40.0 / 3600
+    assert cost["wall_only"] == 4
+    records["a"]["cpu_s"] = 4.0
+    cost = compute_cost(records)
+    assert cost["cpu_s"] == 34.0 and cost["wall_s"] == 40.0 and cost["wall_only"] == 3

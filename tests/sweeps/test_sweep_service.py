@@ -78,7 +78,7 @@ def test_end_to_end_store_matches_direct_runs_and_readme_queries(tmp_path, dask_
     for point in (spec.points()[0], spec.points()[-1]):
         assert_run_matches(ds, path, point, run_protocol(point.params))
 
-    # the README's queries ("Querying a store")
+    # the queries of docs/guide/querying.md
     curve = ds.n_S.sel(delta=0.5, x_s=0.3, seed=0, branch="unload")
     own = phi_grid(next(p for p in spec.points() if p.key == (0.5, 0.3, 0)).params)  # the run's own phi range
     assert curve.dims == ("phi",) and np.isfinite(curve.sel(phi=own).values).all()

@@ -158,3 +158,106 @@ def test_grid_values_are_canonical_and_near_duplicates_are_refused():
     # rounding never makes an invalid value valid
     err = error_of(GOOD.replace("x_s = [0.1]", "x_s = [1.0000000000000002]"))
     assert err.field == "grid.x_s" and "must be in [0, 1]" in str(err)
+
+
+# --------------------------------------------------------------------------- limits: refused before any allocation
+
+
+def _peak_bytes(function) -> int:
+    """Peak memory that `function()` allocates (tracemalloc, numpy arrays included)."""
+    import tracemalloc
+
+    tracemalloc.start()
+    try:
+        function()
+    except SpecError:
+        pass
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    return peak
+
+
+@pytest.mark.parametrize(
+    "change, field, limit, line",
+    [
+        # 10^9 particles: RunParams' radii alone would be 7.45 GiB
+        (("n = 100", "n = 1000000000"), "run.n", "1,000,000 particles (sweeps.spec.MAX_PARTICLES)", 11),
+        # 10^8 seeds: the list of seeds, then 2 x 10^8 runs
+        (("seeds = 2", "seeds = 100000000"), "grid.seeds", "10,000 seeds (sweeps.spec.MAX_SEEDS)", 8),
+        (("seeds = 2", "seeds = 5000\n"), "grid", "100,000 runs (sweeps.spec.MAX_RUNS)", 5),
+        # phi_step 1e-12: a store phi axis of 10^11 points
+        (("phi_step = 0.01", "phi_step = 1e-12"), "run.phi_step", "1,000,000 samples (sweeps.spec.MAX_SAMPLES)", 12),
+        # 400 x 3000 slow runs: thousands of core-hours
+        (("n = 100", "n = 3000\nrate_unload = 1e-8"), "core_hours", "2,000 core-hours (sweeps.spec.MAX_CORE_HOURS)",
+         None),
+    ],
+)
+def test_a_spec_above_a_limit_is_refused_naming_the_field_and_the_limit(change, field, limit, line):
+    text = GOOD.replace(*change)
+    if field == "grid":
+        text = text.replace("delta = [0.5, 0.73]", f"delta = {[round(0.3 + 0.01 * i, 2) for i in range(21)]}")
+    if field == "core_hours":
+        text = text.replace("seeds = 2", "seeds = 200")
+    err = error_of(text)
+    assert err.field == field and err.line == line
+    assert f"above the limit of {limit}" in str(err) and "[sweep] limits" in str(err) and "--force" in str(err)
+    assert "\n" not in str(err)
+    assert _peak_bytes(lambda: parse_spec(text, "s.toml")) < 64 * 2**20  # refused before anything big exists
+
+
+def test_sweep_limits_raise_or_lower_a_limit_and_enforce_limits_false_lifts_them():
+    big = GOOD.replace("seeds = 2", "seeds = 20000")
+    assert error_of(big).field == "grid.seeds"
+    raised = big.replace('store = "x.zarr"', 'store = "x.zarr"\nlimits = {seeds = 20000, runs = 40000}')
+    assert len(parse_spec(raised)) == 40000
+    assert len(parse_spec(big, enforce_limits=False)) == 40000
+    lowered = GOOD.replace('store = "x.zarr"', 'store = "x.zarr"\nlimits = {particles = 50}')
+    err = error_of(lowered)
+    assert err.field == "run.n" and "above the limit of 50 particles ([sweep] limits)" in str(err)
+    assert parse_spec(lowered, enforce_limits=False).limits.particles == 50
+    for value, message in [("3", "must be a table"), ("{seeds = 0}", "seeds: must be an integer >= 1"),
+                           ("{core_hours = nan}", "core_hours: must be a number of core-hours > 0"),
+                           ("{cores = 1}", "unknown key 'cores'")]:
+        err = error_of(GOOD.replace('store = "x.zarr"', f'store = "x.zarr"\nlimits = {value}'))
+        assert err.field == "sweep.limits" and err.line == 4 and message in str(err), value
+
+
+def test_the_refinement_points_count_against_the_runs_and_core_hours_limits():
+    text = GOOD.replace("x_s = [0.1]", "x_s = [0.1, 0.3]").replace("seeds = 2", "seeds = 2\nx_s_refine = {levels = 2}")
+    spec = parse_spec(text)  # 8 grid runs + up to 2 x 2 x 2 x 2 = 16 refinement runs
+    assert len(spec) == 8
+    err = error_of(text.replace('store = "x.zarr"', 'store = "x.zarr"\nlimits = {runs = 23}'))
+    assert err.field == "grid" and "8 runs + up to 16 refinement runs, above the limit of 23 runs" in str(err)
+    grid_only = parse_spec(text.replace("seeds = 2\nx_s_refine = {levels = 2}", "seeds = 2"))
+    from granjam.cost import estimate_run
+
+    grid_h = sum(estimate_run(p.params).core_s for p in grid_only.points()) / 3600
+    costliest = {d: max(estimate_run(p.params).core_s for p in grid_only.points() if p.delta == d) for d in (0.5, 0.73)}
+    total_h = grid_h + sum(2 * 2 * 2 * c for c in costliest.values()) / 3600  # sweeps/estimate.py's rule
+    between = (grid_h + total_h) / 2
+    err = error_of(text.replace('store = "x.zarr"', f'store = "x.zarr"\nlimits = {{core_hours = {between!r}}}'))
+    assert err.field == "core_hours" and "the most the refinement may add" in str(err)
+    above = f'store = "x.zarr"\nlimits = {{core_hours = {total_h * 1.001!r}}}'
+    assert parse_spec(text.replace('store = "x.zarr"', above))
+
+
+def test_integers_beyond_int64_are_refused_not_overflowed():
+    for change, field in [(("n = 100", "n = " + "9" * 40), "run.n"),
+                          (("phi_step = 0.01", "phi_step = " + "1" * 400), "run.phi_step"),
+                          (("seeds = 2", "seeds = [" + str(2**63) + "]"), "grid.seeds"),
+                          (("x_s = [0.1]", "x_s = [" + "7" * 400 + "]"), "grid.x_s")]:
+        err = error_of(GOOD.replace(*change))
+        assert err.field == field and len(str(err)) < 300, str(err)
+    assert error_of(GOOD.replace("n = 100", "n = " + "9" * 5000)).field == "toml"  # beyond Python's int parsing
+
+
+def test_a_spec_file_that_is_not_utf8_is_a_spec_error_naming_the_byte(tmp_path):
+    path = tmp_path / "latin1.toml"
+    path.write_bytes(GOOD.replace('name = "t"', 'name = "t\xe9"').encode("latin-1"))
+    with pytest.raises(SpecError) as info:
+        load_spec(path)
+    err = info.value
+    assert err.field == "spec" and err.line == 2
+    assert str(err).startswith(f"{path}:2: spec: not UTF-8 text: byte 0xe9 at offset ") and "\n" not in str(err)
+    path.write_bytes(GOOD.replace('name = "t"', 'name = "t\xe9"').encode("utf-8"))
+    assert load_spec(path).name == "t\xe9"

@@ -179,22 +179,25 @@ def test_a_deleted_or_truncated_chunk_makes_its_run_damaged_never_silently_avera
     assert problems[victim.run_id][0].startswith(f"run {victim.run_id}: variable n_L: file {path / chunk}: {what}")
 
 
-def test_a_same_size_corruption_is_named_on_read_and_found_by_verify(tmp_path):
+def test_a_same_size_corruption_is_named_on_read_and_found_without_verify(tmp_path):
     path, spec, files = damaged_store(tmp_path)
     victim = spec.points()[4]  # delta 0.73, seed 1
+    cell = dict(delta=victim.delta, x_s=victim.x_s, seed=victim.seed)
     chunk = next(name for name in files[victim.run_id] if name.startswith("pressure/"))
+    opened = store.open_results(path)  # opened while the run is intact, read after the damage
+    assert str(opened.status.sel(**cell).values) == "done"
     data = bytearray((path / chunk).read_bytes())
     data[-3] ^= 0xFF
     (path / chunk).write_bytes(bytes(data))
-    ds = store.open_results(path)  # sizes only: it looks done ...
-    assert str(ds.status.sel(delta=victim.delta, x_s=victim.x_s, seed=victim.seed).values) == "done"
-    ds.n_L.compute()  # ... the other variables read fine, but reading the altered chunk names run, variable and file
+    opened.n_L.compute()  # the other variables read fine, but reading the altered chunk names run, variable and file
     with pytest.raises(store.StoreReadError, match=rf"^run {victim.run_id}: variable pressure: file {path / chunk}: .*crc32"):
-        ds.pressure.compute()
-    checked = store.open_results(path, verify=True)
-    assert str(checked.status.sel(delta=victim.delta, x_s=victim.x_s, seed=victim.seed).values) == "damaged"
-    assert np.isfinite(checked.pressure.sel(delta=0.5).values).any() and checked.pressure.compute() is not None
-    assert "checksum mismatch" in store.damaged_runs(path, verify=True)[victim.run_id][0]
+        opened.pressure.compute()
+    # series chunks are checksummed on every open (a few kB per run): no verify needed to find it
+    for verify in (False, True):
+        checked = store.open_results(path, verify=verify)
+        assert str(checked.status.sel(**cell).values) == "damaged"
+        assert np.isfinite(checked.pressure.sel(delta=0.5).values).any() and checked.pressure.compute() is not None
+        assert "checksum mismatch" in store.damaged_runs(path, verify=verify)[victim.run_id][0]
 
 
 def test_importing_the_store_leaves_the_warning_filters_alone(tmp_path):

@@ -36,11 +36,11 @@ out = []
 for p in spec.points():
     task = RunTask(store=path, run_id=p.run_id, params=p.params.to_dict(), cell=cells[p.key], phi_step=spec.phi_step)
     out.append(execute_run(task))
-print(json.dumps([{k: r[k] for k in ("status", "wall_s", "compile_s", "steps")} for r in out]))
+print(json.dumps([{k: r[k] for k in ("status", "wall_s", "cpu_s", "compile_s", "steps")} for r in out]))
 """
 
 
-def test_compile_time_is_recorded_apart_from_wall_s_on_a_fresh_process(tmp_path):
+def test_compile_time_is_recorded_apart_from_wall_s_and_cpu_s_on_a_fresh_process(tmp_path):
     spec_file = tmp_path / "s.toml"
     spec_file.write_text(SPEC)
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
@@ -54,6 +54,10 @@ def test_compile_time_is_recorded_apart_from_wall_s_on_a_fresh_process(tmp_path)
     # wall_s is compute only: two equal-cost runs (same n, steps within 20 %) have comparable wall_s
     assert abs(first["steps"] - second["steps"]) < 0.2 * second["steps"]
     assert first["wall_s"] < 3 * second["wall_s"] + 0.5
+    # cpu_s: the CPU time of the run's thread, compilation apart as for wall_s: never above its wall time
+    for run in (first, second):
+        assert 0 < run["cpu_s"] <= run["wall_s"] * 1.05
+    assert first["cpu_s"] < 3 * second["cpu_s"] + 0.5
 
 
 def test_a_run_queued_on_a_lost_worker_has_lost_nothing_and_a_started_one_counts(tmp_path):
