@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import re
 import sys
+from pathlib import Path
 
 from granjam.provenance import add_version_argument
 
@@ -114,22 +115,69 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    """The CLI; exit codes as python -m sweeps.run: 0 all runs done, 1 some runs failed, 2 bad input, 3 store
+    conflict, 5 storage error, 130 interrupted; every failure is one line on standard error."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.jobs < 1:
+        return _refuse("invalid arguments", f"--jobs: must be >= 1, got {args.jobs}")
     try:
         worker_lifetime(args.walltime)
     except ValueError as err:
-        print(f"invalid arguments: {err}", file=sys.stderr)
-        return 2
+        return _refuse("invalid arguments", str(err))
 
-    from sweeps.run import summary_table, run_sweep
-    from sweeps.spec import load_spec
+    from sweeps.spec import SpecError, load_spec
 
-    spec = load_spec(args.spec)  # validated before any job is queued
-    with make_slurm_client(args.jobs, args.queue, args.account, args.walltime, args.memory) as client:
-        report = run_sweep(spec, store=args.store, client=client)
+    try:
+        spec = load_spec(args.spec)  # validated before any job is queued
+    except SpecError as err:
+        return _refuse("invalid spec", str(err))
+    try:
+        import dask_jobqueue  # noqa: F401 - the slurm extra, checked before the store is touched
+    except ImportError:
+        return _refuse("bad input", "cluster.slurm needs dask-jobqueue: pip install -e '.[slurm]'")
+    return _sweep(spec, args)
+
+
+def _refuse(label: str, message: str) -> int:
+    """One line `label: message` on standard error; exit code 2 (bad input)."""
+    print(f"{label}: {message}", file=sys.stderr)
+    return 2
+
+
+def _sweep(spec, args) -> int:
+    """The sweep of `spec` on SLURM workers, its summary, and one line and exit code for what stops it."""
     from rich.console import Console
 
+    from sweeps import store as _store
+    from sweeps.progress import summary_table
+    from sweeps.run import SweepInterrupted, SweepStorageError, check_store, run_sweep
+    from sweeps.signals import sigterm_stops
+
+    try:
+        check_store(Path(args.store if args.store is not None else spec.store), spec)  # before any job is queued
+        with sigterm_stops(), make_slurm_client(args.jobs, args.queue, args.account, args.walltime,
+                                                args.memory) as client:
+            if spec.x_s_refine is not None:
+                from sweeps.refine import run_refined
+
+                spec, report = run_refined(spec, run_sweep, store=args.store, client=client)
+            else:
+                report = run_sweep(spec, store=args.store, client=client)
+    except _store.StorePathError as err:
+        print(f"bad input: {err}", file=sys.stderr)
+        return 2
+    except _store.StoreError as err:
+        print(f"refused: {err}", file=sys.stderr)
+        return 3
+    except SweepStorageError as stop:
+        print(f"storage error: {stop}; {stop.report.done}/{stop.report.total} runs done and kept; make the store "
+              "writable, then run the same command again to resume", file=sys.stderr)
+        return 5
+    except (SweepInterrupted, KeyboardInterrupt):
+        print("interrupted: finished runs are kept in the store and the lock is released; run the same command "
+              "again to resume", file=sys.stderr)
+        return 130
     table, failures = summary_table(spec, report)
     Console().print(table)
     if failures is not None:

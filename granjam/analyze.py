@@ -37,7 +37,7 @@ class Packing:
 
 
 def load_npz(path) -> Packing:
-    """A packing from a .npz (pos, radius, box[, species]); ValueError naming the file if unreadable."""
+    """Read a packing from a .npz (pos, radius, box[, species]); ValueError naming the file if unreadable."""
     try:
         with np.load(path, allow_pickle=False) as data:
             for key in ("pos", "radius", "box"):
@@ -48,7 +48,8 @@ def load_npz(path) -> Packing:
             box = np.asarray(data["box"], np.float64).ravel()
             species = np.asarray(data["species"], np.int8) if "species" in data else None
     except (OSError, EOFError, KeyError, zipfile.BadZipFile, zlib.error) as err:
-        raise ValueError(f"{path}: not a readable .npz file ({type(err).__name__}: {err or 'empty or truncated'})") from None
+        raise ValueError(f"{path}: not a readable .npz file "
+                         f"({type(err).__name__}: {err or 'empty or truncated'})") from None
     except ValueError as err:
         if str(err).startswith(str(path)):
             raise
@@ -68,7 +69,8 @@ def load_npz(path) -> Packing:
 def check_arrays(path, pos, radius, species, box: float) -> None:
     """Refuse (ValueError naming the file and the array) a packing the analysis cannot take."""
     if radius.ndim != 1 or radius.size == 0:
-        raise ValueError(f"{path}: radius: need a non-empty (N,) array, got shape {radius.shape} (a packing needs N >= 1 particles)")
+        raise ValueError(f"{path}: radius: need a non-empty (N,) array, got shape {radius.shape} "
+                         "(a packing needs N >= 1 particles)")
     n = radius.size
     if pos.shape != (n, 3):
         raise ValueError(f"{path}: pos: need shape ({n}, 3) to match radius, got {pos.shape}")
@@ -109,7 +111,8 @@ def load_lammps_dump(path) -> Packing:
                 raise ValueError(f"{path}: ATOMS section before NUMBER OF ATOMS")
             have = len(frame) - (k + 1)
             if have < n:
-                raise ValueError(f"{path}: NUMBER OF ATOMS is {n} but the ATOMS section has only {have} row(s) (truncated dump?)")
+                raise ValueError(f"{path}: NUMBER OF ATOMS is {n} but the ATOMS section has only {have} row(s) "
+                                 "(truncated dump?)")
             rows = np.array([_dump_floats(path, frame, k + 1 + a, "ATOMS", len(columns)) for a in range(n)])
             break
         else:
@@ -152,10 +155,11 @@ def _dump_int(path, frame, k: int, section: str) -> int:
 
 
 def _dump_floats(path, frame, k: int, section: str, count: int) -> list[float]:
-    """The first `count` numbers of dump line k (at least `count` required)."""
+    """Return the first `count` numbers of dump line k (at least `count` required)."""
     words = _dump_line(path, frame, k, section).split()
     if len(words) < count:
-        raise ValueError(f"{path}: {section}: line {k + 1} of the last frame has {len(words)} value(s), need {count} (truncated dump?)")
+        raise ValueError(f"{path}: {section}: line {k + 1} of the last frame has {len(words)} value(s), "
+                         f"need {count} (truncated dump?)")
     try:
         return [float(v) for v in words[:count]]
     except ValueError:
@@ -163,6 +167,25 @@ def _dump_floats(path, frame, k: int, section: str, count: int) -> list[float]:
 
 
 def load_packing(path) -> Packing:
+    """Read a packing from a .npz file or, for any other suffix, a LAMMPS text dump.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file.
+
+    Returns
+    -------
+    Packing
+        Its positions, radii, species and box.
+
+    Raises
+    ------
+    FileNotFoundError
+        When the file does not exist.
+    ValueError
+        Naming the file when it is unreadable, truncated or inconsistent.
+    """
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"{path}: no such file")
@@ -197,7 +220,8 @@ def analyze_packing(packing: Packing) -> dict:
         "n_large_nr": summary["n_L_nr"],
         "n_small_nr": summary["n_S_nr"],
         "rattlers": int(summary["rattlers"]),
-        "contacts": {"LL": int(summary["contacts_LL"]), "SS": int(summary["contacts_SS"]), "LS": int(summary["contacts_LS"])},
+        "contacts": {"LL": int(summary["contacts_LL"]), "SS": int(summary["contacts_SS"]),
+                     "LS": int(summary["contacts_LS"])},
         "overlap_mean": summary["overlap_mean"],
         "overlap_max": summary["overlap_max"],
         "q_tilde": q_tilde_dict(table),
@@ -211,7 +235,8 @@ def format_table(result: dict, path: str = "") -> str:
         return "   -   " if x is None else f"{x:.5f}"
 
     out = [f"packing {path}".rstrip(),
-           f"  N = {result['n']} (large {result['count_large']}, small {result['count_small']}), delta = {fmt(result['delta'])}, "
+           f"  N = {result['n']} (large {result['count_large']}, small {result['count_small']}), "
+           f"delta = {fmt(result['delta'])}, "
            f"box = {result['box']:.5f}, phi = {result['phi']:.5f}",
            f"  contacts = {result['n_contacts']} (LL {result['contacts']['LL']}, SS {result['contacts']['SS']}, "
            f"LS {result['contacts']['LS']}), z = {result['z']:.4f}",
@@ -226,12 +251,13 @@ def format_table(result: dict, path: str = "") -> str:
         values = [result["q_tilde"][config][str(ell)] for ell in ELLS]
         out.append(f"  {config:<6} " + "".join(f"{'n/a':>10}" if v is None else f"{v:>10.5f}" for v in values))
     out.append("")
-    out.append(f"  mean q6 of contacting particles: large {fmt(result['mean_q6']['L'])}, small {fmt(result['mean_q6']['S'])}")
+    out.append(f"  mean q6 of contacting particles: large {fmt(result['mean_q6']['L'])}, "
+               f"small {fmt(result['mean_q6']['S'])}")
     return "\n".join(out)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The command's argument parser (the docs generate the command reference from it)."""
+    """Build the command's argument parser (the docs generate the command reference from it)."""
     parser = argparse.ArgumentParser(prog="python -m granjam.analyze", description=__doc__.splitlines()[0])
     parser.add_argument("file", help=".npz (pos, radius, box[, species]) or LAMMPS text dump")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
@@ -240,6 +266,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    """Run `python -m granjam.analyze` with the arguments argv (default sys.argv); return the exit code."""
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

@@ -5,7 +5,7 @@ phi, relaxed (overlaps removed with a strong background damping, then the model'
 damping), and then timed over `--steps` steps at fixed box on one core with exactly the
 engine model a protocol run of that (delta, x_s) uses: `granjam.protocol.engine_model`
 of the default `RunParams` (dt = t_c,min / 50, the skin `default_skin(delta, x_s)` from
-the measured table benchmarks/results/skin.json), unless --skin is given.
+the measured table granjam/data/skin.json), unless --skin is given.
 Particle-steps per second = N * steps / wall time (median of --repeats timings).
 """
 
@@ -29,6 +29,8 @@ from .provenance import add_version_argument
 
 @dataclass(frozen=True)
 class Scene:
+    """A benchmark packing: size ratio delta, small volume fraction x_s, packing fraction phi."""
+
     name: str
     delta: float
     x_s: float
@@ -47,9 +49,11 @@ SCENES = {
 
 
 def protocol_model(delta: float, x_s: float, n_large: int, n_small: int, skin: float | None = None) -> Model:
-    """The engine model of a default protocol run of this packing (granjam.protocol.engine_model):
+    """Return the engine model of a default protocol run of this packing (granjam.protocol.engine_model).
+
     RunParams' default kappa, damping and dt_fraction, dt from the pair types present, and
-    the skin `default_skin(delta, x_s)` unless `skin` is given."""
+    the skin `default_skin(delta, x_s)` unless `skin` is given.
+    """
     defaults = {f: RunParams.__dataclass_fields__[f].default for f in ("kappa", "gamma_n", "gamma_b", "dt_fraction")}
     dt = defaults["dt_fraction"] * min_contact_time(delta, n_large, n_small, defaults["kappa"], defaults["gamma_n"])
     return Model(dt=dt, kappa=defaults["kappa"], gamma_n=defaults["gamma_n"], gamma_b=defaults["gamma_b"],
@@ -57,7 +61,7 @@ def protocol_model(delta: float, x_s: float, n_large: int, n_small: int, skin: f
 
 
 def make_scene(scene: Scene, n: int, seed: int = 0, relax_steps: int = 20000, skin: float | None = None) -> dict:
-    """A relaxed configuration of `scene`: dict of pos, vel, radius, species, box (npz layout)."""
+    """Relax a configuration of `scene`: dict of pos, vel, radius, species, box (npz layout)."""
     n_large, n_small = particle_counts(n, scene.delta, scene.x_s)
     radius, species = radii_and_species(n_large, n_small, scene.delta)
     box = box_length(radius, scene.phi)
@@ -129,10 +133,11 @@ def time_config(config: dict, steps: int, repeats: int, model: Model | None = No
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The command's argument parser (the docs generate the command reference from it)."""
+    """Build the command's argument parser (the docs generate the command reference from it)."""
     parser = argparse.ArgumentParser(prog="python -m granjam.bench", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--scene", action="append", choices=sorted(SCENES), help="scene to time (repeatable; default all)")
+    parser.add_argument("--scene", action="append", choices=sorted(SCENES),
+                        help="scene to time (repeatable; default all)")
     parser.add_argument("--n", type=int, default=6000, help="particles per scene (default 6000)")
     parser.add_argument("--steps", type=int, default=2000, help="timed steps (default 2000)")
     parser.add_argument("--repeats", type=int, default=3, help="timings per scene, the median is reported (default 3)")
@@ -142,13 +147,15 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--save-config", metavar="FILE.npz",
                         help="save the relaxed configuration (pos, vel, radius, species, box); with several scenes, "
                              "FILE is a folder and each scene is saved as FILE/<scene>.npz")
-    parser.add_argument("--config", metavar="FILE.npz", action="append", help="time this configuration instead (repeatable)")
+    parser.add_argument("--config", metavar="FILE.npz", action="append",
+                        help="time this configuration instead (repeatable)")
     parser.add_argument("--json", action="store_true", help="print a JSON list, one object per scene")
     add_version_argument(parser)
     return parser
 
 
 def main(argv=None) -> int:
+    """Run `python -m granjam.bench` with the arguments argv (default sys.argv); return the exit code."""
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.n < 2:
@@ -195,9 +202,11 @@ def main(argv=None) -> int:
         print(json.dumps(results, indent=1))
     else:
         print(f"granjam engine, one core, {args.steps} steps, median of {args.repeats}")
-        print(f"{'scene':<10} {'N':>6} {'dt':>9} {'skin':>5} {'Mpart-steps/s':>14} {'contacts/p':>10} {'neigh/p':>8} {'rebuilds':>8}")
+        print(f"{'scene':<10} {'N':>6} {'dt':>9} {'skin':>5} {'Mpart-steps/s':>14} {'contacts/p':>10} "
+              f"{'neigh/p':>8} {'rebuilds':>8}")
         for r in results:
-            print(f"{r['scene']:<10} {r['n']:>6} {r['dt']:>9.5f} {r['skin']:>5.2f} {r['particle_steps_per_s'] / 1e6:>14.2f} "
+            print(f"{r['scene']:<10} {r['n']:>6} {r['dt']:>9.5f} {r['skin']:>5.2f} "
+                  f"{r['particle_steps_per_s'] / 1e6:>14.2f} "
                   f"{r['contacts_per_particle']:>10.2f} {r['neighbors_per_particle']:>8.2f} {r['rebuilds']:>8}")
     return 0
 

@@ -14,7 +14,8 @@ import importlib.util
 from dataclasses import dataclass
 from pathlib import Path
 
-#: exit codes of the commands, one meaning each (docs/guide/running.md, "Exit codes"); each command ends with some of them
+#: exit codes of the commands, one meaning each (docs/guide/running.md, "Exit codes"); each command ends with some
+#: of them
 OK = 0
 RUNS_FAILED = 1
 BAD_INPUT = 2
@@ -41,7 +42,7 @@ EXIT_CODES = {
 
 
 def exit_codes_of(module: str) -> tuple[int, ...]:
-    """The exit codes a command module's ``main()`` can return, read from its source.
+    """Return the exit codes a command module's ``main()`` can return, read from its source.
 
     Follows ``main`` and the module functions it returns the result of (``return
     _main(args)``), collecting the integer literals (and EXIT_CODES names of this module)
@@ -124,7 +125,7 @@ class Command:
         return exit_codes_of(self.module)
 
     def build_parser(self) -> argparse.ArgumentParser:
-        """The command's argument parser, from its module's ``build_parser()``."""
+        """Build the command's argument parser with its module's ``build_parser()``."""
         return importlib.import_module(self.module).build_parser()
 
 
@@ -143,14 +144,14 @@ COMMANDS = (
 
 
 def summary(description: str) -> str:
-    """The first sentence of a parser description: its first line, up to the first ". "."""
+    """Return the first sentence of a parser description: its first line, up to the first ". "."""
     line = description.strip().splitlines()[0].strip() if description and description.strip() else ""
     head, dot, _ = line.partition(". ")
     return head + "." if dot else line
 
 
 def command_list(package: str) -> str:
-    """The text `python -m <package>` prints: each of the package's commands with its summary line.
+    """Return the text `python -m <package>` prints: each command of the package with its summary line.
 
     Parameters
     ----------

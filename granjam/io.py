@@ -1,5 +1,6 @@
-"""Packings to files other tools read: extended XYZ (ASE, OVITO) and LAMMPS text dumps
-(docs/design.md, "Packings, status and provenance").
+"""Packings to files other tools read: extended XYZ (ASE, OVITO) and LAMMPS text dumps.
+
+See docs/design.md, "Packings, status and provenance".
 
 Both writers take the arrays of a kept configuration (granjam.protocol.Configuration):
 pos (N, 3) in r_L, wrapped into [0, box); radius (N,) in r_L; species (N,) int8 (0 large,

@@ -57,9 +57,9 @@ def _distribution_version() -> str:
     return f"{version}+g{commit[:12]}" if commit and "+" not in version else version
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def code_version() -> str:
-    """The version string every run, store and report records (module docstring)."""
+    """Return the version string every run, store and report records (module docstring)."""
     described = git_describe()
     if described is None:
         return _distribution_version()

@@ -7,8 +7,15 @@
 """
 
 from sweeps.spec import RunPoint, SpecError, SweepSpec, load_spec, parse_spec, run_id
-from sweeps.store import (StoreError, StoreLockedError, find_run_id, load_configurations, load_fine_series,
-                          open_results, run_records)
+from sweeps.store import (
+    StoreError,
+    StoreLockedError,
+    find_run_id,
+    load_configurations,
+    load_fine_series,
+    open_results,
+    run_records,
+)
 
 
 def run_sweep(*args, **kwargs):

@@ -4,7 +4,9 @@ Every array of the store carries ``long_name``, ``units`` and ``description`` (w
 paper's equation or section), so that plain ``xarray.open_zarr`` shows what a variable
 is; the root group carries ``title``, ``source``, ``history``, ``protocol``,
 ``references`` and the shared run parameters one attribute each. The tables here are
-the one place that says what a stored name means; sweeps.store applies them.
+the one place that says what a stored name means; sweeps.store.describe writes them into a
+store and sweeps.reductions onto its reductions. Pure tables and functions of them: this
+module reads and writes no file and imports nothing of sweeps.
 
 Units follow the model's dimensionless units (granjam.params): length r_L (large
 radius), mass rho r_L^3, stiffness kappa, time sqrt(rho r_L^3 / kappa). "1" marks a
@@ -48,16 +50,19 @@ RUN_COORDINATES = {
                  "done, damaged (done, but a file it wrote is missing or altered), failed or missing, copied by the "
                  "sweep coordinator from runs/<run_id>/status.json "
                  "(the source of truth) as runs finish; only done runs hold valid series"),
-    "steps": _a("integration steps of the run", "1", "time steps of all phases (compression, relaxation, load, unload)"),
+    "steps": _a("integration steps of the run", "1",
+                "time steps of all phases (compression, relaxation, load, unload)"),
     "dt": _a("time step", _TIME, "dt_fraction times the smallest contact time of the run's pair types"),
     "wall_s": _a("wall time of the run", "s",
-                 "wall-clock seconds of the protocol on one single-threaded worker, Numba compilation excluded (compile_s)"),
+                 "wall-clock seconds of the protocol on one single-threaded worker, Numba compilation excluded "
+                 "(compile_s)"),
     "cpu_s": _a("CPU time of the run", "s",
                 "CPU seconds of the thread that ran the protocol (earlier attempts resumed from a checkpoint "
                 "included), Numba compilation excluded; the cost figure called core-hours. NaN for runs stored "
                 "before it was recorded"),
     "compile_s": _a("compile time of the run", "s",
-                    "wall-clock seconds the run spent compiling or loading Numba kernels (first run on a fresh worker)"),
+                    "wall-clock seconds the run spent compiling or loading Numba kernels (first run on a fresh "
+                    "worker)"),
     "particle_steps": _a("particle-steps of the run", "1", "steps times the particle number N (the cost measure)"),
     "x_s_realised": _a("realised small-particle volume concentration X_S", "1",
                        "N_S delta^3 / (N_L + N_S delta^3) of the run's particle counts after N_S was rounded "
@@ -87,7 +92,8 @@ SERIES = {
                  "as n_L after iterative removal of particles with fewer than 4 contacts"),
     "n_S_nr": _a("fraction of all particles that are small and in the rattler-free backbone", "1",
                  "as n_S after iterative removal of particles with fewer than 4 contacts"),
-    "rattlers": _a("rattlers", "1", "particles removed iteratively for fewer than 4 contacts, contactless ones included"),
+    "rattlers": _a("rattlers", "1", "particles removed iteratively for fewer than 4 contacts, contactless ones "
+                                    "included"),
 }
 for _config, _what in _CONFIG_NAMES.items():
     for _ell in (3, 4, 6, 8):
@@ -109,7 +115,8 @@ CONFIGURATIONS = {
 
 #: a run's fine unloading series (runs/<run_id>/fine), dim "sample"
 FINE = {name: SERIES[name] for name in ("pressure", "z", "n_L", "n_S", "n_L_nr", "n_S_nr")}
-FINE["phi"] = _a("packing fraction phi", "1", "unloading samples: every grid point and the sub-samples near transitions")
+FINE["phi"] = _a("packing fraction phi", "1", "unloading samples: every grid point and the sub-samples near "
+                                              "transitions")
 
 #: partial structure factors (paper eq. 2), for any store part that keeps S(q)
 STRUCTURE = {
@@ -128,13 +135,16 @@ REDUCTIONS = {
                   "the steepest step of the five-point dn_L/dphi on unloading, parabolic sub-grid refinement "
                   "(paper section 3; rule: granjam.analysis.jamming)"),
     "phi_j_S": _a("jamming density of the small particles phi_J^S", "1",
-                  "the highest-phi step of the five-point dn_S/dphi on unloading that brings >= 20 % of the small particles "
+                  "the highest-phi step of the five-point dn_S/dphi on unloading that brings >= 20 % of the small "
+                  "particles "
                   "into contact, parabolic sub-grid refinement "
                   "(paper section 3; rule: granjam.analysis.jamming)"),
-    "phi_j": _a("first jamming density phi_J", "1", "the lower of phi_J^L and phi_J^S with two transitions, else their mean"),
+    "phi_j": _a("first jamming density phi_J", "1", "the lower of phi_J^L and phi_J^S with two transitions, else their "
+                                                    "mean"),
     "phi_j_2": _a("second jamming density", "1", "the higher of phi_J^L and phi_J^S; runs with two transitions only"),
     "gap": _a("jamming gap phi_J^S - phi_J^L", "1", "where both are found"),
-    "resolution": _a("resolution of phi_J on the grid", "1", "grid spacing that limits phi_J^L and phi_J^S (find_phi_j)"),
+    "resolution": _a("resolution of phi_J on the grid", "1", "grid spacing that limits phi_J^L and phi_J^S "
+                                                             "(find_phi_j)"),
     "phi_j_L_fine": _a("sub-grid jamming density of the large particles", "1",
                        "sharpest step of n_L in the run's fine series within 2 grid steps of phi_J^L"),
     "phi_j_S_fine": _a("sub-grid jamming density of the small particles", "1",
@@ -145,11 +155,13 @@ REDUCTIONS = {
     "two_transitions": _a("two jamming transitions", "1", "both found and |phi_J^S - phi_J^L| > max(0.008, 3 dphi)"),
     "done": _a("run done", "1", "the run's status.json says done"),
     "failed": _a("run failed", "1", "the run's status.json says failed"),
-    "damaged": _a("run damaged", "1", "the run was done but a file it wrote is missing or altered; left out of every mean"),
+    "damaged": _a("run damaged", "1", "the run was done but a file it wrote is missing or altered; left out of every "
+                                      "mean"),
     "n_runs": _a("runs in the cell", "1", "runs of the store's specs at this (delta, x_s)"),
     "n_done": _a("done runs in the cell", "1", "seeds whose run is done"),
     "n_failed": _a("failed runs in the cell", "1", "seeds whose run failed"),
-    "n_damaged": _a("damaged runs in the cell", "1", "seeds whose done run lost or altered a file it wrote (recomputed by a rerun)"),
+    "n_damaged": _a("damaged runs in the cell", "1", "seeds whose done run lost or altered a file it wrote (recomputed "
+                                                     "by a rerun)"),
     "two_fraction": _a("fraction of done seeds with two transitions", "1", "NaN without done seeds"),
     "two_transitions_cell": _a("two transitions in the cell", "1", "two_fraction > 0.5"),
     "x_star": _a("meeting concentration X*_S", "1",
@@ -195,7 +207,8 @@ def reduction_attrs(name: str) -> dict:
 
 
 def describe_reduction(ds):
-    """A copy of reductions Dataset `ds` with long_name, units (and a description unless it has one) on every variable."""
+    """A copy of reductions Dataset `ds` with long_name, units (and a description unless it has one) on every
+    variable."""
     out = ds.copy()
     for name in out.variables:
         out[name].attrs = {**reduction_attrs(str(name)), **out[name].attrs}
@@ -243,7 +256,8 @@ def protocol_text(params: dict) -> str:
     if params.get("protocol", "dynamic") == "quasistatic_unload":
         return (
             f"protocol = quasistatic_unload: {g('n')} spheres placed at random at phi_ini = {g('phi_ini')} (velocity "
-            f"components uniform in [-v_ini, v_ini], v_ini = {g('v_ini')}), compressed isotropically at rate_compress = "
+            f"components uniform in [-v_ini, v_ini], v_ini = {g('v_ini')}), compressed isotropically at rate_compress "
+            f"= "
             f"{g('rate_compress')} to phi_0 = {g('phi_0')}, minimised (FIRE 2.0), loaded dynamically at rate_load = "
             f"{g('rate_load')} to phi_max = {g('phi_max')} (linear spring-dashpot, gamma_n = {g('gamma_n')}, "
             f"gamma_b = {g('gamma_b')}; the load branch's samples are these moving states), minimised again, then "
@@ -258,7 +272,8 @@ def protocol_text(params: dict) -> str:
     if params.get("protocol", "dynamic") == "quasistatic":
         return (
             f"protocol = quasistatic: {g('n')} spheres placed at random at phi_ini = {g('phi_ini')} (velocity "
-            f"components uniform in [-v_ini, v_ini], v_ini = {g('v_ini')}), compressed isotropically at rate_compress = "
+            f"components uniform in [-v_ini, v_ini], v_ini = {g('v_ini')}), compressed isotropically at rate_compress "
+            f"= "
             f"{g('rate_compress')} to phi_0 = {g('phi_0')}, then brought to every grid point phi = k phi_step "
             f"(phi_step = {g('phi_step')}) up to phi_max = {g('phi_max')} and back to phi_0 by affine steps, each "
             f"followed by a FIRE 2.0 energy minimisation (converged at max |F_i| <= fire_force_tol = "
@@ -319,101 +334,6 @@ def root_attrs(name: str, description: str, params: dict, code_version: str) -> 
     return out
 
 
-# --------------------------------------------------------------------------- writes (coordinator only)
-
-_STRINGS = {"run_id": "", "status": "missing"}
-
-
-def describe_store(root, path, info: dict, spec, code_version: str) -> None:
-    """Write the per-run coordinates and every attribute of the store (coordinator only, under its lock).
-
-    root : the store's open root group (r+); info : its study attributes (runs index
-    included). Creates or resizes the per-run arrays run_id, status, steps, dt, wall_s,
-    particle_steps, x_s_realised over (delta, x_s, seed), fills them from the runs' status.json, puts
-    long_name / units / description on every root array (series also get a CF
-    ``coordinates`` attribute naming the per-run arrays, so that xarray.open_zarr makes
-    them coordinates) and sets the root attributes; ``history`` gains one line per call.
-    The caller consolidates the metadata afterwards.
-    """
-    from sweeps import store as _store
-
-    shape = tuple(int(root[d].shape[0]) for d in _store.CELL_DIMS)
-    for name in RUN_COORDINATES:
-        if name not in root:
-            string = name in _STRINGS
-            _store.new_array(root, name, shape=shape, chunks=shape, dtype=str if string else "float64",
-                              fill_value=_STRINGS[name] if string else math.nan, dimension_names=list(_store.CELL_DIMS))
-        elif tuple(root[name].shape) != shape:
-            root[name].resize(shape)
-    for name, values in run_coordinate_values(path, info, {d: root[d][:] for d in _store.CELL_DIMS}).items():
-        root[name][...] = values
-    series = set(info.get("series_variables", []))
-    names = list(COORDINATES) + list(RUN_COORDINATES) + sorted(series)
-    for name in names:
-        attrs = store_variable_attrs(name)
-        if name in series:
-            attrs["coordinates"] = " ".join(RUN_COORDINATES)
-        if name in root and attrs:
-            root[name].update_attributes(attrs)
-    cells = [tuple(v) for v in info.get("runs", {}).values()]
-    history = str(root.attrs.get("history", ""))
-    line = (f"{_store.now_iso()} granjam {code_version}: sweep {spec.name!r} prepared the store "
-            f"({len(spec.points())} runs in the spec, {len(cells)} in the store)")
-    params = shared_parameters(info["run_params"], cells)
-    attrs = root_attrs(spec.name, spec.description, params, code_version)
-    attrs["history"] = f"{history}\n{line}" if history else line
-    root.update_attributes(attrs)
-
-
-def run_coordinate_values(path, info: dict, coords: dict) -> dict:
-    """{name: array over (delta, x_s, seed)} of the per-run coordinates, read from the runs' status.json."""
-    import numpy as np
-
-    from sweeps import store as _store
-
-    shape = tuple(len(coords[d]) for d in _store.CELL_DIMS)
-    out = {name: np.full(shape, _STRINGS[name], dtype=object) if name in _STRINGS else np.full(shape, math.nan)
-           for name in RUN_COORDINATES}
-    for rid, key in info.get("runs", {}).items():
-        cell = tuple(_index_of(coords[d], v) for d, v in zip(_store.CELL_DIMS, key))
-        if min(cell) < 0:
-            continue
-        for name, value in _run_values(rid, _store.read_status(path, rid)).items():
-            out[name][cell] = value
-    return out
-
-
-def _index_of(values, value) -> int:
-    import numpy as np
-
-    hits = np.flatnonzero(np.isclose(values, value, rtol=0, atol=1e-12))
-    return int(hits[0]) if hits.size else -1
-
-
-def _run_values(run_id: str, record: dict | None) -> dict:
-    values = {"run_id": run_id, "status": (record or {}).get("status") or "missing"}
-    for name in RUN_COORDINATES:
-        if name not in _STRINGS:
-            value = (record or {}).get(name)
-            values[name] = float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else math.nan
-    return values
-
-
-def write_run_coordinates(path, cell: tuple[int, int, int], run_id: str) -> None:
-    """Copy run `run_id`'s status.json into the per-run coordinates at chunk index `cell` (coordinator only).
-
-    Writes only data chunks of the per-run arrays (never zarr.json: no metadata change,
-    no consolidation); the status.json it copies stays the source of truth.
-    """
-    import zarr
-
-    from sweeps import store as _store
-
-    root = zarr.open_group(str(path), mode="r+", zarr_format=3, use_consolidated=False)
-    for name, value in _run_values(run_id, _store.read_status(path, run_id)).items():
-        root[name][cell] = value
-
-
 __all__ = ["PAPER", "COORDINATES", "RUN_COORDINATES", "SERIES", "CONFIGURATIONS", "FINE", "STRUCTURE", "PER_RUN",
-           "store_variable_attrs", "shared_parameters", "protocol_text", "root_attrs", "describe_store",
-           "run_coordinate_values", "write_run_coordinates", "REDUCTIONS", "reduction_attrs", "describe_reduction"]
+           "store_variable_attrs", "shared_parameters", "protocol_text", "root_attrs", "REDUCTIONS", "reduction_attrs",
+           "describe_reduction"]

@@ -9,16 +9,24 @@ that already holds done runs is read, never written: those runs are counted apar
 [grid] x_s_refine, each refinement point that may be added is costed as the costliest grid
 run of its delta: the points land on the ends of the second line, where the minimisations
 next to merging transitions are longest, and measured they cost 0.8-6x the mean grid run of
-their delta but at most 0.65x the costliest grid cell (benchmarks/refinement_cost_check.py).
+their delta but at most 0.65x the costliest grid cell (studies/refinement_cost_check.py).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from granjam.cost import CostModelError, compile_s, estimate_run, makespan_s, measured_points, points_text
 
+
+def hms(seconds: float | None) -> str:
+    """`seconds` (s) as H:MM:SS, rounded to the second; "unknown" for None or a non-finite value."""
+    if seconds is None or not math.isfinite(seconds):
+        return "unknown"
+    seconds = int(round(seconds))
+    return f"{seconds // 3600:d}:{seconds // 60 % 60:02d}:{seconds % 60:02d}"
 
 @dataclass
 class SpecEstimate:
@@ -107,7 +115,7 @@ def estimate_spec(spec, workers: int, store=None, order: str = "longest", local:
     # one note per protocol, not per run: a spec's uncalibrated runs often number dozens
     for protocol, points in uncalibrated.items():
         notes.append(f"no {protocol} calibration near {points_text(points)} "
-                     f"(measured: {measured_points(protocol)}; benchmarks/qs_cost_table.py adds rows)")
+                     f"(measured: {measured_points(protocol)}; studies/calibration/qs_cost_table.py adds rows)")
     out = SpecEstimate(rows=rows, workers=workers, order=order, notes=notes)
     if not local:
         out.cache = "remote"
@@ -163,11 +171,6 @@ def run_remaining_s(expected_s: float, fraction: float, so_far_s: float) -> floa
     return max(out, 0.0)
 
 
-def _hms(seconds: float) -> str:
-    seconds = int(round(seconds))
-    return f"{seconds // 3600:d}:{seconds // 60 % 60:02d}:{seconds % 60:02d}"
-
-
 def summary_line(est: SpecEstimate) -> str:
     """One line: runs to compute, core-hours, wall time on the workers (and the refinement's most)."""
     todo = est.todo
@@ -177,16 +180,17 @@ def summary_line(est: SpecEstimate) -> str:
     compiling = ""
     if est.compile_s and todo:
         why = "the Numba cache is cold" if est.cache == "cold" else "the Numba cache's state is unknown"
-        compiling = f", {_hms(est.compile_s)} of it compiling the kernels once ({why})"
+        compiling = f", {hms(est.compile_s)} of it compiling the kernels once ({why})"
     elif est.cache == "remote" and todo:
         compiling = ", the workers' own compilation not counted (python -m cluster.warmup warms them)"
     line = (f"estimate: {len(todo)} run(s) to compute ({len(est.rows) - len(todo)} already done), "
-            f"{est.core_s / 3600:.2f} core-hours (CPU time){scope}, wall {_hms(est.wall_s)} on {est.workers} worker(s) "
+            f"{est.core_s / 3600:.2f} core-hours (CPU time){scope}, wall {hms(est.wall_s)} on {est.workers} worker(s) "
             f"({'in grid order' if est.order == 'grid' else est.order + ' first'}){compiling}")
     if est.refine_runs:
         wall = (est.runs_core_s + est.refine_core_s) / est.workers + (est.compile_s if todo else 0.0)
         line += (f"; refinement: up to {est.refine_runs} more run(s), ~{est.refine_core_s / 3600:.2f} core-hours "
-                 f"(total at most ~{(est.core_s + est.refine_core_s) / 3600:.2f} core-hours, wall ~{_hms(max(wall, est.wall_s))})")
+                 f"(total at most ~{(est.core_s + est.refine_core_s) / 3600:.2f} core-hours, "
+                 f"wall ~{hms(max(wall, est.wall_s))})")
     if est.unknown:
         line += f"; {est.unknown} run(s) without a cost model ({'; '.join(est.notes)})"
     return line
@@ -209,7 +213,8 @@ def run_table(est: SpecEstimate):
         if e is None:
             cells = ["-", "-", "-"]
         else:
-            cells = [" / ".join(f"{e.steps.get(name, 0):,}" for name in phases), f"{e.total_steps:,}", f"{e.core_s:,.1f}"]
+            steps = " / ".join(f"{e.steps.get(name, 0):,}" for name in phases)
+            cells = [steps, f"{e.total_steps:,}", f"{e.core_s:,.1f}"]
         table.add_row(f"{p.delta:g}", f"{p.x_s:g}", str(p.seed), str(params.n), f"{params.phi_0:g}-{params.phi_max:g}",
                       *cells, "done" if done else "to do")
     return table

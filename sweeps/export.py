@@ -89,20 +89,21 @@ def export_configuration(store_path, delta: float, x_s: float, seed: int, out, f
         raise ValueError(f"--format: must be one of {', '.join(FORMATS)}, got {fmt!r}")
     out = check_out_path(out)
     path = Path(store_path)
-    info = _store.read_store_info(path)
+    study = _store.StudyStore(path)  # zarr.json and the run's status.json read once for the whole export
+    info = study.info
     if info is None:
         raise _store.StoreError(f"{path} is not a granjam sweep store (no {path / 'zarr.json'})")
     try:
-        run_id = _store.find_run_id(path, delta, x_s, seed)
+        run_id = study.find_run_id(delta, x_s, seed)
     except KeyError:
         raise SelectionError(f"the store has no run at delta={delta:g}, x_s={x_s:g}, seed={seed}; "
                              f"its grid: {_grid_text(info)}") from None
-    record = _store.read_status(path, run_id)
+    record = study.read_status(run_id)
     status = record.get("status", "unknown") if record else "missing"
     if status != "done":
         raise SelectionError(f"run {run_id} (delta={delta:g}, x_s={x_s:g}, seed={seed}) is {status}, not done: "
                              "it has no kept configurations")
-    configs = _store.load_configurations(path, delta, x_s, seed)
+    configs = study.load_configurations(delta, x_s, seed)
     config = select_configuration(configs, label, phi)
     meta = {"delta": float(delta), "x_s": float(x_s), "seed": int(seed), "run_id": run_id,
             "code_version": record.get("code_version") or "unknown"}
@@ -139,7 +140,8 @@ def main(argv=None) -> int:
         print("error: --phi: must be a finite number", file=sys.stderr)
         return 2
     try:
-        out = export_configuration(args.store, args.delta, args.x_s, args.seed, args.out, args.format, args.label, args.phi)
+        out = export_configuration(args.store, args.delta, args.x_s, args.seed, args.out, args.format, args.label,
+                                   args.phi)
     except (_store.StoreError, SelectionError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -118,7 +118,7 @@ def warm_up_kernels(protocols, env: dict | None = None, timeout_s: float | None 
         The protocols of the sweep's runs.
     env : dict, optional
         Variables set in the subprocess on top of this process's environment (the workers'
-        single-thread settings, sweeps.run.WORKER_ENV).
+        single-thread settings, sweeps.dask_cluster.WORKER_ENV).
     timeout_s : float, optional
         Seconds after which the subprocess is killed (subprocess.TimeoutExpired).
 

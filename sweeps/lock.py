@@ -1,4 +1,7 @@
-"""The one-writer lock of a store (docs/design.md "Store integrity"); imports only the standard library and filelock.
+"""The one-writer lock of a store and the store's error types (docs/design.md "Store integrity").
+
+Imports only the standard library and filelock (tests load it by path, a hundred processes
+at once), so the error types every store module raises live here too.
 
 The lock is a kernel lock (``flock``, through `filelock`) on ``STORE/sweep.lock``, held
 for the coordinator's whole life. The kernel drops it when the process exits or dies,
@@ -11,6 +14,7 @@ only; nothing decides on its content.
 from __future__ import annotations
 
 import datetime as _dt
+import errno
 import json
 import os
 import socket
@@ -32,6 +36,35 @@ class StorePathError(StoreError):
     """The store path or one of the store's files cannot be used (bad input: exit code 2)."""
 
 
+#: errno values of a write that the filesystem refused: disk full or over quota, read-only
+#: filesystem, permission denied, I/O error, file too large (a CLI then exits with code 5)
+STORAGE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.EIO, errno.EFBIG})
+
+
+def is_storage_error(err: BaseException) -> bool:
+    """Whether `err` is an OSError of a refused write (its errno in STORAGE_ERRNOS)."""
+    return isinstance(err, OSError) and err.errno in STORAGE_ERRNOS
+
+
+class StorageError(Exception):
+    """A write that the filesystem refused (STORAGE_ERRNOS; exit code 5).
+
+    Parameters
+    ----------
+    err : OSError
+        The refused write.
+    where : str or Path
+        The file or folder being written, named when the OSError names no file (a write
+        that fails on a full disk names none).
+    """
+
+    def __init__(self, err: OSError, where):
+        self.errno = err.errno
+        self.path = Path(err.filename) if err.filename is not None else Path(where)
+        name = errno.errorcode.get(err.errno, str(err.errno))
+        super().__init__(f"cannot write {self.path}: {err.strerror or err} ({name})")
+
+
 def lock_path(path) -> Path:
     return Path(path) / "sweep.lock"
 
@@ -49,26 +82,40 @@ class StoreLock:
         self.held = False
         self._lock = None
 
-    def acquire(self) -> "StoreLock":
+    def acquire(self) -> StoreLock:
         lock = filelock.FileLock(str(self.file), timeout=0)
         try:
             self.store.mkdir(parents=True, exist_ok=True)
+        except OSError as err:  # a path that cannot be a store (under /sys, say): bad input
+            raise StorePathError(f"store {self.store}: cannot be created or locked ({err.strerror or err}); "
+                                 "name another --store") from None
+        try:
             lock.acquire()
         except filelock.Timeout:
             other = self.owner()
             if other and not owner_alive(other):  # the record of a dead holder, not yet rewritten by the live one
                 other = None
-            who = f"pid {other.get('pid')} on {other.get('host')} since {other.get('started')}" if other else "a sweep that started just now"
+            who = (f"pid {other.get('pid')} on {other.get('host')} since {other.get('started')}" if other
+                   else "a sweep that started just now")
             raise StoreLockedError(
                 f"store {self.store} is being written by another sweep ({who}); "
                 "wait for it to end, or name another store with --store"
             ) from None
         except OSError as err:
-            raise StorePathError(f"store {self.store}: cannot be created or locked ({err.strerror or err}); name another --store") from None
+            if is_storage_error(err):  # the lock file refused (disk full, read-only, permission): exit 5, not bad input
+                raise StorageError(err, self.file) from None
+            raise StorePathError(f"store {self.store}: cannot be created or locked ({err.strerror or err}); "
+                                 "name another --store") from None
         self._lock = lock
         self.held = True
-        started = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
-        _write_json(owner_path(self.store), {"pid": os.getpid(), "host": socket.gethostname(), "started": started})
+        started = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
+        try:
+            _write_json(owner_path(self.store), {"pid": os.getpid(), "host": socket.gethostname(), "started": started})
+        except OSError as err:
+            self.release()
+            if is_storage_error(err):
+                raise StorageError(err, owner_path(self.store)) from None
+            raise
         return self
 
     def owner(self) -> dict | None:

@@ -62,11 +62,12 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from granjam.analysis.jamming import find_phi_j, finite_run, five_point_derivative, sharpest_step
 from granjam.analysis import jamming as _jamming
 from granjam.analysis.jamming import bulk_modulus as _bulk_modulus
+from granjam.analysis.jamming import find_phi_j, finite_run, five_point_derivative, sharpest_step
 from granjam.params import particle_counts
 from sweeps.attributes import describe_reduction
+from sweeps.store import write_json_atomic, zarr_encoding
 
 CELL_DIMS = ("delta", "x_s", "seed")
 
@@ -84,9 +85,6 @@ JAMMING_STATS = ("phi_j_L", "phi_j_S", "phi_j", "phi_j_2", "gap")
 FINE_STATS = ("phi_j_L_fine", "phi_j_S_fine")
 
 REDUCTIONS_DIR = "reductions"
-
-
-# --------------------------------------------------------------------------- small rules
 
 
 def mixed_ells(delta: float) -> tuple[int, int]:
@@ -131,7 +129,8 @@ def done_mask(ds: xr.Dataset) -> xr.DataArray:
 
 
 def failed_mask(ds: xr.Dataset, status: str = "failed") -> xr.DataArray:
-    """(delta, x_s, seed) bool: the run's status is `status` ("failed", or "damaged": done but a file it wrote is lost)."""
+    """(delta, x_s, seed) bool: the run's status is `status` ("failed", or "damaged": done but a file it wrote is
+    lost)."""
     if "status" in ds.coords:
         return ds["status"] == status
     return xr.zeros_like(done_mask(ds))
@@ -153,9 +152,6 @@ def seed_statistics(values: xr.DataArray, valid: xr.DataArray | None = None) -> 
         mean = picked.mean("seed", skipna=True)
         std = picked.std("seed", ddof=1, skipna=True)
     return xr.Dataset({"mean": mean.where(count >= 1), "std": std.where(count >= 2), "count": count.astype(np.int64)})
-
-
-# --------------------------------------------------------------------------- jamming lines
 
 
 def _cells(ds):
@@ -221,8 +217,8 @@ def jamming_lines(ds: xr.Dataset, n: int | None = None, fine: dict | None = None
             for name, var, share, grid_value, ok in (("phi_j_L_fine", "n_L", share_l, jam.phi_j_L, jam.found_L),
                                                      ("phi_j_S_fine", "n_S", share_s, jam.phi_j_S, jam.found_S)):
                 if ok:
-                    fine_out[name][cell], _ = sharpest_step(fine_phi, np.asarray(sample[var].values, np.float64) / share,
-                                                            around=grid_value, window=2.0 * step)
+                    curve = np.asarray(sample[var].values, np.float64) / share
+                    fine_out[name][cell], _ = sharpest_step(fine_phi, curve, around=grid_value, window=2.0 * step)
             fine_out["fine_resolution"][cell] = float(sample.attrs.get("resolution", math.nan))
 
     coords = {d: ds[d].values for d in CELL_DIMS}
@@ -245,7 +241,8 @@ def jamming_lines(ds: xr.Dataset, n: int | None = None, fine: dict | None = None
     result["n_damaged"] = result["damaged"].sum("seed").astype(np.int64)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", category=RuntimeWarning)
-        result["two_fraction"] = (result["two_transitions"].where(result["done"]).sum("seed") / result["n_done"]).where(result["n_done"] > 0)
+        two = result["two_transitions"].where(result["done"]).sum("seed")
+        result["two_fraction"] = (two / result["n_done"]).where(result["n_done"] > 0)
     result["two_transitions_cell"] = result["two_fraction"] > 0.5
     found = {"phi_j_L": result["found_L"], "phi_j_S": result["found_S"]}
     for name in JAMMING_STATS + (FINE_STATS if has_fine else ()):
@@ -322,9 +319,6 @@ def _describe(jam: xr.Dataset) -> None:
             jam[name].attrs["description"] = description
 
 
-# --------------------------------------------------------------------------- Q~l at phi_J
-
-
 def sample_index_at_or_above(phi: np.ndarray, values: np.ndarray, target: float) -> int:
     """Index of the lowest grid phi >= target (1e-9 slack) with a finite value; -1 if none."""
     if not math.isfinite(target):
@@ -348,7 +342,8 @@ def q_tilde_at_jamming(ds: xr.Dataset, jam: xr.Dataset) -> xr.Dataset:
     sampled = np.full(shape, np.nan)
     arrays = {name: unload[name].transpose(*CELL_DIMS, "phi").values for name in names}
     reference = arrays.get("q_all6", arrays[names[0]]) if names else None
-    targets = np.stack([jam["phi_j"].transpose(*CELL_DIMS).values, jam["phi_j_2"].transpose(*CELL_DIMS).values], axis=-1)
+    targets = np.stack([jam["phi_j"].transpose(*CELL_DIMS).values, jam["phi_j_2"].transpose(*CELL_DIMS).values],
+                       axis=-1)
     for cell, _ in _cells(ds):
         for a in range(len(AT)):
             k = sample_index_at_or_above(phi, reference[cell], targets[cell + (a,)])
@@ -384,9 +379,6 @@ def q_tilde_at_jamming(ds: xr.Dataset, jam: xr.Dataset) -> xr.Dataset:
     return out
 
 
-# --------------------------------------------------------------------------- curves for the figures
-
-
 def unloading_derivative(ds: xr.Dataset, name: str) -> xr.DataArray:
     """d<name>/dphi per run on the unloading branch (five-point, over each finite run); NaN elsewhere."""
     values = ds[name].sel(branch="unload").transpose(*CELL_DIMS, "phi").load()
@@ -409,9 +401,6 @@ def bulk_modulus(ds: xr.Dataset) -> xr.DataArray:
     for cell, _ in _cells(ds):
         out[cell] = _bulk_modulus(phi, raw[cell])
     return xr.DataArray(out, dims=pressure.dims, coords={d: pressure[d] for d in pressure.dims}, name="bulk_modulus")
-
-
-# --------------------------------------------------------------------------- store edge
 
 
 def pointer_path(store_path, name: str) -> Path:
@@ -451,8 +440,6 @@ def write_reductions(store_path, datasets: dict[str, xr.Dataset]) -> dict[str, P
     version it replaced is kept until the next write (a reader may be opening it), older
     ones are removed. Returns {name: path of the new version}.
     """
-    from sweeps.store import write_json_atomic
-
     folder = Path(store_path) / REDUCTIONS_DIR
     folder.mkdir(exist_ok=True)
     written = {}
@@ -461,7 +448,9 @@ def write_reductions(store_path, datasets: dict[str, xr.Dataset]) -> dict[str, P
         target = folder / f"{name}.{uuid.uuid4().hex[:12]}.zarr"
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            describe_reduction(_zarr_ready(ds)).to_zarr(str(target), mode="w", zarr_format=3, consolidated=False)
+            ready = describe_reduction(_zarr_ready(ds))  # every array checksummed, as the store's (sweeps.store.codecs)
+            encoding = zarr_encoding(ready.variables)
+            ready.to_zarr(str(target), mode="w", zarr_format=3, consolidated=False, encoding=encoding)
         write_json_atomic(pointer_path(store_path, name), {"current": target.name})
         # keep the version just replaced (a reader may have resolved it a moment ago), drop older ones
         for old in [folder / f"{name}.zarr", *folder.glob(f"{name}.*.zarr")]:

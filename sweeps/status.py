@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import datetime as _dt
 import json
-import math
 import os
 import socket
 import sys
@@ -28,8 +27,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from granjam.provenance import add_version_argument
-from sweeps import store as _store
-from sweeps.lock import owner_alive, owner_path
+from sweeps.estimate import hms
+from sweeps.lock import StoreError, owner_alive, owner_path
+from sweeps.store import RunStatus, StudyStore
 
 #: statuses always shown as columns, in this order; any other status found gets a column too
 STATUS_COLUMNS = ("done", "running", "checkpointed", "failed", "damaged", "missing")
@@ -46,7 +46,7 @@ class RunState:
     x_s: float
     seed: int
     status: str
-    record: dict | None = None
+    record: RunStatus | None = None  # status.json, validated; None: none, or not a run record
     running: dict | None = None  # running.json
     note: str = ""
 
@@ -73,7 +73,7 @@ def _parse_time(text) -> _dt.datetime | None:
         value = _dt.datetime.fromisoformat(str(text))
     except (TypeError, ValueError):
         return None
-    return value if value.tzinfo else value.replace(tzinfo=_dt.timezone.utc)
+    return value if value.tzinfo else value.replace(tzinfo=_dt.UTC)
 
 
 def _read_json(file: Path) -> dict | None:
@@ -93,10 +93,10 @@ def _pid_alive(pid) -> bool:
     return True
 
 
-def _dataset_statuses(path) -> dict[str, str]:
+def _dataset_statuses(store: StudyStore) -> dict[str, str]:
     """{run_id: status} from open_results where it reports more than done / failed / missing."""
     try:
-        ds = _store.open_results(path)
+        ds = store.open_results()
     except Exception:  # noqa: BLE001 - a store being written may not open; the files suffice
         return {}
     out = {}
@@ -106,37 +106,42 @@ def _dataset_statuses(path) -> dict[str, str]:
     return out
 
 
-def _retrying(record: dict, running: dict | None, dead: bool) -> bool:
+def _retrying(record: RunStatus, running: dict | None, dead: bool) -> bool:
     """A run whose last attempt did not finish it (failed, say) is running again: a live
     running.json started after that attempt finished (a later sweep reruns it)."""
-    if running is None or dead or record.get("status") == "done":
+    if running is None or dead or record.done:
         return False
-    started, finished = _parse_time(running.get("started")), _parse_time(record.get("finished"))
+    started, finished = _parse_time(running.get("started")), _parse_time(record.finished)
     return started is not None and finished is not None and started > finished
 
 
 def sweep_status(store_path, now: _dt.datetime | None = None) -> SweepStatus:
-    """Read where the sweep of store_path stands (module docstring); StoreError if it is not a store."""
+    """Read where the sweep of store_path stands (module docstring); StoreError if it is not a store.
+
+    One StudyStore serves the whole reading: the store's metadata and each run's status.json
+    are read once, by open_results and the run list alike.
+    """
     path = Path(store_path)
-    info = _store.read_store_info(path)
+    store = StudyStore(path)
+    info = store.info
     if info is None:
-        raise _store.StoreError(f"{path} is not a granjam sweep store (no {path / 'zarr.json'})")
-    now = now or _dt.datetime.now(_dt.timezone.utc)
+        raise StoreError(f"{path} is not a granjam sweep store (no {path / 'zarr.json'})")
+    now = now or _dt.datetime.now(_dt.UTC)
     host = socket.gethostname()
-    from_dataset = _dataset_statuses(path)
+    from_dataset = _dataset_statuses(store)
     runs = []
     for rid, (delta, x_s, seed) in info.get("runs", {}).items():
-        record = _store.read_status(path, rid)
-        running = _read_json(_store.running_path(path, rid))
+        record = store.status(rid)
+        running = _read_json(store.running_path(rid))
         state = RunState(rid, float(delta), float(x_s), int(seed), "missing", record, running)
         dead = running is not None and running.get("host") == host and not _pid_alive(running.get("pid"))
         if record is not None and not _retrying(record, running, dead):
-            state.status = str(record.get("status") or "missing")
+            state.status = record.status
         elif running is not None and not dead:
             state.status = "running"
             if record is not None:
-                state.note = f"rerun of a {record.get('status')} run"
-        elif _store.checkpoint_path(path, rid).exists():
+                state.note = f"rerun of a {record.status} run"
+        elif store.checkpoint_path(rid).exists():
             state.status = "checkpointed"  # stopped at its checkpoint (Ctrl-C, a killed sweep): resumes there
         elif dead:
             state.note = "interrupted"
@@ -159,17 +164,18 @@ def sweep_status(store_path, now: _dt.datetime | None = None) -> SweepStatus:
 
 
 def _elapsed(runs, coordinator, now) -> float | None:
-    """Since the coordinator's start while it holds the lock, else from the first run start to the last finish (or now)."""
+    """Since the coordinator's start while it holds the lock, else from the first run start to the last finish
+    (or now)."""
     if coordinator and _parse_time(coordinator.get("started")):
         return (now - _parse_time(coordinator["started"])).total_seconds()
-    starts = [_parse_time((r.record or r.running or {}).get("started")) for r in runs]
+    starts = [_parse_time(r.record.started if r.record is not None else (r.running or {}).get("started")) for r in runs]
     starts = [t for t in starts if t is not None]
     if not starts:
         return None
     if any(r.status == "running" for r in runs):
         end = now
     else:
-        ends = [_parse_time((r.record or {}).get("finished")) for r in runs]
+        ends = [_parse_time(r.record.finished) for r in runs if r.record is not None]
         ends = [t for t in ends if t is not None]
         end = max(ends) if ends else now
     return max(0.0, (end - min(starts)).total_seconds())
@@ -236,12 +242,12 @@ def _remaining(runs, now, modelled: dict | None = None) -> Remaining:
     cpu_by_cell: dict[tuple[float, float], list[float]] = {}
     wall_for_cpu = 0  # done runs recorded before cpu_s: their wall time stands in
     for r in runs:
-        record = r.record or {}
-        if r.status == "done" and record.get("wall_s"):
-            wall_by_cell.setdefault((r.delta, r.x_s), []).append(float(record["wall_s"]))
-            cpu = record.get("cpu_s")
+        wall = r.record.wall_s if r.record is not None else None
+        if r.status == "done" and wall:
+            wall_by_cell.setdefault((r.delta, r.x_s), []).append(wall)
+            cpu = r.record.cpu_s
             wall_for_cpu += cpu is None
-            cpu_by_cell.setdefault((r.delta, r.x_s), []).append(float(record["wall_s"] if cpu is None else cpu))
+            cpu_by_cell.setdefault((r.delta, r.x_s), []).append(wall if cpu is None else cpu)
     overall_wall = [w for ws in wall_by_cell.values() for w in ws]
     overall_cpu = [c for cs in cpu_by_cell.values() for c in cs]
     left = [r for r in runs if r.status in LEFT]
@@ -295,13 +301,6 @@ def _remaining(runs, now, modelled: dict | None = None) -> Remaining:
     return Remaining(wall, cpu_left, len(left), tuple(notes))
 
 
-def _hms(seconds) -> str:
-    if seconds is None or not math.isfinite(seconds):
-        return "unknown"
-    seconds = int(round(seconds))
-    return f"{seconds // 3600:d}:{seconds // 60 % 60:02d}:{seconds % 60:02d}"
-
-
 def _aligned(header, rows) -> list[str]:
     widths = [max(len(str(x)) for x in col) for col in zip(header, *rows)]
     line = lambda cells: "  ".join(str(c).rjust(w) for c, w in zip(cells, widths))  # noqa: E731
@@ -315,7 +314,8 @@ def format_status(status: SweepStatus) -> str:
     if status.coordinator:
         c = status.coordinator
         out.append(f"sweep running: coordinator pid {c.get('pid')} on {c.get('host')} since {c.get('started')}")
-    rows = [[f"{d:g}", f"{x:g}"] + [cell[c] for c in cols] + [sum(cell.values())] for (d, x), cell in status.counts.items()]
+    rows = [[f"{d:g}", f"{x:g}"] + [cell[c] for c in cols] + [sum(cell.values())]
+            for (d, x), cell in status.counts.items()]
     rows.append(["all", ""] + [status.totals[c] for c in cols] + [sum(status.totals.values())])
     out += [""] + _aligned(["delta", "x_s"] + cols + ["total"], rows)
     running = [r for r in status.runs if r.status == "running"]
@@ -329,7 +329,8 @@ def format_status(status: SweepStatus) -> str:
                          info.get("phase") or "starting", f"{phi:.4f}" if isinstance(phi, (int, float)) else "-",
                          f"{100 * float(info.get('fraction') or 0):.0f}%", info.get("last_checkpoint") or "none yet",
                          info.get("updated") or "-"])
-        out += _aligned(["run_id", "delta", "x_s", "seed", "worker", "phase", "phi", "done", "last checkpoint", "updated"], rows)
+        header = ["run_id", "delta", "x_s", "seed", "worker", "phase", "phi", "done", "last checkpoint", "updated"]
+        out += _aligned(header, rows)
     checkpointed = [r for r in status.runs if r.status == "checkpointed"]
     if checkpointed:
         out += ["", f"checkpointed (stopped at their last checkpoint; the next sweep resumes them there): "
@@ -342,19 +343,24 @@ def format_status(status: SweepStatus) -> str:
     if failed:
         out += ["", "not done:"]
         out += [f"  {r.run_id} (delta {r.delta:g}, x_s {r.x_s:g}, seed {r.seed}) {r.status}: "
-                f"{(r.record or {}).get('reason', '')}".rstrip() for r in failed]
-    out += ["", f"elapsed {_hms(status.elapsed_s)}, {remaining_text(status)}"]
+                f"{_reason(r.record)}".rstrip() for r in failed]
+    out += ["", f"elapsed {hms(status.elapsed_s)}, {remaining_text(status)}"]
     out += status.notes
     t = status.totals
     out.append(", ".join(f"{t[c]} {c}" for c in cols) + f" of {sum(t.values())} runs")
     return "\n".join(out)
 
 
+def _reason(record: RunStatus | None):
+    """The record's reason as status.json holds it ("" where it has none; a null reads None)."""
+    return record.reason if record is not None and "reason" in record.record else ""
+
+
 def remaining_text(status: SweepStatus) -> str:
     """The one answer on the time left: "estimated remaining H:MM:SS"; with nothing running, the
     runs and core-hours (CPU time) left; "estimated remaining unknown" (the notes say why)."""
     if status.remaining_s is not None:
-        return f"estimated remaining {_hms(status.remaining_s)}"
+        return f"estimated remaining {hms(status.remaining_s)}"
     if status.left_runs and status.left_core_s is not None:
         return (f"nothing is running: {status.left_runs} run(s) left, about {status.left_core_s / 3600:.3g} "
                 "core-hours (CPU time); run the sweep's spec again to complete them")
@@ -391,7 +397,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     try:
         status = sweep_status(args.store)
-    except _store.StoreError as err:
+    except StoreError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     print(json.dumps(to_json(status)) if args.json else format_status(status))

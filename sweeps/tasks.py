@@ -17,7 +17,6 @@ import time
 import traceback
 from dataclasses import dataclass
 
-import numpy as np
 from numba.core.event import TimingListener, install_listener
 
 from sweeps import store as _store
@@ -80,8 +79,63 @@ def _log_event(msg: dict) -> None:
 
 def _failure_reason(err: BaseException) -> str:
     reason = f"{type(err).__name__}: {err}"
-    extra = [f"{name}={getattr(err, name)!r}" for name in ("phase", "step", "phi") if getattr(err, name, None) is not None]
+    extra = [f"{name}={getattr(err, name)!r}" for name in ("phase", "step", "phi")
+             if getattr(err, name, None) is not None]
     return reason + (f" ({', '.join(extra)})" if extra else "")
+
+
+class _Attempt:
+    """One attempt of a run on this worker: its running.json, progress events, checkpoints and
+    the coordinator's stop requests (the callbacks run_protocol is given)."""
+
+    def __init__(self, task: RunTask, host: str, pid: int, attempt: int):
+        self.task = task
+        self.resume = None  # the checkpoint (granjam.protocol.checkpoint.Checkpoint) the run goes on from
+        self.checkpoints_written = 0
+        self.running = {"pid": pid, "host": host, "started": _store.now_iso(), "phase": None, "phi": None,
+                        "fraction": 0.0, "updated": _store.now_iso(), "last_checkpoint": None,
+                        "invocation": task.invocation, "attempt": attempt}
+        self._event_t = 0.0
+        self._written_t = time.monotonic()
+        self._stop_file = _store.stop_path(task.store, task.invocation)
+        self._asked_t, self._stopping = 0.0, False
+        _store.write_json_atomic(_store.running_path(task.store, task.run_id), self.running)
+        _log_event({"run_id": task.run_id, "event": "start", "fraction": 0.0})
+
+    def write_running(self) -> None:
+        try:
+            _store.write_json_atomic(_store.running_path(self.task.store, self.task.run_id), self.running)
+        except OSError:
+            pass  # only the status display misses an update
+
+    def checkpoint(self, state: dict) -> None:
+        _store.save_checkpoint(self.task.store, self.task.run_id, state)
+        self.checkpoints_written += 1
+        self.running.update(last_checkpoint=_store.now_iso(), updated=_store.now_iso())
+        self.write_running()
+
+    def progress(self, phase, phi, fraction) -> None:
+        now = time.monotonic()
+        if now - self._event_t >= PROGRESS_INTERVAL_S:
+            self._event_t = now
+            _log_event({"run_id": self.task.run_id, "event": "progress", "phase": phase, "phi": float(phi),
+                        "fraction": float(fraction)})
+        self.running.update(phase=phase, phi=float(phi), fraction=float(fraction))
+        if now - self._written_t >= RUNNING_INTERVAL_S:
+            self._written_t = now
+            self.running["updated"] = _store.now_iso()
+            self.write_running()
+
+    def stop(self) -> bool:
+        """Whether the coordinator asked to stop (a look at the store's stop file at most every STOP_POLL_S)."""
+        now = time.monotonic()
+        if not self._stopping and now - self._asked_t >= STOP_POLL_S:
+            self._asked_t, self._stopping = now, self._stop_file.exists()
+        return self._stopping
+
+    def end(self, status: str) -> None:
+        _store.running_path(self.task.store, self.task.run_id).unlink(missing_ok=True)
+        _log_event({"run_id": self.task.run_id, "event": "end", "status": status})
 
 
 def execute_run(task: RunTask) -> dict:
@@ -90,109 +144,85 @@ def execute_run(task: RunTask) -> dict:
     Exceptions of the protocol (SimulationError, ParameterError, anything else) are caught
     and recorded as status "failed" with the reason; only the loss of the process (worker
     death) makes the scheduler retry the task, which then resumes from its checkpoint.
+
+    Parameters
+    ----------
+    task : RunTask
+        The run and its store.
+
+    Returns
+    -------
+    dict
+        The run's status record (sweeps.store.RunStatus.to_dict; "not started" and
+        "interrupted" records are returned only, not written).
     """
-    from granjam.params import RunParams
     from granjam.protocol import RunInterrupted
 
     t_start = time.time()
     host, pid = socket.gethostname(), os.getpid()
-    base = {"run_id": task.run_id, "delta": task.params["delta"], "x_s": task.params["x_s"], "seed": task.params["seed"], "params": task.params, "host": host, "pid": pid}
-    if _store.stop_path(task.store, task.invocation).exists():  # the coordinator was interrupted before this run started
+    base = {"run_id": task.run_id, "delta": task.params["delta"], "x_s": task.params["x_s"],
+            "seed": task.params["seed"], "params": task.params, "host": host, "pid": pid}
+    if _store.stop_path(task.store, task.invocation).exists():  # the coordinator was interrupted before it started
         return {**base, "status": "not started", "reason": "the sweep was interrupted"}
     losses = worker_losses(task)
     if losses > task.max_worker_losses:
-        record = {**base, "status": "failed", "worker_losses": losses, "started": _dt_iso(t_start), "finished": _store.now_iso(),
-                  "reason": f"worker lost {losses} time(s) while running it (max_worker_losses = {task.max_worker_losses})"}
-        _store.write_json_atomic(_store.status_path(task.store, task.run_id), record)
+        record = _write_status(task, {**base, "status": "failed", "worker_losses": losses, "started": _dt_iso(t_start),
+                                      "finished": _store.now_iso(), "reason": f"worker lost {losses} time(s) while "
+                                      f"running it (max_worker_losses = {task.max_worker_losses})"})
         _store.running_path(task.store, task.run_id).unlink(missing_ok=True)
         return record
-    running = {"pid": pid, "host": host, "started": _store.now_iso(), "phase": None, "phi": None, "fraction": 0.0,
-               "updated": _store.now_iso(), "last_checkpoint": None, "invocation": task.invocation, "attempt": losses + 1}
-    _store.write_json_atomic(_store.running_path(task.store, task.run_id), running)
-    _log_event({"run_id": task.run_id, "event": "start", "fraction": 0.0})
-
+    attempt = _Attempt(task, host, pid, losses + 1)
     notes: list[str] = []  # checkpoints set aside (written into the run's status record)
-    resume = usable_checkpoint(task, notes)
-    checkpoints = {"n": 0}
-
-    def checkpoint(state):
-        _store.save_checkpoint(task.store, task.run_id, state)
-        checkpoints["n"] += 1
-        running.update(last_checkpoint=_store.now_iso(), updated=_store.now_iso())
-        _write_running()
-
-    last = {"t": 0.0, "written": time.monotonic()}
-
-    def _write_running():
-        try:
-            _store.write_json_atomic(_store.running_path(task.store, task.run_id), running)
-        except OSError:
-            pass  # only the status display misses an update
-
-    def progress(phase, phi, fraction):
-        now = time.monotonic()
-        if now - last["t"] >= PROGRESS_INTERVAL_S:
-            last["t"] = now
-            _log_event({"run_id": task.run_id, "event": "progress", "phase": phase, "phi": float(phi), "fraction": float(fraction)})
-        running.update(phase=phase, phi=float(phi), fraction=float(fraction))
-        if now - last["written"] >= RUNNING_INTERVAL_S:
-            last["written"] = now
-            running["updated"] = _store.now_iso()
-            _write_running()
-
-    stop_file = _store.stop_path(task.store, task.invocation)
-    asked = {"t": 0.0, "stop": False}
-
-    def stop():  # a look at the store's stop file at most every STOP_POLL_S
-        now = time.monotonic()
-        if not asked["stop"] and now - asked["t"] >= STOP_POLL_S:
-            asked["t"], asked["stop"] = now, stop_file.exists()
-        return asked["stop"]
-
+    attempt.resume = usable_checkpoint(task, notes)
     compiling = _CompileClock()
+    cpu_start = time.thread_time()  # for a runner whose stats carry no cpu_s
     try:
-        run_protocol = _resolve(task.runner)
-        params = RunParams.from_dict(task.params)
-        cpu_start = time.thread_time()  # for a runner whose stats carry no cpu_s
-        while True:
-            try:
-                with install_listener("numba:compiler_lock", compiling):
-                    result = run_protocol(params, progress=progress, checkpoint=checkpoint,
-                                          checkpoint_interval_s=task.checkpoint_interval_s, resume=resume, stop=stop)
-                break
-            except ValueError as err:  # "resume: ...": the checkpoint is not this run's (granjam.protocol)
-                if resume is None or not str(err).startswith("resume:"):
-                    raise
-                notes.append(_set_aside(task, str(err).removeprefix("resume:").strip()))
-                resume = None
+        result = _run(task, attempt, notes, compiling)
     except RunInterrupted as err:  # the coordinator was interrupted: its last checkpoint stays, no status
-        _store.running_path(task.store, task.run_id).unlink(missing_ok=True)
-        _log_event({"run_id": task.run_id, "event": "end", "status": "interrupted"})
-        return {**base, "status": "interrupted", "reason": str(err), "checkpoints_written": checkpoints["n"]}
+        attempt.end("interrupted")
+        return {**base, "status": "interrupted", "reason": str(err), "checkpoints_written": attempt.checkpoints_written}
     except Exception as err:  # noqa: BLE001 - every failure of a run is recorded, the sweep goes on
         if _store.is_storage_error(err):  # a checkpoint the disk refused: the sweep's storage failed, not the run
             raise  # (sweeps.run stops the sweep with exit code 5; the last checkpoint written stays)
-        record = {
-            **base,
-            "status": "failed",
-            "reason": _failure_reason(err),
-            "traceback": traceback.format_exc(limit=8),
-            "resumed": resume is not None,
-            **({"notes": notes} if notes else {}),
-            "started": _dt_iso(t_start),
-            "finished": _store.now_iso(),
-        }
-        _store.write_json_atomic(_store.status_path(task.store, task.run_id), record)
-        _store.running_path(task.store, task.run_id).unlink(missing_ok=True)
-        _log_event({"run_id": task.run_id, "event": "end", "status": "failed"})
+        record = _write_status(task, {**base, "status": "failed", "reason": _failure_reason(err),
+                                      "traceback": traceback.format_exc(limit=8), "resumed": attempt.resume is not None,
+                                      **({"notes": notes} if notes else {}), "started": _dt_iso(t_start),
+                                      "finished": _store.now_iso()})
+        attempt.end("failed")
         return record
+    record = _store_result(task, result, {**base, **_cost_fields(result.stats, compiling, cpu_start)},
+                           resumed=attempt.resume is not None, notes=notes, checkpoints=attempt.checkpoints_written,
+                           started=_dt_iso(t_start))
+    _store.remove_checkpoint(task.store, task.run_id)
+    attempt.end("done")
+    return record
 
+
+def _run(task: RunTask, attempt: _Attempt, notes: list[str], compiling: _CompileClock):
+    """The runner's result, from attempt.resume; restarted from the beginning (attempt.resume None)
+    when the checkpoint turns out not to be this run's ("resume: ..." from granjam.protocol)."""
+    from granjam.params import RunParams
+
+    run_protocol = _resolve(task.runner)
+    params = RunParams.from_dict(task.params)
+    while True:
+        try:
+            with install_listener("numba:compiler_lock", compiling):
+                result = run_protocol(params, progress=attempt.progress, checkpoint=attempt.checkpoint,
+                                      checkpoint_interval_s=task.checkpoint_interval_s, resume=attempt.resume,
+                                      stop=attempt.stop)
+            return result
+        except ValueError as err:
+            if attempt.resume is None or not str(err).startswith("resume:"):
+                raise
+            notes.append(_set_aside(task, str(err).removeprefix("resume:").strip()))
+            attempt.resume = None
+
+
+def _cost_fields(stats: dict, compiling: _CompileClock, cpu_start: float) -> dict:
+    """The record's cost and bookkeeping fields from the run's stats, compilation apart."""
     cpu_end = time.thread_time()
-    t_io = time.perf_counter()
-    missing = _store.write_run_series(task.store, task.cell, result.series, task.phi_step)
-    _store.write_configurations(task.store, task.run_id, result.configs)
-    _store.write_fine_series(task.store, task.run_id, getattr(result, "fine", None))
-    stats = dict(result.stats)
+    stats = dict(stats)
     compile_s = compiling.duration if compiling.done else 0.0
     if stats.get("wall_s") is not None:
         stats["wall_s"] = max(0.0, stats["wall_s"] - compile_s)  # compute time only: compile_s is apart
@@ -201,94 +231,73 @@ def execute_run(task: RunTask) -> dict:
     # checkpoint (granjam.protocol's cpu_s); compilation is apart as for wall_s
     cpu_s = stats.get("cpu_s")
     stats["cpu_s"] = max(0.0, float(cpu_end - cpu_start if cpu_s is None else cpu_s) - compiling.cpu_s)
-    bracket = _bracket(params, result.series)
-    record = {
-        **base,
+    return {
         **{k: stats.get(k) for k in ("steps", "dt", "wall_s", "cpu_s", "particle_steps", "rebuilds", "code_version",
                                      "n_large", "n_small", "x_s_realised")},
-        # quasi-static runs: the minimiser's counts (benchmarks/qs_cost_table.py calibrates granjam.cost on them)
-        # and its longest minimisation, where a run's time often goes
+        # quasi-static runs: the minimiser's counts (studies/calibration/qs_cost_table.py calibrates granjam.cost
+        # on them) and its longest minimisation, where a run's time often goes
         **{k: stats[k] for k in ("minimizations", "fire_steps", "bisection_points", "fire_steps_longest",
                                  "phi_longest_minimization") if k in stats},
         "compile_s": compile_s,
+    }
+
+
+def _store_result(task: RunTask, result, fields: dict, resumed: bool, notes: list[str], checkpoints: int,
+                  started: str) -> dict:
+    """Write a finished run's series, configurations and fine series, then its status record (last:
+    the run is done); returns the record."""
+    from granjam.params import RunParams
+
+    t_io = time.perf_counter()
+    missing = _store.write_run_series(task.store, task.cell, result.series, task.phi_step)
+    _store.write_configurations(task.store, task.run_id, result.configs)
+    _store.write_fine_series(task.store, task.run_id, getattr(result, "fine", None))
+    record = {
+        **fields,
         "status": "done",
         "reason": "",
-        "resumed": resume is not None,
+        "resumed": resumed,
         **({"notes": notes} if notes else {}),
-        "checkpoints_written": checkpoints["n"],
+        "checkpoints_written": checkpoints,
         "unstored_variables": missing,
         "configurations": [f"{c.branch}/{c.label}@{c.phi:.4f}" for c in result.configs],
-        "bracket": bracket,  # does the unloading branch start jammed and end unjammed?
+        # does the unloading branch start jammed and end unjammed?
+        "bracket": _bracket(RunParams.from_dict(task.params), result.series),
         "write_s": None,
-        "started": _dt_iso(t_start),
+        "started": started,
         "finished": _store.now_iso(),
     }
     stored = [name for name in result.series.data_vars if name not in missing]
-    record["files"] = _store.digests(task.store, _store.run_files(task.store, task.run_id, task.cell, stored))  # {file: [size, crc32]}
+    # {file: [size, crc32]}
+    record["files"] = _store.digests(task.store, _store.run_files(task.store, task.run_id, task.cell, stored))
     record["write_s"] = time.perf_counter() - t_io
-    _store.write_json_atomic(_store.status_path(task.store, task.run_id), record)  # last: the run is done
-    _store.remove_checkpoint(task.store, task.run_id)
-    _store.running_path(task.store, task.run_id).unlink(missing_ok=True)
-    _log_event({"run_id": task.run_id, "event": "end", "status": "done"})
-    return record
+    return _write_status(task, record)
 
 
-#: what granjam.protocol's from_checkpoint reads from every checkpoint (older ones included)
-CHECKPOINT_KEYS = ("params", "pos", "vel", "force", "radius", "species", "ids", "box_state", "counters", "phase",
-                   "segment", "relax_time", "energy_in", "best_drop", "wall_s", "slow_intervals", "n_configs")
-#: what it reads per kept configuration (config<c>/<name>, and previous/<name> where previous_fractions is)
-CONFIG_KEYS = ("label", "branch", "phi", "box", "pos", "radius", "species", "q6")
-#: arrays of a checkpoint whose every value must be finite (a NaN or inf state cannot go on)
-FINITE_KEYS = ("pos", "vel", "force", "radius", "box_state")
+def _write_status(task: RunTask, record: dict) -> dict:
+    """Validate a status record (sweeps.store.RunStatus), write it as the run's status.json, return it."""
+    status = _store.RunStatus.from_dict(record, task.run_id)
+    out = status.to_dict()
+    _store.write_json_atomic(_store.status_path(task.store, task.run_id), out)
+    return out
 
 
-def checkpoint_problem(saved: dict) -> str:
-    """Why a checkpoint (dict of arrays, granjam.protocol's format) cannot resume a run; "" when it can.
+def usable_checkpoint(task: RunTask, notes: list[str]):
+    """The run's checkpoint to resume from (granjam.protocol.checkpoint.Checkpoint), or None:
+    none, or set aside (unreadable, or checkpoint.problem), then with a note in `notes`."""
+    from granjam.protocol.checkpoint import Checkpoint, problem
 
-    Checks the keys from_checkpoint reads (series/<v>, fine/<v> of the protocol's variables,
-    each kept configuration) and that the state (positions, velocities, forces, radii, box)
-    is finite. Whether it is this run's checkpoint (its parameters) is from_checkpoint's own
-    check, which raises ValueError("resume: ...").
-    """
-    from granjam.protocol import FINE_VARS, SERIES_VARS
-
-    keys = list(CHECKPOINT_KEYS) + [f"series/{v}" for v in SERIES_VARS] + [f"fine/{v}" for v in FINE_VARS]
-    try:
-        keys += [f"config{c}/{name}" for c in range(int(saved["n_configs"])) for name in CONFIG_KEYS]
-    except (KeyError, TypeError, ValueError):
-        pass  # n_configs itself is missing or not a number: named below
-    if "previous_fractions" in saved:
-        keys += [f"previous/{name}" for name in CONFIG_KEYS]
-    if any(k.startswith("inside/") for k in saved):  # written inside a minimisation (quasi-static runs)
-        keys += ["inside/finished", "inside/now/fire_params", "inside/now/fire_count"]
-        try:
-            keys += [f"inside/{i}/steps" for i in range(int(saved["inside/finished"]))]
-        except (KeyError, TypeError, ValueError):
-            pass
-    missing = [k for k in keys if k not in saved]
-    if missing:
-        return f"misses {len(missing)} key(s): {', '.join(missing[:6])}{', ...' if len(missing) > 6 else ''}"
-    for name in FINITE_KEYS:
-        try:
-            values = np.asarray(saved[name], dtype=np.float64)
-        except (TypeError, ValueError):
-            return f"{name} is not numeric"
-        if not np.isfinite(values).all():
-            return f"{name} holds {int(np.size(values) - np.isfinite(values).sum())} NaN or inf value(s)"
-    return ""
-
-
-def usable_checkpoint(task: RunTask, notes: list[str]) -> dict | None:
-    """The run's checkpoint to resume from, or None: none, or set aside (unreadable, or
-    checkpoint_problem), then with a note in `notes`."""
     file = _store.checkpoint_path(task.store, task.run_id)
     if not file.exists():
         return None
     saved = _store.load_checkpoint(task.store, task.run_id)
-    problem = "not a readable .npz archive" if saved is None else checkpoint_problem(saved)
-    if not problem:
-        return saved
-    notes.append(_set_aside(task, problem))
+    why = "not a readable .npz archive" if saved is None else problem(saved)
+    if not why:
+        try:
+            return Checkpoint.from_dict(saved)
+        except (KeyError, TypeError, ValueError, IndexError) as err:
+            why = f"not a checkpoint of this layout ({type(err).__name__}: {err})"
+    notes.append(_set_aside(task, why))
     return None
 
 
@@ -334,7 +343,7 @@ def _bracket(params, series) -> dict:
 def _dt_iso(t: float) -> str:
     import datetime as dt
 
-    return dt.datetime.fromtimestamp(t, dt.timezone.utc).isoformat(timespec="seconds")
+    return dt.datetime.fromtimestamp(t, dt.UTC).isoformat(timespec="seconds")
 
 
 def probe_series_variables(params: dict, runner: str = DEFAULT_RUNNER) -> list[str]:
@@ -358,7 +367,8 @@ def worker_environment() -> dict:
     """Settings a worker reports (used by tests and the summary)."""
     import numba
 
-    return {"pid": os.getpid(), "host": socket.gethostname(), "numba_threads": numba.config.NUMBA_NUM_THREADS, "omp": os.environ.get("OMP_NUM_THREADS")}
+    return {"pid": os.getpid(), "host": socket.gethostname(), "numba_threads": numba.config.NUMBA_NUM_THREADS,
+            "omp": os.environ.get("OMP_NUM_THREADS")}
 
 
 __all__ = ["RunTask", "execute_run", "probe_series_variables", "DEFAULT_RUNNER", "PROGRESS_TOPIC"]

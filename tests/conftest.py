@@ -15,7 +15,9 @@ for entry in (str(ROOT), str(SWEEP_TESTS)):
 
 def worker_env() -> dict:
     """Environment of test workers: single-threaded, the repository and the test helpers importable."""
-    path = os.pathsep.join([str(ROOT), str(SWEEP_TESTS)] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p])
+    path = os.pathsep.join(
+        [str(ROOT), str(SWEEP_TESTS)] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]
+    )
     return {"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "PYTHONPATH": path}
 
 

@@ -1,14 +1,22 @@
 """The cost model (granjam/cost.py) and `python -m sweeps.run SPEC --dry-run`."""
 
+import json
 import time
+from pathlib import Path
 
 import pytest
 
-import json
-from pathlib import Path
-
-from granjam import cost
-from granjam.cost import CostModelError, compress_steps, measured_points, dynamic_phase_steps, estimate_run, grid_intervals, makespan_s, run_order
+from granjam import calibration, cost
+from granjam.cost import (
+    CostModelError,
+    compress_steps,
+    dynamic_phase_steps,
+    estimate_run,
+    grid_intervals,
+    makespan_s,
+    measured_points,
+    run_order,
+)
 from granjam.params import RunParams
 from granjam.protocol import run_protocol
 from sweeps.run import main
@@ -103,8 +111,8 @@ def test_quasistatic_minimisation_count_is_the_protocols_own(protocol):
     assert stats["steps"] == compress_steps(params) + load + stats["fire_steps"]
 
 
-def test_quasistatic_table_is_the_calibration_file_and_refuses_far_parameters():
-    measured = json.loads((Path(__file__).parents[1] / "benchmarks" / "results" / "qs_cost_table.json").read_text())
+def test_quasistatic_table_is_the_package_data_and_refuses_far_parameters():
+    measured = calibration.values("qs_cost_table")  # what its script derives: tests/test_calibration.py
     assert [list(row) for row in cost.QS_FIRE_STEPS] == measured["table"]
     assert cost.QS_N_EXPONENT == measured["n_exponent"]
     for protocol, loading in (("quasistatic", 1), ("quasistatic_unload", 0)):
@@ -126,16 +134,17 @@ def test_quasistatic_table_is_the_calibration_file_and_refuses_far_parameters():
 
 
 def test_the_cpu_cost_constants_are_the_calibration_files():
-    """granjam.cost's CPU-time constants are copies of what benchmarks/cpu_cost_calibration.py measured:
+    """granjam.cost's CPU-time constants are the package data file granjam/data/cpu_cost.json, which
+    studies/calibration/cpu_cost_calibration.py derives from its measurements (tests/test_calibration.py):
     per particle-step by delta (dynamic and quasi-static), per particle and sample, and the compilation."""
-    results = Path(__file__).parents[1] / "benchmarks" / "results"
-    measured = json.loads((results / "cpu_cost_calibration.json").read_text())
-    assert [list(row) for row in cost.CALIBRATION] == measured["calibration"]
-    assert [list(row) for row in cost.QS_CALIBRATION] == measured["qs_calibration"]
-    assert cost.SAMPLE_S == measured["sample_s"] and cost.QS_SAMPLE_S == measured["qs_sample_s"]
-    assert cost.COMPILE_S == measured["compile_s"]
+    values = calibration.values("cpu_cost")
+    assert [list(row) for row in cost.CALIBRATION] == values["calibration"]
+    assert [list(row) for row in cost.QS_CALIBRATION] == values["qs_calibration"]
+    assert cost.SAMPLE_S == values["sample_s"] and cost.QS_SAMPLE_S == values["qs_sample_s"]
+    assert cost.COMPILE_S == values["compile_s"]
+    measured = json.loads((Path(__file__).parents[1] / calibration.load("cpu_cost")["record"]["file"]).read_text())
     assert set(measured["commands"]) == {"runs", "compile"}
-    assert all(c.startswith("python benchmarks/cpu_cost_calibration.py") for c in measured["commands"].values())
+    assert all(c.split()[1].endswith("cpu_cost_calibration.py") for c in measured["commands"].values())
     # every delta of the dynamic table was measured at two X_S (one at delta 1), the quasi-static ones at N = 1000
     runs = measured["runs"]
     assert sorted({r["delta"] for r in runs["dynamic"]}) == [row[0] for row in cost.CALIBRATION]
@@ -207,7 +216,8 @@ def test_dry_run_names_the_runs_its_core_hours_leave_out(tmp_path, monkeypatch, 
     """A spec whose quasi-static runs lie outside the calibration table: the core-hours are
     those of the modelled runs only, and the line says so (never a bare total)."""
     spec_file = tmp_path / "mixed.toml"
-    spec_file.write_text(TINY_SPEC.replace('name = "tiny-cost"', 'name = "mixed"').replace("n = 500", 'n = 500\nprotocol = "quasistatic_unload"')
+    spec_file.write_text(TINY_SPEC.replace('name = "tiny-cost"', 'name = "mixed"')
+                         .replace("n = 500", 'n = 500\nprotocol = "quasistatic_unload"')
                          .replace("delta = [0.3, 0.73]", "delta = [0.45, 0.73]").replace("x_s = [0.3]", "x_s = [0.4]")
                          .replace("seeds = 1", "seeds = 2"))
     monkeypatch.chdir(tmp_path)
@@ -217,7 +227,8 @@ def test_dry_run_names_the_runs_its_core_hours_leave_out(tmp_path, monkeypatch, 
     assert "core-hours (CPU time) for the 2 with a cost model" in out and "2 run(s) without a cost model" in out
     # two seeds at one uncalibrated point: the point and the table are named once
     assert out.count("calibration near") == 1 and out.count("measured:") == 1
-    assert f"no quasistatic_unload calibration near delta 0.45 at x_s 0.4 (measured: {measured_points('quasistatic_unload')};" in out
+    measured = measured_points("quasistatic_unload")
+    assert f"no quasistatic_unload calibration near delta 0.45 at x_s 0.4 (measured: {measured};" in out
 
 
 def test_refinement_points_are_priced_as_the_costliest_grid_run_of_their_delta(tmp_path):
@@ -242,8 +253,10 @@ def test_refinement_points_are_priced_as_the_costliest_grid_run_of_their_delta(t
 
 def test_measured_points_name_each_calibrated_point_once_grouped_by_delta(monkeypatch):
     row = (5000, 4, 1e-7, 1)
-    monkeypatch.setattr(cost, "QS_FIRE_STEPS", (("quasistatic", 0.2, 0.3, 1000, *row), ("quasistatic", 0.15, 0.2, 1000, *row),
-                                                ("quasistatic", 0.15, 0.1, 3000, *row), ("quasistatic", 0.15, 0.1, 6000, *row),
+    monkeypatch.setattr(cost, "QS_FIRE_STEPS", (("quasistatic", 0.2, 0.3, 1000, *row),
+                                                ("quasistatic", 0.15, 0.2, 1000, *row),
+                                                ("quasistatic", 0.15, 0.1, 3000, *row),
+                                                ("quasistatic", 0.15, 0.1, 6000, *row),
                                                 ("quasistatic_unload", 1.0, 0.0, 2000, *row)))
     assert measured_points("quasistatic") == "delta 0.15 at x_s 0.1, 0.2; delta 0.2 at x_s 0.3"
     assert measured_points("quasistatic_unload") == "delta 1 at x_s 0"
@@ -254,7 +267,7 @@ def test_measured_points_name_each_calibrated_point_once_grouped_by_delta(monkey
 
 def _qs_cost_table():
     import importlib.util
-    path = Path(__file__).parents[1] / "benchmarks" / "qs_cost_table.py"
+    path = Path(__file__).parents[1] / "studies" / "calibration" / "qs_cost_table.py"
     module_spec = importlib.util.spec_from_file_location("qs_cost_table", path)
     module = importlib.util.module_from_spec(module_spec)
     module_spec.loader.exec_module(module)
@@ -262,23 +275,27 @@ def _qs_cost_table():
 
 
 def test_the_calibration_keeps_the_runs_of_stores_that_are_gone(tmp_path, monkeypatch):
-    """benchmarks/qs_cost_table.py builds its table from the committed runs together with
+    """studies/calibration/qs_cost_table.py builds its table from the committed runs together with
     the stores it reads: with no store at all, the committed file rebuilds to the same
     table and per-run estimates; a store's run replaces the committed record of the same
     run (another machine's wall time is no conflict); a store that contradicts a committed
     run's counts exits 3 and leaves the file as it was."""
-    committed = Path(__file__).parents[1] / "benchmarks" / "results" / "qs_cost_table.json"
+    committed = Path(__file__).parents[1] / "studies" / "results" / "qs_cost_table.json"
     out = tmp_path / "qs_cost_table.json"
+    data_out = tmp_path / "data" / "qs_cost_table.json"  # never the package's own file
     # as written before the file kept each run's parameters: they are rebuilt from the row
     legacy = json.loads(committed.read_text())
     legacy.pop("sha256", None)  # edited below, as a file written before checksums
     legacy["runs"] = [{k: v for k, v in r.items() if k != "params"} for r in legacy["runs"]]
     out.write_text(json.dumps(legacy))
     table_script = _qs_cost_table()
-    argv = ["--base", str(tmp_path), "--out", str(out)]
+    argv = ["--base", str(tmp_path), "--out", str(out), "--data-out", str(data_out)]
     assert table_script.main(argv) == 0
     before, after = json.loads(committed.read_text()), json.loads(out.read_text())
-    assert after["table"] == before["table"] and after["n_exponent"] == before["n_exponent"]
+    table = json.loads(data_out.read_text())["values"]
+    assert {k: table[k] for k in ("table", "n_exponent")} == {k: calibration.values("qs_cost_table")[k]
+                                                              for k in ("table", "n_exponent")}
+    assert "table" not in after  # the record holds the runs; the table is the package data file's
     assert [r["run_id"] for r in after["runs"]] == sorted(
         (r["run_id"] for r in before["runs"]),
         key=lambda rid: next((r["protocol"], r["delta"], r["x_s"], r["n"], r["seed"], rid)
@@ -305,7 +322,8 @@ def test_the_calibration_keeps_the_runs_of_stores_that_are_gone(tmp_path, monkey
     # the override: the store's counts replace the committed run's, and the file names it
     assert table_script.main(argv + ["--store", str(tmp_path / "elsewhere.zarr"), "--replace-conflicts"]) == 0
     replaced = json.loads(out.read_text())
-    assert next(r for r in replaced["runs"] if r["run_id"] == slower["run_id"])["fire_steps"] == slower["fire_steps"] + 1
+    replaced_run = next(r for r in replaced["runs"] if r["run_id"] == slower["run_id"])
+    assert replaced_run["fire_steps"] == slower["fire_steps"] + 1
     assert len(replaced["replaced_conflicts"]) == 1 and slower["run_id"] in replaced["replaced_conflicts"][0]
     out.write_bytes(kept)
     out.write_text("{not json")

@@ -77,7 +77,9 @@ def flat_items(d, prefix=""):
 
 def test_the_dump_has_the_lammps_columns_and_the_cli_reads_it(tmp_path):
     lat = lattices.cscl()
-    file = io.write_lammps_dump(tmp_path / "cscl.dump", lat.pos, lat.radius, lat.species, lat.box, np.zeros(lat.n), step=7)
+    file = io.write_lammps_dump(
+        tmp_path / "cscl.dump", lat.pos, lat.radius, lat.species, lat.box, np.zeros(lat.n), step=7
+    )
     lines = file.read_text().splitlines()
     assert lines[:2] == ["ITEM: TIMESTEP", "7"] and lines[8] == "ITEM: ATOMS id type radius x y z q6"
     first = lines[9].split()

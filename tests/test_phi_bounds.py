@@ -37,7 +37,8 @@ def test_default_bounds_bracket_the_transitions(delta, x_s):
     assert (params.phi_0, params.phi_max) == default_phi_bounds(delta, x_s)
     unload = run_protocol(params).series.sel(branch="unload")
     n_large, n_small = params.counts
-    check = bracket_check(unload.phi.values, unload.n_L.values, unload.n_S.values, n_large / params.n, n_small / params.n)
+    check = bracket_check(unload.phi.values, unload.n_L.values, unload.n_S.values, n_large / params.n,
+                          n_small / params.n)
     assert check["brackets"], f"delta={delta}, x_s={x_s}, phi {params.phi_0}-{params.phi_max}: {check['reason']}"
 
 
@@ -57,6 +58,7 @@ def test_bracket_check_names_what_is_missing():
     assert not top_low["brackets"] and not top_low["starts_jammed"] and top_low["ends_unjammed"]
     assert "not jammed at phi_max = 0.66 (in contact: S 40 %" in top_low["reason"]
     bottom_high = bracket_check(phi, [0.45, 0.5, 0.5, 0.5], [0.0, 0.1, 0.4, 0.5], 0.5, 0.5)
-    assert not bottom_high["ends_unjammed"] and "still jammed at phi_0 = 0.6 (in contact: L 90 %" in bottom_high["reason"]
+    assert not bottom_high["ends_unjammed"]
+    assert "still jammed at phi_0 = 0.6 (in contact: L 90 %" in bottom_high["reason"]
     # an absent species (X_S = 0) is not checked
     assert bracket_check(phi, [0.0, 0.2, 0.9, 1.0], [0.0, 0.0, 0.0, 0.0], 1.0, 0.0)["brackets"]

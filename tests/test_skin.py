@@ -7,11 +7,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from granjam import bench
+from granjam import bench, calibration
 from granjam.params import SKIN_TABLE, ParameterError, RunParams, default_skin, particle_counts
 from granjam.protocol import engine_model
 
-RESULTS = Path(__file__).resolve().parents[1] / "benchmarks" / "results" / "skin.json"
+#: the measurements the package data file granjam/data/skin.json is derived from
+RESULTS = Path(__file__).resolve().parents[1] / "studies" / "results" / "skin.json"
 
 
 @pytest.fixture(scope="module")
@@ -20,7 +21,10 @@ def measured():
 
 
 def test_table_is_the_committed_measurement(measured):
-    assert [tuple(row) for row in measured["table"]] == list(SKIN_TABLE)
+    # SKIN_TABLE is the package data file's table, which its script derives from the record
+    # (tests/test_calibration.py checks the derivation)
+    assert [tuple(row) for row in calibration.values("skin")["table"]] == list(SKIN_TABLE)
+    assert [[s["delta"], s["x_s"]] for s in measured["scenes"]] == [list(row[:2]) for row in SKIN_TABLE]
     # every standard scene was measured, each over more than one skin
     assert {s["scene"] for s in measured["scenes"]} == set(bench.SCENES)
     assert all(len(s["skins"]) >= 4 for s in measured["scenes"])
@@ -40,7 +44,7 @@ def test_each_row_is_the_fastest_measured_skin(measured):
             assert math.isclose(row["relative_rate_median"], value, rel_tol=1e-12)
             assert math.isclose(row["particle_steps_per_s"], scene["n"] * scene["steps"] / np.median(row["seconds"]),
                                 rel_tol=1e-12)
-        assert [scene["delta"], scene["x_s"], scene["best_skin"]] in measured["table"]
+        assert (scene["delta"], scene["x_s"], scene["best_skin"]) in SKIN_TABLE
 
 
 def test_default_skin_rule():

@@ -84,7 +84,10 @@ def test_unstable_protocol_run_stops_with_simulation_error():
     low, high = span.get(e.phase, (params.phi_0, params.phi_max))
     assert low - 1e-9 <= e.phi <= high + 1e-9, (e.phase, e.phi)
     compress_steps = (params.phi_0 - params.phi_ini) / (params.rate_compress * params.dt)
-    assert (e.step <= compress_steps + 1) if e.phase == "compress" else (e.step >= compress_steps - 1), (e.phase, e.step)
+    assert (e.step <= compress_steps + 1) if e.phase == "compress" else (e.step >= compress_steps - 1), (
+        e.phase,
+        e.step,
+    )
     assert f"at step {e.step}" in str(e) and f"phase {e.phase!r}" in str(e)
 
 
@@ -108,7 +111,7 @@ def test_rerun_is_identical():
 
 def test_decaying_velocities_never_become_subnormal():
     """Free particles under background damping: v -> 0 exponentially, but never through
-    subnormal floats (3.7x slower steps on an unjammed packing: benchmarks/bench_subnormal.py)."""
+    subnormal floats (3.7x slower steps on an unjammed packing: studies/bench_subnormal.py)."""
     rng = np.random.default_rng(1)
     box = 30.0
     state = make_state(rng.uniform(0, box, (50, 3)), rng.normal(0, 1e-3, (50, 3)), np.full(50, 0.15), box,

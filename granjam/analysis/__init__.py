@@ -2,7 +2,8 @@
 
 Modules: contacts (find_contacts, contact_summary, backbone), order (q_tilde, particle_q,
 Steinhardt, q6_histograms), structure (structure_factors), jamming (five_point_derivative,
-find_phi_j, bulk_modulus, Furnas model), lattices (reference crystals).
+find_phi_j, bulk_modulus, Furnas model), bracket (does a branch bracket its transitions),
+lattices (reference crystals).
 """
 
 from granjam.analysis.contacts import SUMMARY_KEYS, backbone, contact_summary, contacts_per_particle, find_contacts

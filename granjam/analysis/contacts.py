@@ -30,7 +30,20 @@ SUMMARY_KEYS = (
 )
 
 def wrap_positions(pos: np.ndarray, box: float) -> np.ndarray:
-    """Positions mapped into [0, box) (np.mod, with the round-off case == box sent to 0)."""
+    """Map positions into the periodic box [0, box).
+
+    Parameters
+    ----------
+    pos : numpy.ndarray
+        (N, 3) particle centres in r_L, anywhere.
+    box : float
+        Edge of the cubic periodic box in r_L.
+
+    Returns
+    -------
+    numpy.ndarray
+        (N, 3) float64 copy of `pos` in [0, box) (np.mod; the round-off case == box is sent to 0).
+    """
     wrapped = np.mod(np.asarray(pos, dtype=np.float64), box)
     wrapped[wrapped >= box] = 0.0
     return wrapped
@@ -74,7 +87,24 @@ def _overlaps_kernel(pos, radius, box, cand_i, cand_j, out_overlap):
 
 
 def pair_overlaps(pos, radius, box, pair_i, pair_j) -> np.ndarray:
-    """Overlap xi = r_i + r_j - |r_ij| (minimum image) of the given pairs, (M,) float64."""
+    """Overlap xi = r_i + r_j - |r_ij| (minimum image) of the given pairs.
+
+    Parameters
+    ----------
+    pos : numpy.ndarray
+        (N, 3) particle centres in r_L, anywhere (wrapped into the box internally).
+    radius : numpy.ndarray
+        (N,) radii in r_L.
+    box : float
+        Edge of the cubic periodic box in r_L.
+    pair_i, pair_j : numpy.ndarray
+        (M,) integer particle indices of the pairs.
+
+    Returns
+    -------
+    numpy.ndarray
+        (M,) float64 overlaps in r_L; negative for pairs that do not touch (the gap).
+    """
     pos = wrap_positions(pos, box)
     out = np.empty(len(pair_i), dtype=np.float64)
     _overlaps_kernel(pos, np.ascontiguousarray(radius, dtype=np.float64), float(box),
@@ -178,7 +208,7 @@ def _build_adjacency(n, pair_i, pair_j, degree, offsets, neighbours):
 
 @numba.njit(cache=True, nogil=True)
 def _remove_rattlers(degree, offsets, neighbours, min_contacts, alive, stack):
-    """Iterative rattler removal on the CSR graph; alive (n,) bool out; returns count removed.
+    """Remove rattlers iteratively on the CSR graph; alive (n,) bool out; returns the count removed.
 
     degree is modified in place: on return it holds each survivor's backbone contacts.
     """
@@ -268,8 +298,26 @@ def _summary_kernel(pair_i, pair_j, overlap, species, min_contacts, out):
 
 
 def validate_pairs(pair_i, pair_j, n):
-    """Contact pairs as contiguous (M,) int64 arrays; ValueError naming pair_i, pair_j when
-    the shapes differ, an index is outside [0, n) or a particle is paired with itself."""
+    """Check contact pairs and return them as contiguous int64 arrays.
+
+    Parameters
+    ----------
+    pair_i, pair_j : array_like
+        (M,) integer particle indices of the pairs.
+    n : int
+        Particle number N: every index must lie in [0, n).
+
+    Returns
+    -------
+    pair_i, pair_j : numpy.ndarray
+        (M,) contiguous int64 copies (or views) of the inputs.
+
+    Raises
+    ------
+    ValueError
+        Naming pair_i, pair_j when the shapes differ, an index is outside [0, n) or a
+        particle is paired with itself.
+    """
     pair_i = np.ascontiguousarray(pair_i, dtype=np.int64)
     pair_j = np.ascontiguousarray(pair_j, dtype=np.int64)
     if pair_i.ndim != 1 or pair_i.shape != pair_j.shape:
@@ -285,8 +333,25 @@ def validate_pairs(pair_i, pair_j, n):
 
 
 def validate_species(species, n=None):
-    """Species as a contiguous (N,) int8 array of LARGE (0) / SMALL (1); ValueError naming
-    species for another shape (N = n when given) or other values."""
+    """Check a species array and return it as a contiguous int8 array.
+
+    Parameters
+    ----------
+    species : array_like
+        (N,) species codes, LARGE (0) or SMALL (1).
+    n : int, optional
+        Expected particle number N; any length when None.
+
+    Returns
+    -------
+    numpy.ndarray
+        (N,) contiguous int8 species.
+
+    Raises
+    ------
+    ValueError
+        Naming species for another shape or for values other than 0 and 1.
+    """
     species = np.ascontiguousarray(species, dtype=np.int8)
     if species.ndim != 1 or (n is not None and species.shape[0] != n):
         raise ValueError(f"species: expected shape ({n if n is not None else 'N'},), got {species.shape}")
@@ -333,7 +398,20 @@ def contact_summary(pair_i, pair_j, overlap, species) -> dict:
 
 
 def contacts_per_particle(pair_i, pair_j, n: int) -> np.ndarray:
-    """Number of contacts of each particle, (n,) int64."""
+    """Count the contacts of each particle.
+
+    Parameters
+    ----------
+    pair_i, pair_j : numpy.ndarray
+        (M,) int64 contact pairs (`find_contacts`).
+    n : int
+        Particle number N.
+
+    Returns
+    -------
+    numpy.ndarray
+        (n,) int64 number of contacts of each particle (its coordination number).
+    """
     pair_i, pair_j = validate_pairs(pair_i, pair_j, n)
     return np.bincount(pair_i, minlength=n) + np.bincount(pair_j, minlength=n)
 

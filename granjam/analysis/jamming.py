@@ -49,8 +49,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from granjam.analysis.bracket import JAMMED_FRACTION, UNJAMMED_FRACTION, bracket_check
 from granjam.params import (  # the Furnas model lives with the run parameters; re-exported
-    PHI_MONO, furnas_lower, furnas_phi_j, furnas_second_line, furnas_upper, furnas_x_star,
+    PHI_MONO,
+    furnas_lower,
+    furnas_phi_j,
+    furnas_second_line,
+    furnas_upper,
+    furnas_x_star,
 )
 
 
@@ -102,7 +108,18 @@ def five_point_derivative(phi, y) -> np.ndarray:
 
 
 def finite_run(*arrays):
-    """Slice of the longest contiguous run where every array is finite (None if < 5 points)."""
+    """Longest contiguous run of samples where every array is finite.
+
+    Parameters
+    ----------
+    *arrays : numpy.ndarray
+        (n,) arrays of one shape.
+
+    Returns
+    -------
+    slice or None
+        The slice of that run, or None when it has fewer than 5 samples.
+    """
     mask = np.ones(np.shape(arrays[0]), bool)
     for a in arrays:
         mask &= np.isfinite(np.asarray(a, dtype=np.float64))
@@ -119,7 +136,19 @@ def finite_run(*arrays):
 
 @dataclass(frozen=True)
 class PeakResult:
-    """One species' transition: phi_j (NaN when not found), found, slope (dn/dphi at the peak)."""
+    """One species' transition, as `find_peak` and `find_steps` return it.
+
+    Attributes
+    ----------
+    phi_j : float
+        Packing fraction of the step (NaN when not found).
+    found : bool
+        Whether the step passed the module's tests.
+    slope : float
+        dy/dphi at the peak.
+    reason : str
+        Why the step was rejected ("" when found).
+    """
 
     phi_j: float
     found: bool
@@ -158,6 +187,7 @@ class JammingDensities:
     reason_S: str = ""
 
     def to_dict(self) -> dict:
+        """Return the fields as a dict {name: value}."""
         return {k: getattr(self, k) for k in self.__dataclass_fields__}
 
 
@@ -174,7 +204,7 @@ def _prepare(phi, y):
 
 
 def _test_step(phi, y, h, d, k, peak_ratio, min_jump, jump_window, quantum, min_particles) -> PeakResult:
-    """The module's acceptance tests for the local maximum of dy/dphi at index k."""
+    """Apply the module's acceptance tests to the local maximum of dy/dphi at index k."""
     slope = float(d[k])
     if not slope > 0.0:
         return PeakResult(math.nan, False, slope, "n does not increase with phi")
@@ -188,7 +218,8 @@ def _test_step(phi, y, h, d, k, peak_ratio, min_jump, jump_window, quantum, min_
     jump = float(y[min(k + w, len(y) - 1)] - y[max(k - w, 0)])
     need = max(min_jump, min_particles * quantum)
     if jump < need:
-        return PeakResult(math.nan, False, slope, f"step {jump:.3g} below max(min_jump, min_particles / count) = {need:.3g}")
+        return PeakResult(math.nan, False, slope,
+                          f"step {jump:.3g} below max(min_jump, min_particles / count) = {need:.3g}")
     denom = d[k - 1] - 2.0 * d[k] + d[k + 1]
     offset = 0.5 * (d[k - 1] - d[k + 1]) / denom if denom < 0.0 else 0.0
     offset = min(0.5, max(-0.5, offset))
@@ -196,10 +227,29 @@ def _test_step(phi, y, h, d, k, peak_ratio, min_jump, jump_window, quantum, min_
 
 
 def find_peak(phi, y, peak_ratio=3.0, min_jump=0.02, jump_window=0.01, count=None, min_particles=3) -> PeakResult:
-    """The steepest step of y(phi) (the maximum of dy/dphi) if it passes the module's tests.
+    """Find the steepest step of y(phi) (the maximum of dy/dphi) and test it (module docstring).
 
-    phi, y : (n,) uniform grid, either order; count : particles of the species (sets the
-    one-particle quantum q = 1/count of y; None: q = 0).
+    Parameters
+    ----------
+    phi : numpy.ndarray
+        (n,) uniform grid of packing fractions, either order.
+    y : numpy.ndarray
+        (n,) contact fraction of one species on that grid (n / share).
+    peak_ratio : float
+        Smallest ratio of the peak slope to the background slope (module docstring).
+    min_jump : float
+        Smallest rise of y across the step.
+    jump_window : float
+        Half-width in phi of the window over which the rise is measured.
+    count : int, optional
+        Particles of the species: sets the one-particle quantum 1/count of y (None: 0).
+    min_particles : int
+        Smallest rise in particles: the rise must also exceed min_particles / count.
+
+    Returns
+    -------
+    PeakResult
+        The step, with found False and a reason when it fails a test.
     """
     prepared = _prepare(phi, y)
     if prepared is None:
@@ -211,13 +261,40 @@ def find_peak(phi, y, peak_ratio=3.0, min_jump=0.02, jump_window=0.01, count=Non
 
 def find_steps(phi, y, peak_ratio=3.0, min_jump=0.02, jump_window=0.01, count=None, min_particles=3,
                separation=0.008, valley_ratio=0.5) -> list[PeakResult]:
-    """Every distinct step of y(phi) that passes the module's tests, in increasing phi.
+    """Find every distinct step of y(phi) that passes the module's tests, in increasing phi.
 
     Candidates are the local maxima of dy/dphi, taken steepest first; one is kept when it
     passes the tests, its jump still passes with the window cut halfway to every step kept
     before (a bump beside a large step does not borrow that step's rise), and it is distinct
     from every step kept before (farther than `separation`, with dy/dphi below
     valley_ratio x the lower peak somewhere between).
+
+    Parameters
+    ----------
+    phi : numpy.ndarray
+        (n,) uniform grid of packing fractions, either order.
+    y : numpy.ndarray
+        (n,) contact fraction of one species on that grid (n / share).
+    peak_ratio : float
+        Smallest ratio of the peak slope to the background slope (module docstring).
+    min_jump : float
+        Smallest rise of y across the step.
+    jump_window : float
+        Half-width in phi of the window over which the rise is measured.
+    count : int, optional
+        Particles of the species: sets the one-particle quantum 1/count of y (None: 0).
+    min_particles : int
+        Smallest rise in particles: the rise must also exceed min_particles / count.
+    separation : float
+        Steps closer than this in phi are one step.
+    valley_ratio : float
+        Two steps are distinct only if dy/dphi falls below valley_ratio x the lower peak
+        between them.
+
+    Returns
+    -------
+    list of PeakResult
+        The steps kept (all found), in increasing phi; empty without 5 finite samples.
     """
     prepared = _prepare(phi, y)
     if prepared is None:
@@ -327,58 +404,28 @@ def find_phi_j(phi, n_large, n_small, peak_ratio=3.0, min_jump=0.02, jump_window
                             large.reason, small.reason)
 
 
-#: a species counts as jammed at a sample with at least this fraction of it in contact ...
-JAMMED_FRACTION = 0.5
-#: ... and as unjammed with at most this fraction (the prescan's thresholds, docs/design.md)
-UNJAMMED_FRACTION = 0.1
-
-
-def bracket_check(phi, n_large, n_small, share_large: float, share_small: float) -> dict:
-    """Does an unloading branch bracket its transitions? (docs/design.md "Jamming diagram")
-
-    phi : (n,) grid (either order); n_large, n_small : (n,) fractions of all N in contact;
-    share_large, share_small : N_L / N, N_S / N (a species with share 0 is absent and
-    not checked). The branch starts jammed when at its highest phi every species present
-    has at least JAMMED_FRACTION of its particles in contact, and ends unjammed when at its
-    lowest phi every one has at most UNJAMMED_FRACTION. Returns {"brackets",
-    "starts_jammed", "ends_unjammed", "fraction_top": {L, S}, "fraction_bottom": {L, S},
-    "reason"} ("" when it brackets; NaN samples are dropped).
-    """
-    phi = np.asarray(phi, dtype=np.float64)
-    values = {"L": (np.asarray(n_large, dtype=np.float64), share_large),
-              "S": (np.asarray(n_small, dtype=np.float64), share_small)}
-    finite = np.isfinite(phi)
-    for arr, share in values.values():
-        if share > 0.0:
-            finite &= np.isfinite(arr)
-    if finite.sum() < 2:
-        return {"brackets": False, "starts_jammed": False, "ends_unjammed": False, "fraction_top": {},
-                "fraction_bottom": {}, "reason": "fewer than 2 finite unloading samples"}
-    idx = np.flatnonzero(finite)
-    top, bottom = idx[np.argmax(phi[idx])], idx[np.argmin(phi[idx])]
-    frac_top = {k: float(a[top] / s) for k, (a, s) in values.items() if s > 0.0}
-    frac_bottom = {k: float(a[bottom] / s) for k, (a, s) in values.items() if s > 0.0}
-    starts = all(f >= JAMMED_FRACTION for f in frac_top.values())
-    ends = all(f <= UNJAMMED_FRACTION for f in frac_bottom.values())
-    reasons = []
-    if not starts:
-        low = ", ".join(f"{k} {100 * f:.0f} %" for k, f in frac_top.items() if f < JAMMED_FRACTION)
-        reasons.append(f"not jammed at phi_max = {phi[top]:.4g} (in contact: {low}; raise phi_max)")
-    if not ends:
-        high = ", ".join(f"{k} {100 * f:.0f} %" for k, f in frac_bottom.items() if f > UNJAMMED_FRACTION)
-        reasons.append(f"still jammed at phi_0 = {phi[bottom]:.4g} (in contact: {high}; lower phi_0)")
-    return {"brackets": starts and ends, "starts_jammed": starts, "ends_unjammed": ends, "fraction_top": frac_top,
-            "fraction_bottom": frac_bottom, "reason": "; ".join(reasons)}
-
-
 def sharpest_step(phi, y, around: float, window: float, min_rise: float = 0.0) -> tuple[float, float]:
     """Locate a step finer than the grid: the largest rise of y between consecutive samples.
 
-    phi, y : (n,) samples in any order, not necessarily uniform (e.g. a run's `fine`
-    series, sub-sampled near transitions). Only samples within `window` of `around` are
-    used. Returns (phi at the middle of the sharpest rise, spacing of those two samples),
-    or (NaN, NaN) when fewer than two samples fall in the window or y nowhere rises there
-    by more than `min_rise` (no rise: no step to locate).
+    Parameters
+    ----------
+    phi, y : numpy.ndarray
+        (n,) samples in any order, not necessarily uniform (e.g. a run's `fine` series,
+        sub-sampled near transitions).
+    around : float
+        Packing fraction the step is looked for near.
+    window : float
+        Only samples with |phi - around| <= window are used.
+    min_rise : float
+        Smallest rise of y between two samples that counts as a step.
+
+    Returns
+    -------
+    phi_step : float
+        phi at the middle of the sharpest rise (NaN when fewer than two samples fall in
+        the window or y nowhere rises there by more than min_rise).
+    spacing : float
+        Spacing in phi of those two samples (the resolution; NaN as phi_step).
     """
     phi = np.asarray(phi, dtype=np.float64)
     y = np.asarray(y, dtype=np.float64)
@@ -429,7 +476,7 @@ def bulk_modulus(phi, pressure) -> np.ndarray:
 
 __all__ = [
     "five_point_derivative", "finite_run", "PeakResult", "JammingDensities", "find_peak", "find_steps", "find_phi_j",
-    "sharpest_step",
+    "sharpest_step", "bracket_check", "JAMMED_FRACTION", "UNJAMMED_FRACTION",
     "bulk_modulus", "PHI_MONO", "furnas_x_star", "furnas_lower", "furnas_upper", "furnas_phi_j",
     "furnas_second_line",
 ]

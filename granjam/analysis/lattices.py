@@ -24,8 +24,23 @@ CSCL_DELTA = math.sqrt(3.0) - 1.0
 
 @dataclass(frozen=True)
 class Lattice:
-    """A reference packing: pos (N, 3) float64, radius (N,) float64, species (N,) int8,
-    box (cubic edge, r_L), bulk (N,) bool (complete nearest shell), name."""
+    """A reference packing built by one of the generators of this module.
+
+    Attributes
+    ----------
+    pos : numpy.ndarray
+        (N, 3) float64 sphere centres in r_L, inside [0, box).
+    radius : numpy.ndarray
+        (N,) float64 radii in r_L.
+    species : numpy.ndarray
+        (N,) int8, 0 large and 1 small.
+    box : float
+        Edge of the cubic periodic box in r_L.
+    bulk : numpy.ndarray
+        (N,) bool, True where the sphere's nearest shell is complete.
+    name : str
+        Lattice name ("fcc", "bcc", "sc", "cscl", "cube_with_centre", "hcp").
+    """
 
     pos: np.ndarray
     radius: np.ndarray
@@ -36,6 +51,7 @@ class Lattice:
 
     @property
     def n(self) -> int:
+        """Number of spheres N."""
         return int(self.pos.shape[0])
 
 
@@ -59,7 +75,22 @@ def _periodic(basis, a, n_cells, radius, species, name):
 
 
 def fcc(n_cells: int = 3, compression: float = 1e-3, radius: float = 1.0) -> Lattice:
-    """Face-centred cubic, 4 n_cells^3 spheres, 12 contacts each (periodic)."""
+    """Build face-centred cubic: 4 n_cells^3 spheres, 12 contacts each (periodic).
+
+    Parameters
+    ----------
+    n_cells : int
+        Conventional cells per box edge (>= 2).
+    compression : float
+        Relative overlap of nearest neighbours, in (0, 0.05).
+    radius : float
+        Sphere radius in r_L.
+
+    Returns
+    -------
+    Lattice
+        The packing.
+    """
     n_cells = _check(n_cells, compression, 2)
     a = 2.0 * radius * (1.0 - compression) * math.sqrt(2.0)
     basis = [(0, 0, 0), (0.5, 0.5, 0), (0.5, 0, 0.5), (0, 0.5, 0.5)]
@@ -67,25 +98,73 @@ def fcc(n_cells: int = 3, compression: float = 1e-3, radius: float = 1.0) -> Lat
 
 
 def bcc(n_cells: int = 3, compression: float = 1e-3, radius: float = 1.0) -> Lattice:
-    """Body-centred cubic, 2 n_cells^3 spheres, 8 contacts each (the 6 second neighbours
-    at 2/sqrt(3) of the contact distance stay apart; periodic)."""
+    """Build body-centred cubic: 2 n_cells^3 spheres, 8 contacts each (periodic).
+
+    The 6 second neighbours at 2/sqrt(3) of the contact distance stay apart.
+
+    Parameters
+    ----------
+    n_cells : int
+        Conventional cells per box edge (>= 3).
+    compression : float
+        Relative overlap of nearest neighbours, in (0, 0.05).
+    radius : float
+        Sphere radius in r_L.
+
+    Returns
+    -------
+    Lattice
+        The packing.
+    """
     n_cells = _check(n_cells, compression, 3)
     a = 2.0 * radius * (1.0 - compression) * 2.0 / math.sqrt(3.0)
     return _periodic([(0, 0, 0), (0.5, 0.5, 0.5)], a, n_cells, [radius] * 2, [LARGE] * 2, "bcc")
 
 
 def simple_cubic(n_cells: int = 3, compression: float = 1e-3, radius: float = 1.0) -> Lattice:
-    """Simple cubic, n_cells^3 spheres, 6 contacts each (periodic)."""
+    """Build simple cubic: n_cells^3 spheres, 6 contacts each (periodic).
+
+    Parameters
+    ----------
+    n_cells : int
+        Conventional cells per box edge (>= 3).
+    compression : float
+        Relative overlap of nearest neighbours, in (0, 0.05).
+    radius : float
+        Sphere radius in r_L.
+
+    Returns
+    -------
+    Lattice
+        The packing.
+    """
     n_cells = _check(n_cells, compression, 3)
     a = 2.0 * radius * (1.0 - compression)
     return _periodic([(0, 0, 0)], a, n_cells, [radius], [LARGE], "sc")
 
 
 def cscl(n_cells: int = 3, compression: float = 1e-3, delta: float = CSCL_DELTA) -> Lattice:
-    """CsCl-like binary crystal: large spheres on a simple cubic lattice of edge
-    2(1 - compression) (6 LL contacts each) and a small sphere of radius delta at every cube
-    centre. At delta = sqrt(3) - 1 every small sphere overlaps its 8 large corners (and every
-    large one its 8 small neighbours); periodic, N = 2 n_cells^3."""
+    """Build a CsCl-like binary crystal (periodic, N = 2 n_cells^3).
+
+    Large spheres sit on a simple cubic lattice of edge 2(1 - compression) (6 LL contacts
+    each) and a small sphere of radius delta at every cube centre. At delta = sqrt(3) - 1
+    every small sphere overlaps its 8 large corners (and every large one its 8 small
+    neighbours).
+
+    Parameters
+    ----------
+    n_cells : int
+        Conventional cells per box edge (>= 3).
+    compression : float
+        Relative overlap of nearest neighbours, in (0, 0.05).
+    delta : float
+        Radius of the small sphere(s) in r_L, in (0, 1] (the large ones have radius 1).
+
+    Returns
+    -------
+    Lattice
+        The packing.
+    """
     n_cells = _check(n_cells, compression, 3)
     a = 2.0 * (1.0 - compression)
     if not 0.0 < delta <= 1.0:
@@ -94,9 +173,23 @@ def cscl(n_cells: int = 3, compression: float = 1e-3, delta: float = CSCL_DELTA)
 
 
 def cube_with_centre(compression: float = 1e-3, delta: float = CSCL_DELTA) -> Lattice:
-    """A small sphere (index 8) at the centre of a cube of 8 large ones of edge
-    2(1 - compression), alone in a padded box: the small sphere's 8 contacts point to the
-    cube corners; each large sphere touches 3 large ones and the small one."""
+    """Build a small sphere (index 8) at the centre of a cube of 8 large ones, alone in a padded box.
+
+    The cube edge is 2(1 - compression); the small sphere's 8 contacts point to the cube
+    corners; each large sphere touches 3 large ones and the small one.
+
+    Parameters
+    ----------
+    compression : float
+        Relative overlap of nearest neighbours, in (0, 0.05).
+    delta : float
+        Radius of the small sphere(s) in r_L, in (0, 1] (the large ones have radius 1).
+
+    Returns
+    -------
+    Lattice
+        The packing.
+    """
     _check(1, compression)
     a = 2.0 * (1.0 - compression)
     corners = np.array([(x, y, z) for x in (0, 1) for y in (0, 1) for z in (0, 1)], np.float64) * a
@@ -110,9 +203,25 @@ def cube_with_centre(compression: float = 1e-3, delta: float = CSCL_DELTA) -> La
 
 
 def hcp(n_cells: int = 3, compression: float = 1e-3, radius: float = 1.0) -> Lattice:
-    """Hexagonal close packed (ideal c/a = sqrt(8/3)): a finite block of n_cells^3
-    orthorhombic 4-sphere cells in a padded cubic box (HCP does not tile a cube); `bulk`
-    marks spheres with their complete 12-neighbour shell."""
+    """Build hexagonal close packed (ideal c/a = sqrt(8/3)) as a finite block in a padded box.
+
+    The block has n_cells^3 orthorhombic 4-sphere cells (HCP does not tile a cube); `bulk`
+    marks the spheres with their complete 12-neighbour shell.
+
+    Parameters
+    ----------
+    n_cells : int
+        Conventional cells per box edge (>= 3).
+    compression : float
+        Relative overlap of nearest neighbours, in (0, 0.05).
+    radius : float
+        Sphere radius in r_L.
+
+    Returns
+    -------
+    Lattice
+        The packing.
+    """
     n_cells = _check(n_cells, compression, 3)
     d = 2.0 * radius * (1.0 - compression)
     cell = np.array([d, d * math.sqrt(3.0), d * math.sqrt(8.0 / 3.0)])

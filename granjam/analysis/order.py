@@ -26,9 +26,8 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from granjam.engine.space import pair_displacement
-
 from granjam.analysis.contacts import validate_pairs, validate_species
+from granjam.engine.space import pair_displacement
 from granjam.params import LARGE, SMALL
 
 #: partial configurations of the Q~_l table, in row order
@@ -311,16 +310,38 @@ def q_tilde(pos, box, species, pair_i, pair_j, ells=ELLS):
 
 
 def q_tilde_dict(table, ells=ELLS) -> dict:
-    """{config: {str(l): Q~_l}} from a q_tilde table (JSON friendly: NaN becomes None)."""
+    """Convert a `q_tilde` table to nested dicts (JSON friendly).
+
+    Parameters
+    ----------
+    table : numpy.ndarray
+        (5, len(ells)) Q~_l table of `q_tilde`, rows CONFIGS.
+    ells : tuple of int
+        Degrees l of the table's columns.
+
+    Returns
+    -------
+    dict
+        {config: {str(l): Q~_l}}, NaN as None.
+    """
     value = lambda x: float(x) if math.isfinite(x) else None  # noqa: E731
     return {c: {str(ell): value(table[r, a]) for a, ell in enumerate(ells)} for r, c in enumerate(CONFIGS)}
 
 
 @dataclass(frozen=True)
 class Q6Histograms:
-    """P(Q~6) per species: edges (bins + 1,), large and small (bins,) probability densities
-    (each integrates to 1; NaN when the species has no particle counted), n_large, n_small
-    (particles counted)."""
+    """Distributions P(Q~6) of the large and the small particles (`q6_histograms`).
+
+    Attributes
+    ----------
+    edges : numpy.ndarray
+        (bins + 1,) float64 bin edges in Q~6.
+    large, small : numpy.ndarray
+        (bins,) float64 probability densities, each integrating to 1; NaN when the species
+        has no particle counted.
+    n_large, n_small : int
+        Particles counted per species.
+    """
 
     edges: np.ndarray
     large: np.ndarray
@@ -332,9 +353,26 @@ class Q6Histograms:
 def q6_histograms(q6, species, bins=50, value_range=(0.0, 1.0), contacts=None) -> Q6Histograms:
     """Frequency distributions P(Q~6) of large and small particles (paper section 5.1).
 
-    q6 : (N,) per-particle q_6 (from q_tilde); species : (N,) int8. Particles without a
-    contact are left out (their q_6 = 0 is a convention, not a structure): those with
-    contacts == 0 when contacts (N,) is given, else those with q6 == 0.
+    Particles without a contact are left out (their q_6 = 0 is a convention, not a
+    structure): those with contacts == 0 when `contacts` is given, else those with q6 == 0.
+
+    Parameters
+    ----------
+    q6 : numpy.ndarray
+        (N,) float64 per-particle q_6 (the second result of `q_tilde`).
+    species : numpy.ndarray
+        (N,) int8, 0 large and 1 small.
+    bins : int
+        Number of bins.
+    value_range : tuple of float
+        (low, high) range of the bins in Q~6.
+    contacts : numpy.ndarray, optional
+        (N,) contacts per particle (`contacts.contacts_per_particle`).
+
+    Returns
+    -------
+    Q6Histograms
+        Bin edges, the two densities and the particle counts.
     """
     q6 = np.asarray(q6, dtype=np.float64)
     species = validate_species(species, q6.shape[0])
@@ -352,12 +390,16 @@ def q6_histograms(q6, species, bins=50, value_range=(0.0, 1.0), contacts=None) -
 
 
 class Steinhardt:
-    """freud-like front end: Steinhardt(ells).compute(pos, box, species, pair_i, pair_j).
+    """Contact Steinhardt order q_l (paper eq. 3) as a freud-like class.
 
-    Results (read after compute): particle_order (N, len(ells)) q_l over all contacts,
-    partial (N, 3, len(ells)) as `particle_q`, q_tilde (5, len(ells)) table.
-    Particles without contacts get q_l = 0 (the paper's policy); table rows of a species
-    absent from the packing are NaN.
+    `Steinhardt(ells).compute(pos, box, species, pair_i, pair_j)` returns the object; read
+    the results after it (reading before raises RuntimeError). Particles without contacts
+    get q_l = 0 (the paper's policy); table rows of a species absent from the packing are NaN.
+
+    Parameters
+    ----------
+    ells : tuple of int
+        Degrees l, each in [0, 30] (default ELLS = (3, 4, 6, 8)).
     """
 
     def __init__(self, ells=ELLS):
@@ -365,7 +407,25 @@ class Steinhardt:
         self._partial = None
         self._table = None
 
-    def compute(self, pos, box, species, pair_i, pair_j) -> "Steinhardt":
+    def compute(self, pos, box, species, pair_i, pair_j) -> Steinhardt:
+        """Compute q_l of every particle and the Q~_l table of one packing.
+
+        Parameters
+        ----------
+        pos : numpy.ndarray
+            (N, 3) float64 particle centres in r_L.
+        box : float
+            Edge of the cubic periodic box in r_L.
+        species : numpy.ndarray
+            (N,) int8, 0 large and 1 small.
+        pair_i, pair_j : numpy.ndarray
+            (M,) int64 contact pairs (`granjam.analysis.contacts.find_contacts`).
+
+        Returns
+        -------
+        Steinhardt
+            self, with the results set.
+        """
         self._partial = particle_q(pos, box, species, pair_i, pair_j, self.ells)
         table = np.empty((len(CONFIGS), len(self.ells)), np.float64)
         species = np.ascontiguousarray(species, dtype=np.int8)
@@ -380,16 +440,19 @@ class Steinhardt:
 
     @property
     def particle_order(self) -> np.ndarray:
+        """(N, len(ells)) float64 q_l of each particle over all its contacts."""
         self._need()
         return self._partial[:, NEIGHBOURS_ALL, :]
 
     @property
     def partial(self) -> np.ndarray:
+        """(N, 3, len(ells)) float64 q_l over all, the large and the small contacts, as `particle_q`."""
         self._need()
         return self._partial
 
     @property
     def q_tilde(self) -> np.ndarray:
+        """(5, len(ells)) float64 Q~_l table, rows CONFIGS, as `q_tilde`."""
         self._need()
         return self._table
 

@@ -29,7 +29,7 @@ exponentially distributed around S(q), so a shell mean over M of its V vectors h
 relative standard error of about sqrt((1 - M / V) / M): 7 % per shell at M = 192. On a
 jammed N = 6000 packing (delta = 0.73, X_S = 0.4, phi = 0.66) M = 192 is off the exact
 total S(q) by a median 5.8 % and at most 19 % per shell over q r_L in [3, 15]
-(benchmarks/results/analysis.json); use it only where N is too large for the exact sum.
+(studies/results/analysis.json); use it only where N is too large for the exact sum.
 """
 
 from __future__ import annotations
@@ -105,10 +105,28 @@ def _rho_kernel(pos, box, species, vectors, n_max, rho_re, rho_im, table_re, tab
 
 
 def structure_factor_vectors(pos, box, species, vectors) -> np.ndarray:
-    """S_LL, S_SS, S_LS, S (paper eq. 2) at q = 2 pi n / box for integer vectors n.
+    """S_LL, S_SS, S_LS and S (paper eq. 2) at q = 2 pi n / box for given integer vectors n.
 
-    pos : (N, 3) float64, length in r_L; species : (N,) int8; vectors : (K, 3) integers.
-    Returns (K, 4) float64, columns (S_LL, S_SS, S_LS, S).
+    Parameters
+    ----------
+    pos : numpy.ndarray
+        (N, 3) float64 particle centres in r_L.
+    box : float
+        Edge of the cubic periodic box in r_L.
+    species : numpy.ndarray
+        (N,) int8, 0 large and 1 small.
+    vectors : numpy.ndarray
+        (K, 3) integer vectors n (reshaped to (K, 3)).
+
+    Returns
+    -------
+    numpy.ndarray
+        (K, 4) float64, columns (S_LL, S_SS, S_LS, S), each normalised by all N.
+
+    Raises
+    ------
+    ValueError
+        For arrays of the wrong shape or a bad box.
     """
     pos = np.ascontiguousarray(pos, dtype=np.float64)
     if pos.ndim != 2 or pos.shape[1] != 3:
@@ -139,7 +157,7 @@ def _half_space(v):
 
 
 def _shell_grid(box, q_max, shell_width):
-    """(unit, width, n_shells): 2 pi / box, the shell width in |n| units, the number of shells."""
+    """Return (unit, width, n_shells): 2 pi / box, the shell width in |n| units, the number of shells."""
     box = float(box)
     if not (np.isfinite(box) and box > 0.0):
         raise ValueError(f"box: must be finite and > 0, got {box}")
@@ -157,16 +175,36 @@ def _check_max_vectors(max_vectors_per_shell):
     if max_vectors_per_shell is None:
         return None
     if int(max_vectors_per_shell) != max_vectors_per_shell or int(max_vectors_per_shell) < 1:
-        raise ValueError(f"max_vectors_per_shell: must be None (every vector) or an integer >= 1, got {max_vectors_per_shell}")
+        raise ValueError("max_vectors_per_shell: must be None (every vector) or an integer >= 1, "
+                         f"got {max_vectors_per_shell}")
     return int(max_vectors_per_shell)
 
 
 def reciprocal_shells(box, q_max=15.0, shell_width=None, max_vectors_per_shell=None, seed=0):
-    """Integer vectors n (K, 3) int64 and their shell index (K,) int64, shells up to q_max (1/r_L).
+    """Integer wave vectors n of the shells of |q| up to q_max, one of each +-n pair.
 
-    Shell k (from 0) is centred on |q| = (k + 1) shell_width; one vector of each +-n pair
-    (`_half_space`). max_vectors_per_shell None: every vector; else at most that many per
-    shell, drawn uniformly without replacement (seed); see the module docstring.
+    Shell k (from 0) is centred on |q| = (k + 1) shell_width, q = 2 pi n / box.
+
+    Parameters
+    ----------
+    box : float
+        Edge of the cubic periodic box in r_L.
+    q_max : float
+        Largest wave number in 1/r_L.
+    shell_width : float or None
+        Width of a shell in 1/r_L; None: one reciprocal spacing 2 pi / box.
+    max_vectors_per_shell : int or None
+        None: every vector; else at most that many per shell, drawn uniformly without
+        replacement (see the module docstring).
+    seed : int
+        Seed of that draw.
+
+    Returns
+    -------
+    vectors : numpy.ndarray
+        (K, 3) int64 integer vectors n.
+    shells : numpy.ndarray
+        (K,) int64 shell index of each vector.
     """
     unit, width, n_shells = _shell_grid(box, q_max, shell_width)
     m_max = _check_max_vectors(max_vectors_per_shell)
@@ -220,8 +258,9 @@ def _fill_xy(table_x, table_y, nx, m, out):
 
 @numba.njit(cache=True, nogil=True)
 def _shell_sums_plane(g_large, g_small, nx, m, width, n_shells, n_total, sums, counts):
-    """Add S_LL, S_SS, S_LS, S and |n| of every half-space vector (nx, ny, nz), |ny|, |nz| <= m,
-    into its shell: sums (n_shells, 5) float64, counts (n_shells,) int64.
+    """Add S_LL, S_SS, S_LS, S and |n| of every half-space vector (nx, ny, nz) into its shell.
+
+    |ny|, |nz| <= m; sums (n_shells, 5) float64, counts (n_shells,) int64.
 
     g_large, g_small : (4 (m + 1), 2 (m + 1)) float64, row 4 ny + 2 t + c, column 2 nz + u,
     the sum over a species' particles of trig_t(y) trig_c(x) trig_u(z) (trig_0 = cos,
@@ -274,8 +313,11 @@ def _shell_sums_plane(g_large, g_small, nx, m, width, n_shells, n_total, sums, c
 
 @numba.njit(cache=True, nogil=True)
 def _trig_table_kernel(theta, out):
-    """out[i, n] = (cos, sin)(n theta_i), n = 0 .. out.shape[1] - 1: angle addition from
-    n - 1, restarted from a direct cos/sin every 16 orders (round-off below 1e-14)."""
+    """Fill out[i, n] = (cos, sin)(n theta_i), n = 0 .. out.shape[1] - 1.
+
+    Angle addition from n - 1, restarted from a direct cos/sin every 16 orders (round-off
+    below 1e-14).
+    """
     for i in range(theta.shape[0]):
         c1 = math.cos(theta[i])
         s1 = math.sin(theta[i])
@@ -333,7 +375,8 @@ def _exact_shell_sums(pos, box, species, width, n_shells):
     return sums, counts
 
 
-def structure_factors(pos, box, species, q_max=15.0, shell_width=None, max_vectors_per_shell=None, seed=0) -> StructureFactors:
+def structure_factors(pos, box, species, q_max=15.0, shell_width=None, max_vectors_per_shell=None,
+                      seed=0) -> StructureFactors:
     """Shell-averaged partial and total structure factors (paper eq. 2) up to q_max.
 
     Default (max_vectors_per_shell None): the exact mean over every wave vector of each

@@ -41,7 +41,7 @@ OVERLAP_TOL = 1e-9
 
 #: forces at or below this x kappa L are round-off (module docstring): 64 machine epsilons,
 #: 2.4x the largest net-force noise measured at a converged minimum (27 eps kappa L, delta 0.2,
-#: N = 2000; benchmarks/results/fire_stall_probe_d02_x065.json)
+#: N = 2000; studies/results/fire_stall_probe_d02_x065.json)
 FORCE_ROUNDOFF = 64.0 * 2.220446049250313e-16
 
 # slots of the float64 `fire` array of the kernel
@@ -92,20 +92,38 @@ class MinimizationInterrupted(RuntimeError):
 
 @dataclass(frozen=True)
 class Fire:
-    """FIRE 2.0 settings. Times are in units of the MD time step dt (Model.dt)."""
+    """FIRE 2.0 settings (Guénolé et al. 2020, module docstring); times in units of the MD step dt.
 
-    force_tol: float = 1e-6  # max |F_i| / mean contact force at convergence (above FORCE_ROUNDOFF kappa L)
-    overlap_tol: float = OVERLAP_TOL  # r_L; all overlaps below: converged (unjammed)
-    max_steps: int = 10_000_000  # per minimisation; beyond: MinimizationError
+    Parameters
+    ----------
+    force_tol : float
+        Convergence: max |F_i| / mean contact force below this (and above FORCE_ROUNDOFF kappa L).
+    overlap_tol : float
+        Convergence (unjammed): every overlap below this, in r_L.
+    max_steps : int
+        FIRE steps per minimisation; beyond, MinimizationError.
+    alpha0, f_inc, f_dec, f_alpha, n_delay : float, float, float, float, int
+        Initial mixing, time-step growth and cut, mixing decay, steps before growth (FIRE 2.0).
+    dt_max, dt_min : float
+        Largest and smallest FIRE time step, in units of dt.
+    check_every : int
+        FIRE steps between convergence checks.
+    stop_check_every : int
+        FIRE steps between calls of `minimize`'s on_pause / should_stop.
+    """
+
+    force_tol: float = 1e-6
+    overlap_tol: float = OVERLAP_TOL
+    max_steps: int = 10_000_000
     alpha0: float = 0.25
     f_inc: float = 1.1
     f_dec: float = 0.5
     f_alpha: float = 0.99
     n_delay: int = 5
-    dt_max: float = 10.0  # x dt
-    dt_min: float = 0.02  # x dt
+    dt_max: float = 10.0
+    dt_min: float = 0.02
     check_every: int = 10
-    stop_check_every: int = 20_000  # FIRE steps between calls of minimize's should_stop
+    stop_check_every: int = 20_000
 
     def __post_init__(self):
         for name in ("force_tol", "overlap_tol", "alpha0", "f_inc", "f_dec", "f_alpha", "dt_max", "dt_min"):
@@ -122,8 +140,21 @@ class Fire:
 
 @dataclass(frozen=True)
 class Minimized:
-    """Outcome of one minimisation: steps taken, the criterion met ("force balance" or
-    "no overlap"), max |F_i|, mean contact force, max overlap and elastic energy (kappa r_L^2)."""
+    """Outcome of one minimisation (`minimize`).
+
+    Attributes
+    ----------
+    steps : int
+        FIRE steps taken.
+    criterion : str
+        The criterion met: "force balance" or "no overlap".
+    max_force, mean_contact_force : float
+        max |F_i| and the mean contact force kappa xi at the minimum, in kappa r_L.
+    max_overlap : float
+        Largest overlap in r_L.
+    energy : float
+        Elastic energy in kappa r_L^2.
+    """
 
     steps: int
     criterion: str
@@ -135,8 +166,10 @@ class Minimized:
 
 @nb.njit(cache=True, nogil=True, error_model="numpy")
 def pair_statistics(pos, radius, box, owner, neighbors, n_direct, n_image, kappa):
-    """(max overlap, sum of kappa xi, overlapping pairs, elastic energy) over the listed pairs
-    (the list of `neighbors.build_list`: direct pairs first, image pairs in the last slots)."""
+    """Return (max overlap, sum of kappa xi, overlapping pairs, elastic energy) over the listed pairs.
+
+    The list is that of `neighbors.build_list`: direct pairs first, image pairs in the last slots.
+    """
     inv_box = 1.0 / box
     max_xi = 0.0
     total = 0.0
@@ -305,18 +338,39 @@ def fire_steps(particles, nlist, work, sim, box_state, counters, fire, fire_coun
 
 
 def minimize(state, fire: Fire = Fire(), should_stop=None, on_pause=None, resume=None) -> Minimized:
-    """Minimise the elastic energy of `state` (an engine.EngineState) in place at fixed box.
+    """Minimise the elastic energy of `state` in place at fixed box (FIRE 2.0).
 
     Starts from rest (velocities zeroed) with dt = state.model.dt and returns with zero
     velocities and state.force the elastic force of the minimum. Convergence rule: module
-    docstring. Raises MinimizationError at the step cap or on non-finite values.
-    Every fire.stop_check_every FIRE steps (the steps are the same with or without it)
-    on_pause(fire_state) is called with the minimiser's own state, (params (N_FIRE,)
-    float64, count (N_COUNT,) int64), to copy for a checkpoint, then should_stop(); when
-    either returns True, MinimizationInterrupted is raised and the state is left part-way.
-    resume : a fire_state copied at a pause, with `state` put back as it was then
-    (engine.state.restore_arrays): the minimisation continues from there bit for bit,
-    under this call's fire.max_steps (a cap may be raised between the two).
+    docstring. Pausing does not change the steps taken.
+
+    Parameters
+    ----------
+    state : granjam.engine.EngineState
+        The packing, minimised in place.
+    fire : Fire
+        Settings.
+    should_stop : callable, optional
+        Called every fire.stop_check_every FIRE steps, after on_pause; True interrupts.
+    on_pause : callable, optional
+        on_pause(params, count) with the minimiser's own state, params (N_FIRE,) float64
+        and count (N_COUNT,) int64, to copy for a checkpoint; True interrupts.
+    resume : tuple of numpy.ndarray, optional
+        (params, count) copied at a pause, with `state` put back as it was then
+        (engine.state.restore_arrays): the minimisation continues from there bit for bit,
+        under this call's fire.max_steps (a cap may be raised between the two).
+
+    Returns
+    -------
+    Minimized
+        Steps, criterion met, forces, overlap and energy at the minimum.
+
+    Raises
+    ------
+    MinimizationError
+        At the step cap or on non-finite values.
+    MinimizationInterrupted
+        When on_pause or should_stop returns True; the state is left part-way.
     """
     from .state import rebuild_now
 
@@ -380,18 +434,53 @@ def minimize(state, fire: Fire = Fire(), should_stop=None, on_pause=None, resume
 
 @dataclass(frozen=True)
 class MinimizedPacking:
-    """Result of `minimize_packing`, arrays in the caller's particle order."""
+    """Result of `minimize_packing`, arrays in the caller's particle order.
 
-    pos: np.ndarray  # (N, 3), wrapped into [0, box)
-    force: np.ndarray  # (N, 3) elastic force at the minimum
+    Attributes
+    ----------
+    pos : numpy.ndarray
+        (N, 3) float64 centres at the minimum in r_L, wrapped into [0, box).
+    force : numpy.ndarray
+        (N, 3) float64 elastic force at the minimum.
+    box : float
+        Box edge in r_L.
+    info : Minimized
+        Outcome of the minimisation.
+    """
+
+    pos: np.ndarray
+    force: np.ndarray
     box: float
     info: Minimized
 
 
 def minimize_packing(pos, radius, box: float, dt: float, *, species=None, kappa: float = 1.0, skin: float = 0.1,
                      fire: Fire = Fire()) -> MinimizedPacking:
-    """FIRE-minimise one packing at fixed box (pos (N, 3), radius (N,) in r_L; box edge L;
-    dt the MD time step, e.g. RunParams.dt). Convergence rule: module docstring."""
+    """FIRE-minimise one packing at fixed box (convergence rule: module docstring).
+
+    Parameters
+    ----------
+    pos : numpy.ndarray
+        (N, 3) particle centres in r_L.
+    radius : numpy.ndarray
+        (N,) radii in r_L.
+    box : float
+        Edge L of the cubic periodic box in r_L.
+    dt : float
+        MD time step (e.g. RunParams.dt); FIRE's steps are multiples of it.
+    species : numpy.ndarray, optional
+        (N,) int8, 0 large and 1 small (default from the radii).
+    kappa, skin : float
+        Spring stiffness; Verlet skin in r_L.
+    fire : Fire
+        FIRE settings.
+
+    Returns
+    -------
+    MinimizedPacking
+        Positions and forces at the minimum, with the minimisation's outcome (MinimizationError
+        at the step cap or on non-finite values).
+    """
     from .state import Model, make_state
 
     model = Model(dt=float(dt), kappa=kappa, gamma_n=0.0, gamma_b=0.0, skin=skin)
@@ -402,5 +491,5 @@ def minimize_packing(pos, radius, box: float, dt: float, *, species=None, kappa:
                             force=state.in_caller_order(state.force), box=state.box, info=info)
 
 
-__all__ = ["FORCE_ROUNDOFF", "OVERLAP_TOL", "Fire", "Minimized", "MinimizationError", "MinimizationInterrupted", "MinimizedPacking", "fire_steps", "minimize",
-           "minimize_packing", "pair_statistics"]
+__all__ = ["FORCE_ROUNDOFF", "OVERLAP_TOL", "Fire", "Minimized", "MinimizationError", "MinimizationInterrupted",
+           "MinimizedPacking", "fire_steps", "minimize", "minimize_packing", "pair_statistics"]

@@ -15,7 +15,6 @@ import numba as nb
 from .space import pair_displacement
 
 
-
 @nb.njit(cache=True, nogil=True, error_model="numpy")
 def compute_forces(pos, vel, radius, box, owner, neighbors, n_direct, n_image, kappa, gamma_n, gamma_b, force):
     """Total force on every particle from the half Verlet list.
@@ -32,8 +31,10 @@ def compute_forces(pos, vel, radius, box, owner, neighbors, n_direct, n_image, k
 
 @nb.njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def listed_slot(k, n_direct, first_image):
-    """Array slot of the k-th listed pair: the direct pairs first, then the image pairs
-    (which fill the slots from first_image to the end; `neighbors.build_list`)."""
+    """Return the array slot of the k-th listed pair: the direct pairs first, then the image pairs.
+
+    The image pairs fill the slots from first_image to the end (`neighbors.build_list`).
+    """
     return k if k < n_direct else first_image + (k - n_direct)
 
 
@@ -83,8 +84,7 @@ def _pair_loops(pos, vel, radius, box, owner, neighbors, n_direct, n_image, kapp
 @nb.njit(cache=True, nogil=True, error_model="numpy")
 def add_pair_forces(pos, vel, radius, box, owner, neighbors, n_direct, n_image, kappa, gamma_n, uniform_contact,
                     force):
-    """Add the spring-dashpot forces (module docstring; paper section 2) of the overlapping
-    listed pairs to `force`.
+    """Add the spring-dashpot forces (module docstring; paper section 2) of the overlapping listed pairs.
 
     The list (`neighbors.build_list`) is walked flat, pair k = (owner[k], neighbors[k]):
     the direct pairs k < n_direct with the plain difference r_i - r_j, then the image
@@ -103,9 +103,11 @@ def add_pair_forces(pos, vel, radius, box, owner, neighbors, n_direct, n_image, 
 
 @nb.njit(cache=True, nogil=True, error_model="numpy")
 def add_elastic_forces(pos, radius, box, owner, neighbors, n_direct, n_image, kappa, uniform_contact, force):
-    """Add the spring forces kappa xi n_hat of the overlapping listed pairs to `force`:
-    `add_pair_forces` with gamma_n = 0, the same numbers bit for bit, without reading the
-    velocities (a minimiser's forces: six loads per pair fewer)."""
+    """Add the spring forces kappa xi n_hat of the overlapping listed pairs to `force`.
+
+    This is `add_pair_forces` with gamma_n = 0, the same numbers bit for bit, without reading
+    the velocities (a minimiser's forces: six loads per pair fewer).
+    """
     if uniform_contact > 0.0:
         _pair_loops(pos, pos, radius, box, owner, neighbors, n_direct, n_image, kappa, 0.0, force, True,
                     uniform_contact, True)

@@ -90,7 +90,8 @@ def rebuild(particles, nlist, work, sim, box_state, counters):
     """Wrap, re-order for locality and rebuild the Verlet list. Returns a list status."""
     pos, vel, force, radius, inv_mass, species, ids = particles
     owner, neighbors, ref = nlist
-    keys, order, counts, cell_start_l, cell_items_l, cell_start_s, cell_items_s, cell_of, tmp3, tmp1, tmp_int, tmp_species = work
+    (keys, order, counts, cell_start_l, cell_items_l, cell_start_s, cell_items_s, cell_of, tmp3, tmp1, tmp_int,
+     tmp_species) = work
     box = box_state[BOX]
     wrap_and_sort(pos, box, sim[SORT_WIDTH], keys, order, counts)
     _permute3(pos, order, tmp3)

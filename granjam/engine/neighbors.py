@@ -64,7 +64,7 @@ def _cell_coordinate(x, scale, n_side):
 
 @nb.njit(cache=True, nogil=True, error_model="numpy")
 def _bin_species(pos, species, which, box, n_side, cell_start, cell_items, cell_of):
-    """Counting sort of the particles of one species into an n_side^3 grid.
+    """Counting-sort the particles of one species into an n_side^3 grid.
 
     Fills cell_start (n_side^3 + 1) and cell_items (particle indices, grouped by cell).
     cell_of (N,) receives each particle's cell (or -1 for other species).

@@ -13,9 +13,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..params import particle_volume, species_from_radius
 from . import integrate as it
 from .forces import contact_pairs, virial_and_energy
-from ..params import particle_volume, species_from_radius
 from .neighbors import LIST_OK, grid_capacity
 
 
@@ -25,7 +25,26 @@ class EngineError(RuntimeError):
 
 @dataclass(frozen=True)
 class Model:
-    """Contact model and numerics: kappa, gamma_n, gamma_b (absolute), time step dt, Verlet skin."""
+    """Contact model and numerics of the engine (docs/design.md "Model", paper section 2).
+
+    Parameters
+    ----------
+    dt : float
+        Time step, > 0, in (rho r_L^3 / kappa)^(1/2) (e.g. RunParams.dt, t_c,min / 50).
+    kappa : float
+        Normal spring stiffness, > 0 (1 in the reduced units).
+    gamma_n : float
+        Normal dashpot coefficient, >= 0 (absolute, not relative to critical damping).
+    gamma_b : float
+        Background damping coefficient, >= 0: the force -gamma_b v on every particle.
+    skin : float
+        Verlet skin in r_L, > 0.
+
+    Raises
+    ------
+    ValueError
+        For dt, kappa or skin not > 0, or a negative damping.
+    """
 
     dt: float
     kappa: float = 1.0
@@ -44,17 +63,45 @@ class Model:
 
 @dataclass
 class EngineState:
-    """Arrays of one packing in the engine's order. Build with `make_state`."""
+    """Arrays of one packing in the engine's locality order; build it with `make_state`.
 
-    pos: np.ndarray  # (N, 3) float64
-    vel: np.ndarray  # (N, 3) float64, peculiar velocity
-    force: np.ndarray  # (N, 3) float64, force of the last completed step
-    radius: np.ndarray  # (N,) float64
-    inv_mass: np.ndarray  # (N,) float64
-    species: np.ndarray  # (N,) int8
-    ids: np.ndarray  # (N,) int64, caller's index of each slot
+    Per-particle arrays are indexed by engine slot; `ids` maps each slot to the caller's
+    particle index and `in_caller_order` re-orders an array back. The list and scratch
+    fields (owner, neighbors, ref, work, sim, grid_sides) belong to the kernels.
+
+    Attributes
+    ----------
+    pos : numpy.ndarray
+        (N, 3) float64 particle centres in r_L (wrapped into [0, box) at each list build).
+    vel : numpy.ndarray
+        (N, 3) float64 peculiar velocities in r_L per time unit.
+    force : numpy.ndarray
+        (N, 3) float64 force of the last completed step.
+    radius : numpy.ndarray
+        (N,) float64 radii in r_L.
+    inv_mass : numpy.ndarray
+        (N,) float64 inverse masses, 1 / (4/3 pi r^3) (unit density).
+    species : numpy.ndarray
+        (N,) int8, 0 large and 1 small.
+    ids : numpy.ndarray
+        (N,) int64 caller's index of each slot.
+    model : Model
+        Contact model and numerics.
+    box_state : numpy.ndarray
+        (2,) float64: the box edge now and at the last list build, in r_L.
+    counters : numpy.ndarray
+        int64 counters shared with the kernels (steps, rebuilds, list pairs, flags).
+    """
+
+    pos: np.ndarray
+    vel: np.ndarray
+    force: np.ndarray
+    radius: np.ndarray
+    inv_mass: np.ndarray
+    species: np.ndarray
+    ids: np.ndarray
     model: Model
-    box_state: np.ndarray  # [box, box at last build]
+    box_state: np.ndarray
     counters: np.ndarray = field(default_factory=lambda: np.zeros(it.N_COUNTERS, np.int64))
     owner: np.ndarray = None
     neighbors: np.ndarray = None
@@ -65,18 +112,22 @@ class EngineState:
 
     @property
     def n(self) -> int:
+        """Number of particles N."""
         return self.pos.shape[0]
 
     @property
     def box(self) -> float:
+        """Current box edge L in r_L."""
         return float(self.box_state[it.BOX])
 
     @property
     def steps(self) -> int:
+        """Steps completed in total."""
         return int(self.counters[it.STEPS])
 
     @property
     def rebuilds(self) -> int:
+        """Verlet list builds in total."""
         return int(self.counters[it.REBUILDS])
 
     @property
@@ -98,10 +149,12 @@ class EngineState:
 
     @property
     def mass(self) -> np.ndarray:
+        """(N,) float64 particle masses."""
         return 1.0 / self.inv_mass
 
     @property
     def volume(self) -> float:
+        """Total particle volume sum(4/3 pi r^3) in r_L^3."""
         return float(self.sim[it.VOLUME])
 
     @property
@@ -126,9 +179,37 @@ def make_state(pos, vel, radius, box: float, model: Model, species=None, force=N
                box_max: float | None = None) -> EngineState:
     """Copy the arrays into a fresh engine state (the list is built on the first step).
 
-    pos, vel : (N, 3) in r_L and r_L per time unit; radius : (N,); box : cubic edge L.
-    species : (N,) int8, 0 large / 1 small; default: `params.species_from_radius(radius)`.
-    box_max : largest box edge the state will see (sizes the cell grids; default 1.5 L).
+    Parameters
+    ----------
+    pos : numpy.ndarray
+        (N, 3) particle centres in r_L.
+    vel : numpy.ndarray
+        (N, 3) velocities in r_L per time unit.
+    radius : numpy.ndarray
+        (N,) radii in r_L, > 0.
+    box : float
+        Edge L of the cubic periodic box in r_L; must exceed 2 (2 r_max + skin).
+    model : Model
+        Contact model and numerics.
+    species : numpy.ndarray, optional
+        (N,) int8, 0 large and 1 small; default `params.species_from_radius(radius)`.
+    force : numpy.ndarray, optional
+        (N, 3) force at the start (default zeros; see `initial_forces`).
+    ids : numpy.ndarray, optional
+        (N,) int64 caller's index of each particle (default 0 .. N-1).
+    box_max : float, optional
+        Largest box edge the state will see, sizing the cell grids (default 1.5 L).
+
+    Returns
+    -------
+    EngineState
+        A state owning copies of the arrays.
+
+    Raises
+    ------
+    ValueError
+        For arrays of the wrong shape, non-finite values, non-positive radii, species other
+        than 0 and 1, or a box too small for the minimum image.
     """
     pos = np.ascontiguousarray(pos, dtype=np.float64).copy()
     n = pos.shape[0]
@@ -210,9 +291,21 @@ _SNAPSHOT_FIELDS = ("pos", "vel", "force", "radius", "inv_mass", "species", "ids
 
 
 def snapshot_arrays(state: EngineState) -> dict:
-    """Copies of every array of `state` (list and scratch arrays included), by name: with
-    restore_arrays, the state continues bit for bit as if never interrupted, where a
-    rebuild (which re-sorts the particles) would not."""
+    """Copy every array of `state` (list and scratch arrays included), by name.
+
+    With `restore_arrays`, the state continues bit for bit as if never interrupted, where a
+    rebuild (which re-sorts the particles) would not.
+
+    Parameters
+    ----------
+    state : EngineState
+        The state to copy.
+
+    Returns
+    -------
+    dict
+        {name: numpy.ndarray copy}: the array fields, work0 .. work11 and grid_sides.
+    """
     out = {name: getattr(state, name).copy() for name in _SNAPSHOT_FIELDS}
     for i, array in enumerate(state.work):
         out[f"work{i}"] = array.copy()
@@ -221,7 +314,15 @@ def snapshot_arrays(state: EngineState) -> dict:
 
 
 def restore_arrays(state: EngineState, saved: dict) -> None:
-    """Put a snapshot_arrays dict back into `state` (copies; the list may differ in size)."""
+    """Put a `snapshot_arrays` dict back into `state` (copies; the list may differ in size).
+
+    Parameters
+    ----------
+    state : EngineState
+        The state to overwrite, in place.
+    saved : dict
+        A dict of `snapshot_arrays` (or one read back from a checkpoint).
+    """
     for name in _SNAPSHOT_FIELDS:
         setattr(state, name, np.ascontiguousarray(saved[name]).copy())
     state.work = tuple(np.ascontiguousarray(saved[f"work{i}"]).copy() for i in range(len(state.work)))
@@ -244,7 +345,27 @@ def _grow_list(state: EngineState) -> None:
 def run(state: EngineState, n_steps: int, phi_start: float | None = None, dphi: float = 0.0, first: int = 0) -> None:
     """Advance global steps first .. first+n_steps-1 of the ramp phi_k = phi_start + (k+1) dphi.
 
-    dphi = 0 (default) holds the box fixed. Raises EngineError on non-finite values.
+    Velocity Verlet with an affine box change (`granjam.engine.integrate`); the box after
+    step k follows from phi_k exactly, so a ramp split over calls gives the same result bit
+    for bit. The Verlet list grows when it overflows.
+
+    Parameters
+    ----------
+    state : EngineState
+        The state to advance, in place.
+    n_steps : int
+        Number of steps.
+    phi_start : float, optional
+        Packing fraction the ramp starts from (default: the state's phi now).
+    dphi : float
+        Change of the packing fraction per step; 0 (default) holds the box fixed.
+    first : int
+        Global index of the first step of this call in the ramp.
+
+    Raises
+    ------
+    EngineError
+        On non-finite positions or velocities.
     """
     if phi_start is None:
         phi_start = state.phi
@@ -261,7 +382,18 @@ def run(state: EngineState, n_steps: int, phi_start: float | None = None, dphi: 
 
 
 def rebuild_now(state: EngineState) -> None:
-    """Force a list rebuild (wrap + locality sort) now; used at checkpoint boundaries."""
+    """Force a list rebuild (wrap + locality sort) now; used at checkpoint boundaries.
+
+    Parameters
+    ----------
+    state : EngineState
+        The state, re-sorted in place (its slot order changes; `ids` follows).
+
+    Raises
+    ------
+    RuntimeError
+        In the middle of a step (forces of a drifted step not yet computed).
+    """
     if state.counters[it.PENDING]:
         raise RuntimeError("cannot rebuild in the middle of a step")
     state.counters[it.NEED_REBUILD] = 1
@@ -271,7 +403,20 @@ def rebuild_now(state: EngineState) -> None:
 
 
 def contacts(state: EngineState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(pair_i, pair_j, overlap) of all overlapping pairs, in engine slot indices (i < j)."""
+    """Every overlapping pair of the state, from its Verlet list.
+
+    Parameters
+    ----------
+    state : EngineState
+        The state (its list is rebuilt first when due).
+
+    Returns
+    -------
+    pair_i, pair_j : numpy.ndarray
+        (M,) int64 engine slot indices, i < j, sorted by (i, j).
+    overlap : numpy.ndarray
+        (M,) float64 overlaps r_i + r_j - |r_ij| > 0 in r_L.
+    """
     if state.counters[it.NEED_REBUILD]:
         rebuild_now(state)
     capacity = max(16, state.n * 4)
@@ -289,7 +434,21 @@ def contacts(state: EngineState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def energies_and_pressure(state: EngineState, pair_i, pair_j) -> dict:
-    """Kinetic and elastic energy and the virial pressure P = (2 E_kin + sum r_ij . F_ij) / (3 V)."""
+    """Kinetic and elastic energy and the virial pressure P = (2 E_kin + sum r_ij . F_ij) / (3 V).
+
+    Parameters
+    ----------
+    state : EngineState
+        The state.
+    pair_i, pair_j : numpy.ndarray
+        (M,) int64 contact pairs in engine slot indices (`contacts`).
+
+    Returns
+    -------
+    dict
+        {"kinetic_energy", "elastic_energy", "pressure"}: floats in the reduced units
+        (energy kappa r_L^2, pressure kappa / r_L); the virial uses the elastic forces only.
+    """
     virial, kinetic, elastic = virial_and_energy(state.pos, state.vel, state.radius, state.mass, state.box,
                                                  pair_i, pair_j, state.model.kappa)
     volume = state.box**3

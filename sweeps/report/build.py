@@ -15,11 +15,20 @@ from sweeps import store as _store
 from sweeps.refine import read_refinement
 from sweeps.report.data import KeptConfigurations, jamming_with_fine
 from sweeps.report.diagram import bracket_section, cell_notes, refinement_section
-from sweeps.report.figures import (MAX_X_S, chosen_deltas, figure_bulk_modulus, figure_derivatives, figure_n_contact,
-                                   figure_phi_j, figures_q6_distribution, figures_q_tilde_vs_phi, figures_structure_factor)
+from sweeps.report.figures import (
+    MAX_X_S,
+    chosen_deltas,
+    figure_bulk_modulus,
+    figure_derivatives,
+    figure_n_contact,
+    figure_phi_j,
+    figures_q6_distribution,
+    figures_q_tilde_vs_phi,
+    figures_structure_factor,
+)
 from sweeps.report.provenance import compute_cost, versions_section
-from sweeps.report.views import figure_packings_at_phi_max, figures_packings_at_jamming
 from sweeps.report.tables import jamming_table, md_table, q_all_table, q_table, write_csvs, x_star_table
+from sweeps.report.views import figure_packings_at_phi_max, figures_packings_at_jamming
 from sweeps.store import StoreError
 
 #: which particles the Q~l tables are over (the P(Q~6) figures show this set and the backbone)
@@ -56,7 +65,8 @@ def _write_report(store_path, out_dir, sq_deltas, max_x_s: int, q_max: float) ->
     path = Path(store_path)
     info = _store.read_store_info(path)
     if info is None:
-        raise StoreError(f"{path} is not a granjam sweep store (no {path / 'zarr.json'}); run `python -m sweeps.run` to make one")
+        raise StoreError(f"{path} is not a granjam sweep store (no {path / 'zarr.json'}); "
+                         "run `python -m sweeps.run` to make one")
     ds = _store.open_results(path)
     records = _store.run_records(path)
     jam = jamming_with_fine(path, ds, info["run_params"]["n"])
@@ -78,7 +88,8 @@ def _write_report(store_path, out_dir, sq_deltas, max_x_s: int, q_max: float) ->
         "refinement": refinement_section(refinement),
     }
     made_by = f"Made by the {protocol_text(info.get('run_params', {}))}."
-    (out / "jamming.md").write_text(f"# Jamming densities\n\n{made_by}\n\n{tables['jamming']}\n\n## X*_S\n\n{tables['x_star']}\n")
+    (out / "jamming.md").write_text(f"# Jamming densities\n\n{made_by}\n\n{tables['jamming']}\n\n"
+                                    f"## X*_S\n\n{tables['x_star']}\n")
     q_md = f"# Partial Q̃ℓ at φ_J\n\n{made_by} Over {Q_TABLE_SET}.\n\n{tables['q_phi_j']}\n"
     if tables["q_phi_j_2"]:
         q_md += f"\n## At the second transition\n\n{tables['q_phi_j_2']}\n"
@@ -113,7 +124,7 @@ def write_source(out: Path, path: Path, info: dict, notes: dict) -> Path:
     The store is named, not located: a committed report names no machine's paths."""
     source = {"store": Path(path).resolve().name, "run_params": info.get("run_params", {}),
               "code_version": info.get("code_version"), "store_created": info.get("created"),
-              "written": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+              "written": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
               "cell_notes": [{"delta": d, "x_s": x, "notes": list(n)} for (d, x), n in sorted(notes.items())]}
     target = out / SOURCE_FILE
     target.write_text(json.dumps(source, indent=1, sort_keys=True))
@@ -134,17 +145,21 @@ def _status_section(ds, records) -> tuple[str, dict]:
             reason = (records.get(rid) or {}).get("reason", "")
             failed_rows.append([rid, f"{delta:g}", f"{x_s:g}", str(seed), reason.replace("|", "/").replace("\n", " ")])
         elif st == "damaged":
-            reason = (records.get(rid) or {}).get("reason") or "; ".join(_store.damaged_runs(ds.attrs.get("store", "")).get(rid, []))
+            reason = ((records.get(rid) or {}).get("reason")
+                      or "; ".join(_store.damaged_runs(ds.attrs.get("store", "")).get(rid, [])))
             damaged_rows.append([rid, f"{delta:g}", f"{x_s:g}", str(seed), reason.replace("|", "/").replace("\n", " ")])
         elif st != "done":
             running = _store.running_path(ds.attrs.get("store", ""), rid).exists() if ds.attrs.get("store") else False
-            missing_rows.append([rid, f"{delta:g}", f"{x_s:g}", str(seed), "running or interrupted" if running else "not run"])
+            missing_rows.append([rid, f"{delta:g}", f"{x_s:g}", str(seed),
+                                 "running or interrupted" if running else "not run"])
     damaged = f"{counts['damaged']} damaged, " if counts["damaged"] else ""
-    text = [f"{counts['done']} done, {counts['failed']} failed, {damaged}{counts['missing']} missing of {sum(counts.values())} runs."]
+    text = [f"{counts['done']} done, {counts['failed']} failed, {damaged}{counts['missing']} missing "
+            f"of {sum(counts.values())} runs."]
     if failed_rows:
         text += ["", "Failed runs:", "", md_table(["run id", "δ", "X_S", "seed", "reason"], failed_rows)]
     if damaged_rows:
-        text += ["", "Damaged runs (done, but a file they wrote is missing or altered: excluded from every table and mean; "
+        text += ["", "Damaged runs (done, but a file they wrote is missing or altered: excluded from every table and "
+                 "mean; "
                  "re-run `python -m sweeps.run` with the spec to recompute them):", "",
                  md_table(["run id", "δ", "X_S", "seed", "damage"], damaged_rows)]
     if missing_rows:
@@ -161,14 +176,17 @@ def protocol_text(params: dict) -> str:
                 f"{params.get('fire_force_tol')} × mean contact force; intervals where n_L or n_S changes bisected to "
                 f"{params.get('phi_resolution')})")
     if params.get("protocol", "dynamic") == "quasistatic":
-        return (f"quasi-static protocol (FIRE 2.0 minimisation after every affine step of Δφ = {params.get('phi_step')}, "
-                f"max |F_i| ≤ {params.get('fire_force_tol')} × mean contact force; unloading intervals where n_L or n_S "
+        return (f"quasi-static protocol (FIRE 2.0 minimisation after every affine step of "
+                f"Δφ = {params.get('phi_step')}, "
+                f"max |F_i| ≤ {params.get('fire_force_tol')} × mean contact force; unloading intervals where n_L "
+                "or n_S "
                 f"changes bisected to {params.get('phi_resolution')})")
     unload = params.get("rate_unload") or (params.get("rate_load") or 0.0) / 10.0
     return f"dynamic protocol (rate_load {params.get('rate_load')}, rate_unload {unload:g})"
 
 
-def _index_text(path, info, ds, jam, records, tables, figures, csvs, reduction_paths, out, deltas, max_x_s, elapsed) -> str:
+def _index_text(path, info, ds, jam, records, tables, figures, csvs, reduction_paths, out, deltas, max_x_s,
+                elapsed) -> str:
     from granjam.provenance import code_version
 
     status_md, counts = _status_section(ds, records)
@@ -182,7 +200,8 @@ def _index_text(path, info, ds, jam, records, tables, figures, csvs, reduction_p
         "",
         "## Spec",
         "",
-        f"- grid: δ = {', '.join(f'{d:g}' for d in ds.delta.values)}; X_S = {', '.join(f'{x:g}' for x in ds.x_s.values)}; "
+        f"- grid: δ = {', '.join(f'{d:g}' for d in ds.delta.values)}; "
+        f"X_S = {', '.join(f'{x:g}' for x in ds.x_s.values)}; "
         f"seeds = {', '.join(str(int(s)) for s in ds.seed.values)}",
         f"- φ grid: {float(ds.phi.min()):.4g} … {float(ds.phi.max()):.4g} in steps of {info.get('phi_step')}",
         f"- {protocol_text(params)}",
@@ -214,8 +233,10 @@ def _index_text(path, info, ds, jam, records, tables, figures, csvs, reduction_p
         "## Jamming densities",
         "",
         f"Made by the {protocol_text(params)}. "
-        "φ_J^L: the steepest step of n_L, φ_J^S: the highest-φ step of n_S that brings ≥ 20 % of the small particles into contact, on the unloading branch (five-point "
-        "derivative, parabolic sub-grid refinement; the full rule is under Rules), per run; mean ± sample standard deviation over the seeds where the transition was found (count in "
+        "φ_J^L: the steepest step of n_L, φ_J^S: the highest-φ step of n_S that brings ≥ 20 % of the small "
+        "particles into contact, on the unloading branch (five-point "
+        "derivative, parabolic sub-grid refinement; the full rule is under Rules), per run; mean ± sample standard "
+        "deviation over the seeds where the transition was found (count in "
         "parentheses). φ_J is the first (or only) transition, φ_J,2 the second one. 'missing': no done run in the "
         "cell; 'not found': the runs show no step.",
         ""]
@@ -223,7 +244,8 @@ def _index_text(path, info, ds, jam, records, tables, figures, csvs, reduction_p
         res = jam["fine_resolution"].values
         res_text = f"{np.nanmin(res):.3g}" if np.isfinite(res).any() else "n.d."
         lines += ["φ_J (fine): midpoint of the sharpest single-sample rise of n/share among the run's fine unloading "
-                  f"samples within 2 Δφ of the grid value (`jamming.sharpest_step`; finest sample spacing {res_text}).", ""]
+                  "samples within 2 Δφ of the grid value (`jamming.sharpest_step`; "
+                  f"finest sample spacing {res_text}).", ""]
     lines += [
         tables["jamming"],
         "",
@@ -235,17 +257,22 @@ def _index_text(path, info, ds, jam, records, tables, figures, csvs, reduction_p
         "",
         "## Partial Q̃ℓ at φ_J",
         "",
-        f"Made by the {protocol_text(params)}. Unloading sample at the lowest grid φ ≥ φ_J, mean ± std over seeds, over {Q_TABLE_SET}. LL, SS at ℓ = 6; LS/SL at ℓ = 8/8 for "
-        f"δ ≥ {R.MIXED_ELL_THRESHOLD:.4f} (cubic CsCl-like lattice, ideal at δ = 0.732), 6/3 below (triangular/hexagonal, "
+        f"Made by the {protocol_text(params)}. Unloading sample at the lowest grid φ ≥ φ_J, mean ± std over seeds, "
+        f"over {Q_TABLE_SET}. LL, SS at ℓ = 6; LS/SL at ℓ = 8/8 for "
+        f"δ ≥ {R.MIXED_ELL_THRESHOLD:.4f} (cubic CsCl-like lattice, ideal at δ = 0.732), 6/3 below "
+        "(triangular/hexagonal, "
         "ideal at δ = 0.211): the nearer ideal size ratio decides.",
         "",
         tables["q_phi_j"],
     ]
     if tables["q_phi_j_2"]:
         lines += ["", "### At the second transition (φ_J,2 = φ_J^S)", "", tables["q_phi_j_2"]]
-    lines += ["", "<details><summary>Every stored ℓ</summary>", "", tables["q_all"], "", "</details>", "", "## Figures", ""]
-    lines += [f"S(q) and P(Q̃6) figures for δ = {', '.join(f'{d:g}' for d in deltas) or '—'} (the store's δ nearest to 0.15 and "
-              f"0.73), at most {max_x_s} X_S each; S(q) from one seed (the lowest done seed), exact (every wave vector of each shell), P(Q̃6) pooled over done seeds.", ""]
+    lines += ["", "<details><summary>Every stored ℓ</summary>", "", tables["q_all"], "", "</details>", "",
+              "## Figures", ""]
+    lines += [f"S(q) and P(Q̃6) figures for δ = {', '.join(f'{d:g}' for d in deltas) or '—'} "
+              "(the store's δ nearest to 0.15 and "
+              f"0.73), at most {max_x_s} X_S each; S(q) from one seed (the lowest done seed), exact (every wave "
+              "vector of each shell), P(Q̃6) pooled over done seeds.", ""]
     for f in figures:
         lines += [f"### {f.title}", "", f"![{f.title}]({f.file})", "", f.caption, ""]
     lines += ["## Files", ""]

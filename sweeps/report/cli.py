@@ -32,8 +32,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "committed report folder (with its report.json) may stand in for the store")
     parser.add_argument("--out", help="output folder (default: <store name without .zarr>-report beside the store)")
     parser.add_argument("--sq-delta", type=float, action="append",
-                        help="size ratio for the S(q) and P(Q~6) figures (repeatable; default: the store's nearest to 0.15 and 0.73)")
-    parser.add_argument("--max-x-s", type=int, default=MAX_X_S, help=f"X_S values per S(q)/P(Q~6) figure (default {MAX_X_S})")
+                        help="size ratio for the S(q) and P(Q~6) figures (repeatable; default: the store's nearest "
+                             "to 0.15 and 0.73)")
+    parser.add_argument("--max-x-s", type=int, default=MAX_X_S,
+                        help=f"X_S values per S(q)/P(Q~6) figure (default {MAX_X_S})")
     add_version_argument(parser)
     return parser
 

@@ -29,6 +29,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -37,12 +38,12 @@ import xarray as xr
 from granjam.params import LIMIT_FIELDS
 from sweeps import reductions as R
 from sweeps import store as _store
-from sweeps.report.build import SOURCE_FILE, protocol_text
 from sweeps.refine import read_refinement
+from sweeps.report.build import SOURCE_FILE, protocol_text
 from sweeps.report.data import jamming_with_fine
 from sweeps.report.diagram import cell_notes
 from sweeps.report.figures import figure_phi_j
-from sweeps.report.tables import fmt_stat, md_table, x_star_table
+from sweeps.report.tables import cell_stat, md_table, x_star_table
 from sweeps.store import StoreError
 
 #: per-cell counts, 0 (not NaN) where a store has no runs
@@ -81,11 +82,13 @@ def report_jamming(folder) -> tuple[dict, xr.Dataset, dict]:
         source = json.loads((folder / SOURCE_FILE).read_text())
         with open(folder / "jamming.csv", newline="") as f:
             rows = list(csv.DictReader(f))
-        cells = {_key(r["delta"], r["x_s"]): {k: _csv_value(v) for k, v in r.items() if k not in ("delta", "x_s")} for r in rows}
+        cells = {_key(r["delta"], r["x_s"]): {k: _csv_value(v) for k, v in r.items() if k not in ("delta", "x_s")}
+                 for r in rows}
     except (OSError, ValueError, KeyError) as err:
         raise StoreError(f"{folder}: not a readable report folder ({err})") from None
     if not cells or "n_runs" not in next(iter(cells.values())) or "run_params" not in source:
-        raise StoreError(f"{folder}: not a report folder of a store (jamming.csv without n_runs, or report.json without run_params)")
+        raise StoreError(f"{folder}: not a report folder of a store (jamming.csv without n_runs, or report.json "
+                         "without run_params)")
     deltas, x_values = sorted({d for d, _ in cells}), sorted({x for _, x in cells})
     names = sorted(next(iter(cells.values())))
     data = {name: np.full((len(deltas), len(x_values)), np.nan) for name in names}
@@ -130,7 +133,8 @@ def join_stores(parts: list[tuple[str, dict, xr.Dataset]]) -> tuple[xr.Dataset, 
                     continue
                 key = _key(delta, x_s)
                 if key in owner:
-                    raise StoreError(f"(delta = {delta:g}, x_s = {x_s:g}) is in two stores ({owner[key][0]} and {label}); "
+                    raise StoreError(f"(delta = {delta:g}, x_s = {x_s:g}) is in two stores "
+                                     f"({owner[key][0]} and {label}); "
                                      "a combined diagram takes each cell from one store")
                 owner[key] = (label, info["run_params"])
     if not owner:
@@ -141,7 +145,7 @@ def join_stores(parts: list[tuple[str, dict, xr.Dataset]]) -> tuple[xr.Dataset, 
     cells = [_cell_part(jam) for _, _, jam in parts]
     names = sorted(set().union(*(c.data_vars for c in cells)))
     data = {name: np.full((len(deltas), len(x_values)), np.nan) for name in names}
-    for (label, _, jam), part in zip(parts, cells):
+    for (label, _, _jam), part in zip(parts, cells):
         for i, delta in enumerate(deltas):
             for j, x_s in enumerate(x_values):
                 if owner.get((delta, x_s), (None,))[0] != label:
@@ -205,7 +209,8 @@ def second_line_onset(joined: xr.Dataset) -> dict:
 
 
 def _table(joined, owner, notes: dict) -> tuple[str, list[dict]]:
-    header = ["δ", "X_S", "store", "protocol", "N", "runs done", "φ_J^L", "φ_J^S", "two transitions (fraction)", "φ_J", "φ_J,2",
+    header = ["δ", "X_S", "store", "protocol", "N", "runs done", "φ_J^L", "φ_J^S", "two transitions (fraction)",
+              "φ_J", "φ_J,2",
               "notes"]
     rows, records = [], []
     for delta in joined.delta.values:
@@ -215,7 +220,7 @@ def _table(joined, owner, notes: dict) -> tuple[str, list[dict]]:
             n_runs, n_done = int(c.n_runs), int(c.n_done)
             if n_runs == 0:
                 continue
-            stat = lambda name: fmt_stat(float(c[f"{name}_mean"]), float(c[f"{name}_std"]), int(c[f"{name}_count"]), n_done)  # noqa: E731
+            stat = partial(cell_stat, c, n_done=n_done)
             two = "missing" if n_done == 0 else f"{float(c.two_fraction):.2f}"
             rows.append([f"{delta:g}", f"{x_s:g}", label, params.get("protocol", "dynamic"), str(params.get("n", "")),
                          f"{n_done}/{n_runs}", stat("phi_j_L"), stat("phi_j_S"), two, stat("phi_j"),
@@ -223,7 +228,8 @@ def _table(joined, owner, notes: dict) -> tuple[str, list[dict]]:
                          "; ".join(notes.get((label, _key(delta, x_s)), []))])
             records.append({"delta": float(delta), "x_s": float(x_s), "store": label,
                             "protocol": params.get("protocol", "dynamic"), "n": params.get("n"), "n_runs": n_runs,
-                            "n_done": n_done, **{f"{q}_{k}": float(c[f"{q}_{k}"]) for q in ("phi_j_L", "phi_j_S", "phi_j", "phi_j_2")
+                            "n_done": n_done,
+                            **{f"{q}_{k}": float(c[f"{q}_{k}"]) for q in ("phi_j_L", "phi_j_S", "phi_j", "phi_j_2")
                                                    for k in ("mean", "std", "count")},
                             "two_fraction": float(c.two_fraction)})
     return md_table(header, rows), records
@@ -271,7 +277,8 @@ def combined_diagram(stores, out_dir) -> Path:
                  f"{onset['smallest_above_without']:g}] (paper: δ_min ≈ 0.225). δ with a second line: "
                  f"{', '.join(f'{d:g}' for d in onset['with_second_line'])}.")
     elif math.isfinite(onset["largest_with"]):
-        where = f"The second line is found up to the largest δ with done runs, {onset['largest_with']:g} (paper: δ_min ≈ 0.225)."
+        where = (f"The second line is found up to the largest δ with done runs, {onset['largest_with']:g} "
+                 "(paper: δ_min ≈ 0.225).")
     else:
         where = "No δ with done runs shows a second line (paper: δ_min ≈ 0.225)."
     made_by = "\n".join(f"- {label}" + (f" (the report of `{info['store']}`)" if info.get("store") else "")
@@ -279,7 +286,8 @@ def combined_diagram(stores, out_dir) -> Path:
                         f"{protocol_text(info['run_params'])}, N = {info['run_params']['n']}"
                         for label, info, _ in parts)
     text = [
-        "# The jamming diagram across δ", "", "Sources (each (δ, X_S) cell from one store, or from the committed report of "
+        "# The jamming diagram across δ", "",
+        "Sources (each (δ, X_S) cell from one store, or from the committed report of "
         "one):", "", made_by, "",
         f"![{figure.title}]({figure.file})", "", figure.caption, "", "## Where the second line starts", "", where, "",
         "## Jamming densities", "", table, "", "## X*_S and X°_S", "", x_star_table(joined), "",

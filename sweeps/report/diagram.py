@@ -11,7 +11,8 @@ def cell_notes(records: dict, refinement: dict | None) -> dict:
     """{(delta, x_s): [note, ...]}: 'refined (x_star, level 1)', 'range does not bracket (k/n runs)'."""
     notes: dict = {}
     for p in (refinement or {}).get("added", []):
-        notes.setdefault((float(p["delta"]), float(p["x_s"])), []).append(f"refined ({p['feature']}, level {p['level']})")
+        notes.setdefault((float(p["delta"]), float(p["x_s"])), []).append(
+            f"refined ({p['feature']}, level {p['level']})")
     counts: dict = {}
     for r in records.values():
         if r.get("status") != "done":
@@ -41,7 +42,8 @@ def bracket_section(records: dict) -> str:
     else:
         text += [f"All {len(done) - len(unchecked)} checked done runs bracket their transitions."]
     if unchecked:
-        text += ["", f"{len(unchecked)} done run(s) were not checked (written before the check existed, or no n_L / n_S)."]
+        text += ["", f"{len(unchecked)} done run(s) were not checked (written before the check existed, "
+                 "or no n_L / n_S)."]
     return "\n".join(text)
 
 
@@ -52,12 +54,14 @@ def refinement_section(refinement: dict | None) -> str:
     added = refinement.get("added", [])
     state = "complete" if refinement.get("complete") else "not complete"
     text = [f"[grid] x_s_refine: levels = {refinement.get('levels')}, max_runs = {refinement.get('max_runs')}; "
-            f"{len(added)} X_S point(s) added; {state}" + (f" ({refinement['note']})" if refinement.get("note") else "") + ".",
+            f"{len(added)} X_S point(s) added; {state}"
+            + (f" ({refinement['note']})" if refinement.get("note") else "") + ".",
             "Each added point bisects the interval in which the two-transition region of its δ ends (x_star: X*_S) or "
             "starts (x_s_end: X°_S); it is marked 'refined' in the jamming table.", ""]
     if added:
         rows = [[f"{p['delta']:g}", f"{p['x_s']:g}", p["feature"], str(p["level"]),
-                 f"{p['interval'][0]:g}–{p['interval'][1]:g}", ", ".join(f"{k} = {v:g}" for k, v in p.get("overrides", {}).items()) or "—"]
+                 f"{p['interval'][0]:g}–{p['interval'][1]:g}",
+                 ", ".join(f"{k} = {v:g}" for k, v in p.get("overrides", {}).items()) or "—"]
                 for p in sorted(added, key=lambda p: (p["delta"], p["x_s"]))]
         text.append(md_table(["δ", "X_S", "feature", "level", "bisected interval", "overrides"], rows))
     return "\n".join(text)

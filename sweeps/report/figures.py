@@ -39,7 +39,7 @@ def _per_delta_curves(ds, jam, out: Path, name: str, curves, ylabel: str, title:
     for ax, delta in zip(axes, deltas):
         drawn = False
         for j, x_s in enumerate(ds.x_s.values):
-            for k, (values, style, label) in enumerate(curves):
+            for k, (values, style, _label) in enumerate(curves):
                 v = values.sel(delta=delta, x_s=x_s).transpose("seed", "phi").values
                 lab = f"$X_\\mathrm{{S}}$ = {x_s:g}" if k == 0 else None
                 drawn |= plot_band(ax, phi, v, colors[j], style, lab)
@@ -48,7 +48,7 @@ def _per_delta_curves(ds, jam, out: Path, name: str, curves, ylabel: str, title:
                 if math.isfinite(m):
                     ax.axvline(m, color=colors[j], ls=":", lw=0.9)
         if len(curves) > 1 and drawn:
-            for values, style, label in curves:
+            for _values, style, label in curves:
                 ax.plot([], [], style, color="0.3", label=label)
         ax.set_title(f"δ = {delta:g}")
         ax.set_xlabel(r"$\phi$")
@@ -76,9 +76,11 @@ def figure_derivatives(ds, jam, out: Path) -> Figure:
     d_l, d_s = R.unloading_derivative(ds, "n_L"), R.unloading_derivative(ds, "n_S")
     _per_delta_curves(ds, jam, out, name, [(d_l, "-", r"$\partial n_\mathrm{L}/\partial\phi$"),
                                            (d_s, "--", r"$\partial n_\mathrm{S}/\partial\phi$")],
-                      r"$\partial n_\nu / \partial \phi$", "Derivatives of n_L and n_S (five-point, unloading)", mark="phi_j")
+                      r"$\partial n_\nu / \partial \phi$", "Derivatives of n_L and n_S (five-point, unloading)",
+                      mark="phi_j")
     return Figure("dn_dphi", "Fig. 5: ∂n_L/∂φ and ∂n_S/∂φ", name,
-                  "Five-point derivative per run, mean over seeds; dotted lines: φ_J (seed mean). The maxima define φ_J^L and φ_J^S.")
+                  "Five-point derivative per run, mean over seeds; dotted lines: φ_J (seed mean). The maxima define "
+                  "φ_J^L and φ_J^S.")
 
 
 def figure_phi_j(jam, out: Path) -> Figure:
@@ -109,7 +111,8 @@ def figure_phi_j(jam, out: Path) -> Figure:
         majority = c.two_transitions_cell.values.astype(bool)
         ok2 = np.isfinite(m2) & majority
         if ok2.any():
-            ax.errorbar(xs[ok2], m2[ok2], yerr=np.nan_to_num(s2[ok2]), fmt=markers[i % len(markers)], color=colors[i], capsize=2)
+            ax.errorbar(xs[ok2], m2[ok2], yerr=np.nan_to_num(s2[ok2]), fmt=markers[i % len(markers)], color=colors[i],
+                        capsize=2)
         minority = np.isfinite(m2) & ~majority
         if minority.any():
             ax.plot(xs[minority], m2[minority], "x", color=colors[i], ms=5,
@@ -126,7 +129,8 @@ def figure_phi_j(jam, out: Path) -> Figure:
     return Figure("phi_j", "Fig. 6: φ_J versus X_S", name,
                   "Mean ± std over seeds. Open symbols: first (or only) transition; solid: second transition "
                   "(cells with two transitions in more than half their seeds; the mean over those runs); crosses: a "
-                  "second step in fewer than half the seeds. Solid line: Furnas model, dash-dotted: its additional line, dashed: φ_J^mono = 0.64.")
+                  "second step in fewer than half the seeds. Solid line: Furnas model, dash-dotted: its additional "
+                  "line, dashed: φ_J^mono = 0.64.")
 
 
 def jump_configs(configs, target: float):
@@ -176,7 +180,8 @@ def _sq_panels(fig_axes, curves):
             no_data(ax, "no kept configuration")
 
 
-def figures_structure_factor(jam, configs: KeptConfigurations, out: Path, deltas, max_x_s: int, q_max: float) -> list[Figure]:
+def figures_structure_factor(jam, configs: KeptConfigurations, out: Path, deltas, max_x_s: int,
+                             q_max: float) -> list[Figure]:
     """Figs. 7-8 (S(q) at phi_J per X_S, chosen deltas, one seed) and Fig. 9 (before / at the transitions)."""
     from granjam.analysis.structure import structure_factors
 
@@ -199,7 +204,8 @@ def figures_structure_factor(jam, configs: KeptConfigurations, out: Path, deltas
         name = f"figures/fig07_08_sq_delta{delta:g}.png"
         save_figure(fig, out / name)
         figures.append(Figure(f"sq_{delta:g}", f"Figs. 7-8: S(q) at φ_J, δ = {delta:g}", name,
-                              "Kept unloading configuration at φ_J (the sample above the largest drop of n_L or n_S nearest "
+                              "Kept unloading configuration at φ_J (the sample above the largest drop of n_L "
+                              "or n_S nearest "
                               "to φ_J), one seed per X_S."))
     # Fig. 9: before, at the first and at the second transition, for one cell
     cell = _fig9_cell(jam, deltas)
@@ -212,7 +218,8 @@ def figures_structure_factor(jam, configs: KeptConfigurations, out: Path, deltas
         second, _ = jump_configs([c for c in kept if first is None or c.label != first.label],
                                   float(jam.phi_j_2.sel(delta=delta, x_s=x_s, seed=seed)))
         before = _below(kept, letter) if letter else None
-        for config, text, color, style in ((before, "before", "tab:gray", "--"), (first, "at first $\\phi_J$", "tab:blue", "-"),
+        for config, text, color, style in ((before, "before", "tab:gray", "--"),
+                                           (first, "at first $\\phi_J$", "tab:blue", "-"),
                                            (second, "at second $\\phi_J$", "tab:red", "-")):
             if config is not None:
                 sf = structure_factors(config.pos, config.box, config.species, q_max=q_max)
@@ -223,8 +230,10 @@ def figures_structure_factor(jam, configs: KeptConfigurations, out: Path, deltas
     name = "figures/fig09_sq_before_at.png"
     save_figure(fig, out / name)
     figures.append(Figure("sq_before_at", "Fig. 9: S(q) before and at the transitions", name,
-                          "Before: the kept sample just below the largest drop (below_jump); at: the sample above it. The cell "
-                          "is the lowest X_S with two transitions at the smallest such δ, else the lowest X_S of the first "
+                          "Before: the kept sample just below the largest drop (below_jump); at: the sample above "
+                          "it. The cell "
+                          "is the lowest X_S with two transitions at the smallest such δ, else the lowest X_S of "
+                          "the first "
                           "chosen δ."))
     return figures
 
@@ -318,8 +327,10 @@ def figures_q6_distribution(jam, configs: KeptConfigurations, out: Path, deltas,
         name = f"figures/fig10_11_p_q6_delta{delta:g}.png"
         save_figure(fig, out / name)
         figures.append(Figure(f"p_q6_{delta:g}", f"Figs. 10-11: P(Q̃6) per species, δ = {delta:g}", name,
-                              "Pooled over the done seeds (particle counts in the legend). Left: every particle with at "
-                              "least one contact (single-contact particles give the spike at Q̃6 = 1); right: the backbone "
+                              "Pooled over the done seeds (particle counts in the legend). Left: every particle "
+                              "with at "
+                              "least one contact (single-contact particles give the spike at Q̃6 = 1); right: "
+                              "the backbone "
                               "after iterative rattler removal (at least 4 contacts, so no single-contact particle). "
                               "Q̃6 of a particle is over all its contacts. Dashed / dotted lines: Q̃6 of HCP (0.48) and "
                               "FCC (0.57)."))

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+
 def new_figure(n_panels: int, ncols_max: int = 3, width: float = 4.3, height: float = 3.4):
     from matplotlib.figure import Figure as MplFigure
 

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import math
+from functools import partial
 from pathlib import Path
 
 from sweeps import reductions as R
+
 
 def fmt_num(value, digits=4) -> str:
     return f"{value:.{digits}f}" if value is not None and math.isfinite(value) else "n.d."
@@ -20,6 +22,11 @@ def fmt_stat(mean, std, count, n_done, digits=4) -> str:
     text = f"{mean:.{digits}f}"
     text += f" ± {std:.{digits}f}" if count >= 2 and math.isfinite(std) else ""
     return text + f" ({int(count)})"
+
+
+def cell_stat(cell, name: str, n_done: int, digits: int = 4) -> str:
+    """`fmt_stat` of the `<name>_mean`, `<name>_std` and `<name>_count` variables of one table cell."""
+    return fmt_stat(float(cell[f"{name}_mean"]), float(cell[f"{name}_std"]), int(cell[f"{name}_count"]), n_done, digits)
 
 
 def md_table(header: list[str], rows: list[list[str]]) -> str:
@@ -60,10 +67,11 @@ def jamming_table(jam, notes: dict | None = None) -> str:
             n_runs, n_done, n_failed = int(c.n_runs), int(c.n_done), int(c.n_failed)
             if n_runs == 0:
                 continue
-            stat = lambda name: fmt_stat(float(c[f"{name}_mean"]), float(c[f"{name}_std"]), int(c[f"{name}_count"]), n_done)  # noqa: E731
+            stat = partial(cell_stat, c, n_done=n_done)
             two = "missing" if n_done == 0 else f"{int(c.two_transitions.sum())}/{n_done}"
             second = stat("phi_j_2") if n_done and int(c.phi_j_2_count) else ("missing" if not n_done else "—")
-            row = [f"{delta:g}", f"{x_s:g}", _runs_cell(n_runs, n_done, n_failed, int(c.get("n_damaged", 0))), stat("phi_j_L"), stat("phi_j_S"), two,
+            row = [f"{delta:g}", f"{x_s:g}", _runs_cell(n_runs, n_done, n_failed, int(c.get("n_damaged", 0))),
+                   stat("phi_j_L"), stat("phi_j_S"), two,
                    stat("phi_j"), second]
             if fine:
                 row += [stat("phi_j_L_fine"), stat("phi_j_S_fine")]
@@ -79,7 +87,8 @@ def x_star_table(jam) -> str:
     rows = []
     for delta in jam.delta.values:
         c = jam.sel(delta=delta)
-        rows.append([f"{delta:g}", fmt_num(float(c.x_star), 3), fmt_num(float(c.x_star_grid), 3), fmt_num(float(c.x_s_end), 3),
+        rows.append([f"{delta:g}", fmt_num(float(c.x_star), 3), fmt_num(float(c.x_star_grid), 3),
+                     fmt_num(float(c.x_s_end), 3),
                      f"{furnas_x_star():.3f}"])
     return md_table(["δ", "X*_S (interpolated)", "X*_S (grid)", "X°_S", "Furnas X*_S"], rows)
 
@@ -96,8 +105,10 @@ def q_table(jam, q, at: str) -> str:
             n_runs, n_done = int(j.n_runs), int(j.n_done)
             if n_runs == 0 or (at != "phi_j" and int(c.phi_sampled_count) == 0):
                 continue
-            stat = lambda name: fmt_stat(float(c[f"{name}_mean"]), float(c[f"{name}_std"]), int(c[f"{name}_count"]), n_done)  # noqa: E731
-            rows.append([f"{delta:g}", f"{x_s:g}", _runs_cell(n_runs, n_done, int(j.n_failed), int(j.get("n_damaged", 0))), ell, stat("phi_sampled")]
+            stat = partial(cell_stat, c, n_done=n_done)
+            rows.append([f"{delta:g}", f"{x_s:g}",
+                         _runs_cell(n_runs, n_done, int(j.n_failed), int(j.get("n_damaged", 0))),
+                         ell, stat("phi_sampled")]
                         + [stat(f"q_paper_{cfg}") for cfg in ("LL", "SS", "LS", "SL")])
     return md_table(header, rows)
 
@@ -118,7 +129,7 @@ def q_all_table(jam, q) -> str:
                 if at != "phi_j" and int(c.phi_sampled_count) == 0:
                     continue
                 rows.append([f"{delta:g}", f"{x_s:g}", "φ_J" if at == "phi_j" else "φ_J,2"]
-                            + [fmt_stat(float(c[f"{n}_mean"]), float(c[f"{n}_std"]), int(c[f"{n}_count"]), n_done, 3) for n in names])
+                            + [cell_stat(c, n, n_done, 3) for n in names])
     return md_table(header, rows)
 
 

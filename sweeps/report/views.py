@@ -115,7 +115,8 @@ def figures_packings_at_jamming(jam, configs: KeptConfigurations, out: Path, del
             no_data(axes[1])
         for row, x_s in enumerate(xs):
             seed = done_seeds(jam, delta, x_s)[0]
-            config, _ = jump_configs(configs.get(delta, x_s, seed), float(jam.phi_j.sel(delta=delta, x_s=x_s, seed=seed)))
+            config, _ = jump_configs(configs.get(delta, x_s, seed),
+                                     float(jam.phi_j.sel(delta=delta, x_s=x_s, seed=seed)))
             for ax, (code, who) in zip(axes[2 * row:2 * row + 2], ((0, "large"), (1, "small"))):
                 if config is None:
                     no_data(ax, "no kept configuration at φ_J")
@@ -123,7 +124,8 @@ def figures_packings_at_jamming(jam, configs: KeptConfigurations, out: Path, del
                 view = slab(config, config.species == code)
                 draw_slab(ax, config, view, values=config.q6)
                 ax.set_title(f"$X_\\mathrm{{S}}$ = {x_s:g}, {who} ({view.index.size} in "
-                             f"{view.z_low:.1f} ≤ z ≤ {view.z_high:.1f}), φ = {config.phi:.3f}, seed {seed}", fontsize=8)
+                             f"{view.z_low:.1f} ≤ z ≤ {view.z_high:.1f}), φ = {config.phi:.3f}, seed {seed}",
+                             fontsize=8)
         from matplotlib.cm import ScalarMappable
         from matplotlib.colors import Normalize
         from matplotlib.patches import Patch
@@ -136,10 +138,13 @@ def figures_packings_at_jamming(jam, configs: KeptConfigurations, out: Path, del
         name = f"figures/fig10_11_packings_delta{delta:g}.png"
         save_figure(fig, out / name)
         figures.append(Figure(f"packings_{delta:g}", f"Figs. 10-11 (c)-(f): packings at φ_J, δ = {delta:g}", name,
-                              "The kept unloading packing at φ_J (the sample above the largest drop of n_L or n_S nearest "
-                              "to φ_J) of the lowest done seed; a slab through the middle of the box seen from +z, large "
+                              "The kept unloading packing at φ_J (the sample above the largest drop of n_L or "
+                              "n_S nearest "
+                              "to φ_J) of the lowest done seed; a slab through the middle of the box seen from "
+                              "+z, large "
                               "(left) and small (right) particles apart, each disc of its radius coloured by its Q̃6 "
-                              f"(scale {Q6_RANGE[0]:g} … {Q6_RANGE[1]:g}; grey: no contact; single-contact particles have "
+                              f"(scale {Q6_RANGE[0]:g} … {Q6_RANGE[1]:g}; grey: no contact; single-contact "
+                              "particles have "
                               "Q̃6 = 1). The slab is one diameter of the species thick, widened where that shows few "
                               "particles (z range in the panel titles)."))
     return figures
@@ -174,7 +179,8 @@ def figure_packings_at_phi_max(jam, configs: KeptConfigurations, out: Path, max_
             draw_slab(ax, config, view, colors=np.asarray(SPECIES_COLORS, dtype=object)[config.species])
             counts = np.bincount(config.species[view.index], minlength=2)
             ax.set_title(f"δ = {delta:g}, $X_\\mathrm{{S}}$ = {x_s:g}, φ = {config.phi:.3f}, seed {seed}\n"
-                         f"{counts[0]} large, {counts[1]} small in {view.z_low:.1f} ≤ z ≤ {view.z_high:.1f}", fontsize=8)
+                         f"{counts[0]} large, {counts[1]} small in {view.z_low:.1f} ≤ z ≤ {view.z_high:.1f}",
+                         fontsize=8)
     from matplotlib.patches import Patch
 
     fig.legend(handles=[Patch(color=SPECIES_COLORS[0], label="large"), Patch(color=SPECIES_COLORS[1], label="small")],
@@ -183,8 +189,10 @@ def figure_packings_at_phi_max(jam, configs: KeptConfigurations, out: Path, max_
     name = "figures/fig03_packings_phi_max.png"
     save_figure(fig, out / name)
     return Figure("packings_phi_max", "Fig. 3: packings at φ_max", name,
-                  "The kept packing at φ_max (end of loading) of the lowest done seed, for the store's smallest and largest "
-                  "δ: a slab one large diameter thick through the middle of the box, seen from +z, discs of the particles' "
+                  "The kept packing at φ_max (end of loading) of the lowest done seed, for the store's smallest "
+                  "and largest "
+                  "δ: a slab one large diameter thick through the middle of the box, seen from +z, discs of the "
+                  "particles' "
                   "radii (blue: large, orange: small).")
 
 

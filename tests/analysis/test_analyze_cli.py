@@ -94,7 +94,8 @@ def test_bad_npz_is_refused_with_exit_2_naming_the_file(tmp_path, capsys, case):
 
 
 def _dump_text(n_declared, rows, cut=None):
-    text = f"ITEM: TIMESTEP\n0\nITEM: NUMBER OF ATOMS\n{n_declared}\nITEM: BOX BOUNDS pp pp pp\n0 4\n0 4\n0 4\nITEM: ATOMS id type radius x y z\n"
+    text = (f"ITEM: TIMESTEP\n0\nITEM: NUMBER OF ATOMS\n{n_declared}\nITEM: BOX BOUNDS pp pp pp\n0 4\n0 4\n0 4\n"
+            "ITEM: ATOMS id type radius x y z\n")
     text += "".join(f"{k + 1} 1 0.5 {k % 4 + 0.5} {k // 4 % 4 + 0.5} {k // 16 + 0.5}\n" for k in range(rows))
     return text if cut is None else text[:cut]
 
@@ -114,7 +115,8 @@ def test_bad_lammps_dump_is_refused_with_exit_2(tmp_path, case, expected):
     import subprocess
     import sys
 
-    cli = subprocess.run([sys.executable, "-m", "granjam.analyze", str(path)], capture_output=True, text=True, timeout=120)
+    cli = subprocess.run([sys.executable, "-m", "granjam.analyze", str(path)], capture_output=True, text=True,
+                         timeout=120)
     assert cli.returncode == 2, cli.stderr
     assert "Traceback" not in cli.stderr and cli.stderr.count("\n") == 1
     assert expected in cli.stderr and str(path) in cli.stderr

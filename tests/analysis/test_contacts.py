@@ -2,10 +2,15 @@
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from granjam.analysis.contacts import (
-    SUMMARY_KEYS, backbone, contact_summary, contacts_per_particle, find_contacts,
+    SUMMARY_KEYS,
+    backbone,
+    contact_summary,
+    contacts_per_particle,
+    find_contacts,
 )
 from granjam.params import LARGE, SMALL
 from naive import contacts_brute_force, summary_naive

@@ -4,7 +4,8 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from granjam.analysis.jamming import bulk_modulus, find_phi_j, five_point_derivative
 

@@ -2,7 +2,8 @@
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from granjam.analysis import lattices, order
@@ -48,7 +49,8 @@ def test_perfect_lattices(make, n_contacts, expected):
 def test_constants_match_naive_reference():
     lat = lattices.fcc()
     pair_i, pair_j = contacts(lat)
-    assert q_particle_naive(lat.pos, lat.box, lat.species, pair_i, pair_j, 6, 0) == pytest.approx(order.PERFECT_FCC_Q6, abs=1e-10)
+    q6 = q_particle_naive(lat.pos, lat.box, lat.species, pair_i, pair_j, 6, 0)
+    assert q6 == pytest.approx(order.PERFECT_FCC_Q6, abs=1e-10)
     # freud's float32 constant agrees to its precision
     assert order.PERFECT_FCC_Q6 == pytest.approx(0.57452416, abs=2e-7)
 
@@ -127,7 +129,8 @@ def test_kernel_equals_naive_per_particle(seed, delta):
                 assert q[i, cls, a] == pytest.approx(want, abs=1e-12), (i, ell, nb)
     table, q6 = q_tilde(pos, box, species, pair_i, pair_j)
     for config in ("all", "LS", "SL"):
-        assert table[ROW[config], COL[6]] == pytest.approx(q_tilde_naive(pos, box, species, pair_i, pair_j, 6, config), abs=1e-12)
+        expected = q_tilde_naive(pos, box, species, pair_i, pair_j, 6, config)
+        assert table[ROW[config], COL[6]] == pytest.approx(expected, abs=1e-12)
 
 
 def test_partial_normalisation_and_counts():
@@ -163,7 +166,7 @@ def test_steinhardt_front_end():
     pair_i, pair_j = contacts(lat)
     st_ = Steinhardt()
     with pytest.raises(RuntimeError, match="compute"):
-        st_.particle_order
+        _ = st_.particle_order
     st_.compute(lat.pos, lat.box, lat.species, pair_i, pair_j)
     np.testing.assert_allclose(st_.particle_order[:, COL[6]], order.PERFECT_FCC_Q6, atol=1e-9)
     table, _ = q_tilde(lat.pos, lat.box, lat.species, pair_i, pair_j)
@@ -195,7 +198,8 @@ def test_absent_species_give_nan_not_zero():
     lat = lattices.fcc()
     pair_i, pair_j = contacts(lat)
     q = particle_q(lat.pos, lat.box, lat.species, pair_i, pair_j)
-    for code, defined, undefined in ((LARGE, ("all", "LL"), ("SS", "LS", "SL")), (SMALL, ("all", "SS"), ("LL", "LS", "SL"))):
+    cases = ((LARGE, ("all", "LL"), ("SS", "LS", "SL")), (SMALL, ("all", "SS"), ("LL", "LS", "SL")))
+    for code, defined, undefined in cases:
         species = np.full(lat.n, code, np.int8)
         table, _ = q_tilde(lat.pos, lat.box, species, pair_i, pair_j)
         for config in defined:

@@ -18,7 +18,8 @@ def shell_counts(box, q_max, shell_width=None):
     r = int(np.ceil((n_shells + 0.5) * width))
     axis = np.arange(-r, r + 1)
     norm = np.sqrt(sum(c**2 for c in np.meshgrid(axis, axis, axis, indexing="ij"))).ravel()
-    return np.array([np.count_nonzero((norm >= (k + 0.5) * width) & (norm < (k + 1.5) * width)) for k in range(n_shells)])
+    return np.array([np.count_nonzero((norm >= (k + 0.5) * width) & (norm < (k + 1.5) * width))
+                     for k in range(n_shells)])
 
 
 def as_table(sf):

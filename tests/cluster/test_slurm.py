@@ -1,10 +1,16 @@
 """The SLURM launcher: worker lifetime from the job's wall time, in dask-jobqueue's generated job script."""
 
+import os
 import re
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 
 from cluster import slurm
+
+ROOT = Path(__file__).resolve().parents[2]
 
 # walltime -> (seconds, lifetime in seconds by the documented rule: walltime - max(10 min, 5 %))
 CASES = {
@@ -53,3 +59,55 @@ def test_cli_refuses_a_bad_walltime_before_anything(tmp_path, capsys):
     assert slurm.main([str(tmp_path / "absent.toml"), "--walltime", "00:05:00"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--walltime" in err[0] and "00:15:00" in err[0]
+
+
+BAD_SPEC = '[grid]\ndelta = "x"\nx_s = [0.3]\n'
+GOOD_SPEC = "[grid]\ndelta = [0.5]\nx_s = [0.3]\n\n[run]\nn = 100\n"
+
+
+def _one_line(text):
+    lines = [line for line in text.splitlines() if line.strip()]
+    assert "Traceback" not in text and len(lines) == 1, text
+    return lines[0]
+
+
+@pytest.mark.parametrize("case", ["bad value", "missing file", "not utf-8", "no jobs", "store is a file"])
+def test_cli_refuses_bad_input_in_one_line_with_exit_2_before_any_job(tmp_path, capsys, monkeypatch, case):
+    monkeypatch.setattr(slurm, "make_slurm_client", lambda *a, **k: pytest.fail("a job was queued"))
+    spec = tmp_path / "spec.toml"
+    spec.write_text(GOOD_SPEC)
+    args, expected = [str(spec)], None
+    if case == "bad value":
+        spec.write_text(BAD_SPEC)
+        expected = "invalid spec: " + f"{spec}:2: grid.delta: must be a non-empty list of numbers"
+    elif case == "missing file":
+        args, expected = [str(tmp_path / "absent.toml")], "invalid spec: "
+    elif case == "not utf-8":
+        spec.write_bytes(b"[grid]\ndelta = [0.5]\nx_s = [0.3]\n# \xff\n")
+        expected = "invalid spec: "
+    elif case == "no jobs":
+        args, expected = [str(spec), "--jobs", "0"], "invalid arguments: --jobs: must be >= 1, got 0"
+    else:
+        (tmp_path / "afile").write_text("")
+        args, expected = [str(spec), "--store", str(tmp_path / "afile")], "bad input: store "
+    assert slurm.main(args) == 2
+    assert _one_line(capsys.readouterr().err).startswith(expected)
+
+
+def test_python_m_cluster_slurm_with_a_bad_spec_is_one_line_and_exit_2(tmp_path):
+    spec = tmp_path / "bad.toml"
+    spec.write_text(BAD_SPEC)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+    done = subprocess.run([sys.executable, "-m", "cluster.slurm", str(spec)], cwd=tmp_path, env=env,
+                          capture_output=True, text=True, timeout=120, check=False)
+    assert done.returncode == 2, done.stderr
+    assert _one_line(done.stderr).startswith(f"invalid spec: {spec}:2: grid.delta:")
+    assert not list(tmp_path.glob("*.zarr")) and not (tmp_path / "results").exists()
+
+
+def test_python_m_cluster_warmup_refuses_an_unknown_argument_with_usage_and_exit_2(tmp_path):
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+    done = subprocess.run([sys.executable, "-m", "cluster.warmup", "--walltime", "1"], cwd=tmp_path, env=env,
+                          capture_output=True, text=True, timeout=120, check=False)
+    assert done.returncode == 2 and "Traceback" not in done.stderr
+    assert "unrecognized arguments: --walltime 1" in done.stderr

@@ -133,7 +133,8 @@ def run_page(text: str, folder: Path, page: str = "<page>", timeout_s: float = B
                 result = subprocess.run(["bash", "-e", "-c", block.code], cwd=folder, env=env, capture_output=True,
                                         text=True, timeout=timeout_s)
             except subprocess.TimeoutExpired as err:
-                raise _failure(page, block, f"timed out after {timeout_s:g} s\n{err.stdout or ''}{err.stderr or ''}")
+                output = f"{err.stdout or ''}{err.stderr or ''}"
+                raise _failure(page, block, f"timed out after {timeout_s:g} s\n{output}") from err
             if result.returncode != 0:
                 raise _failure(page, block, f"exit status {result.returncode}\n{result.stdout}{result.stderr}")
             done.append(block)

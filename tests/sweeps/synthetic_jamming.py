@@ -10,7 +10,7 @@ below DELTA_MIN.
 import numpy as np
 import xarray as xr
 
-from granjam.protocol import BRANCHES, SERIES_VARS, RunResult, phi_grid
+from granjam.protocol import BRANCHES, SERIES_VARS, RunResult, Schedule
 
 X_S_END, X_STAR, GAP, PHI_J, DELTA_MIN = 0.12, 0.33, 0.03, 0.70, 0.6
 
@@ -20,7 +20,7 @@ def phi_j(x_s: float, delta: float = 0.5) -> tuple[float, float]:
 
 
 def run_protocol(params, **kwargs):
-    phi = phi_grid(params)
+    phi = Schedule.of(params).phi
     n_large, n_small = params.counts
     share_l, share_s = n_large / params.n, n_small / params.n
     phi_l, phi_s = phi_j(params.x_s, params.delta)
@@ -31,5 +31,12 @@ def run_protocol(params, **kwargs):
         data[f"{name}_nr"] = data[name]
     data["pressure"] = (("branch", "phi"), np.stack([np.maximum(phi - PHI_J, 0.0)] * 2))
     series = xr.Dataset(data, coords={"branch": list(BRANCHES), "phi": phi})
-    stats = {"steps": 1, "dt": params.dt, "wall_s": 0.0, "particle_steps": params.n, "rebuilds": 0, "code_version": "synthetic"}
+    stats = {
+        "steps": 1,
+        "dt": params.dt,
+        "wall_s": 0.0,
+        "particle_steps": params.n,
+        "rebuilds": 0,
+        "code_version": "synthetic",
+    }
     return RunResult(params=params, series=series, configs=[], stats=stats, fine=None)

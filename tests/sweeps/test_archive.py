@@ -2,6 +2,7 @@
 that a sweep resumes from bit for bit; damaged archives and bad inputs refused with one line."""
 
 import errno
+import json
 import os
 import subprocess
 import sys
@@ -18,6 +19,9 @@ import zarr
 import sweeps
 from sweeps import archive, refine, store
 from sweeps import reductions as R
+from sweeps.archive import extract as archive_extract
+from sweeps.archive import members as archive_members
+from sweeps.archive import write as archive_write
 from sweeps.run import run_sweep
 from sweeps.spec import parse_spec
 
@@ -175,7 +179,7 @@ def _wait_for(condition, timeout=240.0, step=0.02):
 
 @pytest.mark.slow
 def test_an_interrupted_sweep_moved_by_archive_resumes_to_the_uninterrupted_result(tmp_path, dask_client):
-    spec = spec_of(seeds=1, n=100, rate_load="5e-4")
+    spec = spec_of(seeds=1, n=100, rate_load="1e-4")  # long enough (~5 s) for the stop to land mid-run
     (point,) = spec.points()
     path = tmp_path / "interrupted.zarr"
     result = {}
@@ -234,6 +238,32 @@ def test_plain_xarray_reads_the_archive(done_store, done_archive):
     done = sweeps.open_results(path).load()
     np.testing.assert_array_equal(through_zarr.n_L.values, done.n_L.values)
     assert not np.isnan(through_zarr.n_L.values).all()
+
+
+def test_an_extracted_store_keeps_the_chunk_checksums_and_plain_xarray_refuses_a_flipped_byte(done_store,
+                                                                                            done_archive, tmp_path):
+    """The archive moves the store's files byte for byte, so every array keeps its codecs (crc32c last)."""
+    path, spec = done_store
+    target = tmp_path / "extracted.zarr"
+    archive.extract_archive(done_archive, target)
+    codecs = {}
+    for meta in sorted(target.rglob("zarr.json")):
+        doc = json.loads(meta.read_text())
+        if doc.get("node_type") == "array":
+            codecs[meta.parent.relative_to(target).as_posix()] = [c["name"] for c in doc["codecs"]]
+    assert any("/configurations/" in f"/{name}" for name in codecs), codecs
+    assert {c[-1] for c in codecs.values()} == {"crc32c"}, codecs
+    victim = spec.points()[0]
+    record = store.read_status(target, victim.run_id)
+    chunk = target / next(name for name in record["files"] if name.startswith("n_L/"))
+    data = bytearray(chunk.read_bytes())
+    data[len(data) // 2] ^= 0x5A  # one byte, same size
+    chunk.write_bytes(bytes(data))
+    with pytest.raises(ValueError, match="checksum do not match"):
+        xr.open_zarr(str(target)).n_L.load()  # no granjam code in the read path
+    other = xr.open_zarr(str(target)).n_S.sel(delta=victim.delta, x_s=victim.x_s, seed=victim.seed).values
+    np.testing.assert_array_equal(other, xr.open_zarr(str(path)).n_S.sel(delta=victim.delta, x_s=victim.x_s,
+                                                                         seed=victim.seed).values)
 
 
 # --------------------------------------------------------------------------- (d) damage
@@ -315,8 +345,8 @@ FAILURES = pytest.mark.parametrize("error, code, start", [
 
 
 def _fail_after(monkeypatch, error, calls=2):
-    """The archive's copy loop raises `error` on its `calls`-th file."""
-    real, seen = archive._copy_hashing, {"n": 0}
+    """The archive's copy loop (writing or extracting) raises `error` on its `calls`-th file."""
+    real, seen = archive_members.copy_hashing, {"n": 0}
 
     def copy(source, target):
         seen["n"] += 1
@@ -324,7 +354,8 @@ def _fail_after(monkeypatch, error, calls=2):
             raise error
         return real(source, target)
 
-    monkeypatch.setattr(archive, "_copy_hashing", copy)
+    monkeypatch.setattr(archive_write, "copy_hashing", copy)
+    monkeypatch.setattr(archive_extract, "copy_hashing", copy)
 
 
 @FAILURES
@@ -440,9 +471,9 @@ def test_the_lock_check_of_a_read_only_store_and_a_sweep_exclude_each_other(done
     """Where the store cannot be written, the archive holds a shared flock on sweep.lock instead of the lock."""
     path, _ = done_store
     held_by_sweep = pytest.raises(store.StoreLockedError, match="being written by another sweep")
-    with store.StoreLock(path), held_by_sweep, archive._ReadOnlyLockCheck(path):
+    with store.StoreLock(path), held_by_sweep, archive_write._ReadOnlyLockCheck(path):
         pass
-    with archive._ReadOnlyLockCheck(path), pytest.raises(store.StoreLockedError):
+    with archive_write._ReadOnlyLockCheck(path), pytest.raises(store.StoreLockedError):
         store.StoreLock(path).acquire()
     with store.StoreLock(path) as held:  # both released
         assert held.held

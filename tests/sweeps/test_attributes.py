@@ -68,7 +68,8 @@ def assert_root_attrs(attrs: dict, spec) -> None:
     assert "Petit" in attrs["references"] and "Sperl" in attrs["references"]
     for name, value in spec.run.items():
         assert attrs[name] == value, name  # readable attributes, not only the JSON blob
-        assert f"{name} = {value:g}" in attrs["protocol"] or (name == "n" and f"{value} spheres" in attrs["protocol"]), name
+        text = attrs["protocol"]
+        assert f"{name} = {value:g}" in text or (name == "n" and f"{value} spheres" in text), name
     assert attrs["protocol"].startswith("protocol = dynamic: 100 spheres")  # the sentence keeps the field's value
     assert attrs["dt_fraction"] == 0.02  # a resolved default, the same for every run here
     assert attrs["phi_0"].startswith("per run: depends on (delta, x_s)")  # default_phi_bounds differs between the runs
@@ -146,7 +147,7 @@ def test_plain_xarray_sees_run_id_and_status_as_stored_coordinates(real_store):
     for point in spec.points():
         cell = (out["delta"].index(point.delta), out["x_s"].index(point.x_s), out["seed"].index(point.seed))
         record = store.read_status(path, point.run_id)  # the source of truth
-        get = lambda name: out[name][cell[0]][cell[1]][cell[2]]  # noqa: E731
+        get = lambda name, cell=cell: out[name][cell[0]][cell[1]][cell[2]]  # noqa: E731
         assert get("run_id") == point.run_id
         assert get("status") == record["status"] == ("done" if point.seed == 0 else "failed")
         if record["status"] == "done":
@@ -222,7 +223,7 @@ def test_the_coordinator_copy_follows_status_json_and_old_stores_gain_it(tmp_pat
     assert "status" not in xr.open_zarr(str(path)).coords
     done, failed = spec.points()[0], spec.points()[3]
     store.write_json_atomic(store.status_path(path, done.run_id), {"run_id": done.run_id, "status": "done", "steps": 11,
-                                                                      "dt": 0.01, "wall_s": 2.5, "particle_steps": 1100})
+                                                                  "dt": 0.01, "wall_s": 2.5, "particle_steps": 1100})
     store.write_json_atomic(store.status_path(path, failed.run_id), {"run_id": failed.run_id, "status": "failed"})
     store.prepare_store(path, spec, ["n_L"], "0.0.2")
     ds = xr.open_zarr(str(path))
@@ -232,10 +233,11 @@ def test_the_coordinator_copy_follows_status_json_and_old_stores_gain_it(tmp_pat
     assert (ds.status == "missing").sum() == 2
     assert ds.attrs["source"] == "granjam 0.0.2" and "granjam 0.0.1" in ds.attrs["history"]
     # the coordinator's per-run update copies status.json, whatever it says now
-    store.write_json_atomic(store.status_path(path, failed.run_id), {"run_id": failed.run_id, "status": "done", "steps": 5})
-    attributes.write_run_coordinates(path, cells[failed.key], failed.run_id)
+    store.write_json_atomic(store.status_path(path, failed.run_id),
+                            {"run_id": failed.run_id, "status": "done", "steps": 5})
+    store.write_run_coordinates(path, cells[failed.key], failed.run_id)
     store.status_path(path, done.run_id).unlink()
-    attributes.write_run_coordinates(path, cells[done.key], done.run_id)
+    store.write_run_coordinates(path, cells[done.key], done.run_id)
     ds = xr.open_zarr(str(path))
     assert str(at(failed).status.values) == "done" and float(at(failed).steps) == 5
     assert str(at(done).status.values) == "missing" and np.isnan(float(at(done).steps))
@@ -264,7 +266,9 @@ def test_shared_parameters_resolve_defaults_and_mark_what_depends_on_the_grid():
     assert shared["dt_fraction"] == 0.02 and not {"delta", "x_s", "seed"} & set(shared)
     one = attributes.shared_parameters(spec.run_defaults, [(0.73, 0.4, 0), (0.73, 0.4, 1)])
     assert one["phi_0"] == spec.points()[2].params.phi_0  # one (delta, x_s): the resolved default
-    assert "phi_step = 0.01" in attributes.protocol_text(shared) and "rate_load = 0.01" in attributes.protocol_text(shared)
+    text = attributes.protocol_text(shared)
+    assert "phi_step = 0.01" in text and "rate_load = 0.01" in text
     quasistatic = attributes.protocol_text({**shared, "protocol": "quasistatic"})
-    assert quasistatic.startswith("protocol = quasistatic:") and "FIRE" in quasistatic and "phi_resolution = 0.0001" in quasistatic
+    assert quasistatic.startswith("protocol = quasistatic:") and "FIRE" in quasistatic
+    assert "phi_resolution = 0.0001" in quasistatic
     assert "rate_load" not in quasistatic  # no loading rate in a quasi-static run

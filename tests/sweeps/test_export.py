@@ -7,12 +7,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from storage_faults import in_private_mounts, private_mounts_work, subprocess_env
 
 import sweeps
 from granjam import analyze
 from granjam.io import SPECIES_SYMBOLS
 from granjam.params import particle_counts
-from storage_faults import in_private_mounts, private_mounts_work, subprocess_env
 from sweeps.export import export_configuration, main
 
 ase_io = pytest.importorskip("ase.io")
@@ -40,9 +40,30 @@ def test_analyze_on_the_exported_dump_equals_analyze_on_the_npz(faulty_store, tm
     jump = next(c for c in kept if c.label == "jump_L")
     np.savez(tmp_path / "jump.npz", pos=jump.pos, radius=jump.radius, species=jump.species, box=jump.box)
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
-    cli = subprocess.run([sys.executable, "-m", "sweeps.export", str(path), "--delta", "0.73", "--x-s", "0.3", "--seed", "2",
-                          "--phi", f"{jump.phi:.6f}", "--format", "lammps-dump", "--out", str(tmp_path / "jump.dump")],
-                         env=env, capture_output=True, text=True, timeout=300)
+    cli = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "sweeps.export",
+            str(path),
+            "--delta",
+            "0.73",
+            "--x-s",
+            "0.3",
+            "--seed",
+            "2",
+            "--phi",
+            f"{jump.phi:.6f}",
+            "--format",
+            "lammps-dump",
+            "--out",
+            str(tmp_path / "jump.dump"),
+        ],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert cli.returncode == 0, cli.stderr
     assert cli.stdout.strip().splitlines()[-1].startswith("wrote ")
     from_npz = analyze.analyze_packing(analyze.load_packing(tmp_path / "jump.npz"))
@@ -51,7 +72,18 @@ def test_analyze_on_the_exported_dump_equals_analyze_on_the_npz(faulty_store, tm
     np.testing.assert_array_equal(dumped.species, jump.species)
     from_dump = analyze.analyze_packing(dumped)
     assert from_npz["n_contacts"] > 0
-    for key in ("n_contacts", "z", "n_large", "n_small", "n_large_nr", "n_small_nr", "rattlers", "contacts", "phi", "box"):
+    for key in (
+        "n_contacts",
+        "z",
+        "n_large",
+        "n_small",
+        "n_large_nr",
+        "n_small_nr",
+        "rattlers",
+        "contacts",
+        "phi",
+        "box",
+    ):
         assert from_dump[key] == pytest.approx(from_npz[key], rel=0, abs=1e-12), key
     for config, values in from_npz["q_tilde"].items():
         for ell, value in values.items():
@@ -67,7 +99,12 @@ def test_bad_selections_name_what_exists(faulty_store, tmp_path, capsys):
         return capsys.readouterr().err
 
     err = refused("--delta", "0.5")
-    assert "no run at delta=0.5" in err and "delta in {0.73}" in err and "x_s in {0.1, 0.3}" in err and "seed in {0, 1, 2}" in err
+    assert (
+        "no run at delta=0.5" in err
+        and "delta in {0.73}" in err
+        and "x_s in {0.1, 0.3}" in err
+        and "seed in {0, 1, 2}" in err
+    )
     assert "is failed, not done" in main_err(path, tmp_path, capsys, seed="1")
     err = refused("--delta", "0.73", "--label", "jump_X")
     assert "no configuration labelled 'jump_X'" in err and "phi_max" in err and "jump_L" in err and "coarse" in err

@@ -39,8 +39,8 @@ def test_whatever_the_lock_file_holds_a_free_lock_is_taken(tmp_path, content):
 
 def _contenders(path, go, release, count):
     env = {**os.environ, "PYTHONDONTWRITEBYTECODE": "1"}
-    procs = [subprocess.Popen([sys.executable, str(CONTENDER), str(path), str(go), str(release)], stdout=subprocess.PIPE,
-                              text=True, env=env) for _ in range(count)]
+    procs = [subprocess.Popen([sys.executable, str(CONTENDER), str(path), str(go), str(release)],
+                              stdout=subprocess.PIPE, text=True, env=env) for _ in range(count)]
     for proc in procs:
         assert proc.stdout.readline().strip() == "ready"
     return procs
@@ -57,7 +57,8 @@ def test_one_of_120_simultaneous_take_overs_of_a_killed_holders_lock_wins(tmp_pa
     assert holder.stdout.readline().strip() == "won"
     os.kill(holder.pid, signal.SIGKILL)
     holder.wait()
-    assert lock.lock_path(path).exists() and json.loads(lock.owner_path(path).read_text())["pid"] == holder.pid  # left behind
+    left = json.loads(lock.owner_path(path).read_text())  # left behind
+    assert lock.lock_path(path).exists() and left["pid"] == holder.pid
     procs = _contenders(path, go, release, 120)
     go.touch()  # all 120 start trying now
     try:
@@ -69,7 +70,8 @@ def test_one_of_120_simultaneous_take_overs_of_a_killed_holders_lock_wins(tmp_pa
     winners = [pid for pid, line in lines.items() if line == "won"]
     assert len(winners) == 1, f"{len(winners)} processes hold the lock at once"
     refused = [line for line in lines.values() if line != "won"]
-    assert len(refused) == 119 and all(line.startswith("refused: store ") and "being written by another sweep" in line for line in refused)
+    assert len(refused) == 119
+    assert all(line.startswith("refused: store ") and "being written by another sweep" in line for line in refused)
     assert not any(f"pid {holder.pid} " in line for line in refused)  # the dead holder is never named as the writer
 
 
@@ -90,3 +92,65 @@ def test_one_of_100_simultaneous_takers_of_an_empty_lock_file_wins(tmp_path):
     time.sleep(0.1)
     with lock.StoreLock(path) as held:  # every contender has exited: free again
         assert held.held
+
+
+@pytest.mark.parametrize("code", ["ENOSPC", "EROFS", "EACCES"])
+def test_a_lock_file_the_filesystem_refuses_is_a_storage_error_not_bad_input(tmp_path, monkeypatch, code):
+    """The store folder exists, creating sweep.lock in it is refused: StorageError (exit 5) naming the lock file."""
+    import errno
+
+    import filelock
+
+    def refused(self, *args, **kwargs):
+        raise OSError(getattr(errno, code), os.strerror(getattr(errno, code)), str(lock.lock_path(tmp_path / "s.zarr")))
+
+    monkeypatch.setattr(filelock.FileLock, "acquire", refused)
+    with pytest.raises(lock.StorageError, match=rf"^cannot write {tmp_path / 's.zarr' / 'sweep.lock'}: .*\({code}\)$"):
+        lock.StoreLock(tmp_path / "s.zarr").acquire()
+
+
+def test_a_store_folder_that_cannot_be_made_stays_bad_input(tmp_path):
+    (tmp_path / "afile").write_text("x")
+    with pytest.raises(lock.StorePathError, match="cannot be created or locked"):
+        lock.StoreLock(tmp_path / "afile" / "s.zarr").acquire()
+
+
+SPEC = """\
+[grid]
+delta = [0.5]
+x_s = [0.3]
+seeds = 1
+[run]
+n = 100
+phi_step = 0.01
+"""
+
+
+def test_a_full_disk_at_the_lock_file_is_exit_5_with_one_line(tmp_path):
+    """A real ENOSPC: the store folder on a tmpfs (a mount namespace of the test's own) whose
+    inodes are used up, so sweep.lock cannot be created: `sweeps.run` exits 5 with one line
+    naming the lock file, and leaves the folder as it was."""
+    from storage_faults import in_private_mounts, private_mounts_work
+
+    if not private_mounts_work():
+        pytest.skip("needs unshare and mount (a tmpfs in a private mount namespace)")
+    spec = tmp_path / "s.toml"
+    spec.write_text(SPEC)
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    store = disk / "s.zarr"
+    script = "\n".join([
+        f"mount -t tmpfs -o size=1m,nr_inodes=3 tmpfs {disk}",
+        f"mkdir {store} && touch {disk / 'filler'}",  # the last free inode
+        f"{sys.executable} -m sweeps.run {spec} --store {store} --workers 1 --no-progress --no-report "
+        f"> {tmp_path / 'out'} 2> {tmp_path / 'err'}; echo $? > {tmp_path / 'rc'}",
+        f"ls -A {store} > {tmp_path / 'left'}",
+    ])
+    done = in_private_mounts(script, timeout=120)
+    assert done.returncode == 0, done.stderr
+    err = (tmp_path / "err").read_text()
+    assert (tmp_path / "rc").read_text().strip() == "5", err
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert "Traceback" not in err and len(lines) == 1, err
+    assert lines[0].startswith(f"storage error: cannot write {store / 'sweep.lock'}: No space left on device (ENOSPC)")
+    assert (tmp_path / "left").read_text() == ""

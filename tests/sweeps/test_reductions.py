@@ -39,7 +39,8 @@ def synthetic_study(transitions, deltas=(0.15,), x_values=(0.1, 0.4), seeds=3, s
                     q[name][i, j, k, 1] = PHI + offset  # Q~ = phi + offset: the sampled value names the sample
     dims = ("delta", "x_s", "seed", "branch", "phi")
     ds = xr.Dataset({"n_L": (dims, n_l), "n_S": (dims, n_s), **{k: (dims, v) for k, v in q.items()}},
-                    coords={"delta": list(deltas), "x_s": list(x_values), "seed": np.arange(seeds), "branch": ["load", "unload"], "phi": PHI})
+                    coords={"delta": list(deltas), "x_s": list(x_values), "seed": np.arange(seeds),
+                            "branch": ["load", "unload"], "phi": PHI})
     ds.attrs["run_params"] = json.dumps({"n": N})
     if status is not None:
         ds = ds.assign_coords(status=(("delta", "x_s", "seed"), np.asarray(status, dtype=str)))
@@ -102,13 +103,15 @@ def test_a_cell_without_done_runs_is_nan_not_zero():
     assert int(empty.n_done) == 0 and int(empty.phi_j_L_count) == 0
     for name in ("phi_j_L_mean", "phi_j_S_mean", "phi_j_mean", "phi_j_L_std", "two_fraction"):
         assert np.isnan(float(empty[name])), name
-    assert int(jam.sel(delta=0.15, x_s=0.1).phi_j_L_count) == 1 and np.isnan(float(jam.sel(delta=0.15, x_s=0.1).phi_j_L_std))
+    cell = jam.sel(delta=0.15, x_s=0.1)
+    assert int(cell.phi_j_L_count) == 1 and np.isnan(float(cell.phi_j_L_std))
 
 
 def _jam_cells(x_values, two, gap, n_done=None):
     coords = {"delta": [0.15], "x_s": list(x_values)}
     n_done = np.ones(len(x_values), int) if n_done is None else np.asarray(n_done)
-    return xr.Dataset({"n_done": (("delta", "x_s"), n_done[None]), "two_transitions_cell": (("delta", "x_s"), np.asarray(two)[None]),
+    return xr.Dataset({"n_done": (("delta", "x_s"), n_done[None]),
+                       "two_transitions_cell": (("delta", "x_s"), np.asarray(two)[None]),
                        "gap_mean": (("delta", "x_s"), np.asarray(gap, float)[None])}, coords=coords)
 
 
@@ -124,11 +127,13 @@ def test_x_star_where_the_gap_closes():
     assert x_star[0] == pytest.approx(0.3)
     # a missing cell is skipped: the next done cell closes the line
     gap_later = [np.nan, 0.10, 0.05, np.nan, -0.001]
-    x_star, x_grid, _ = R.meeting_points(_jam_cells(x, [False, True, True, False, False], gap_later, n_done=[1, 1, 1, 0, 1]))
+    cells = _jam_cells(x, [False, True, True, False, False], gap_later, n_done=[1, 1, 1, 0, 1])
+    x_star, x_grid, _ = R.meeting_points(cells)
     # the line through (0.2, 0.05) and (0.4, -0.001) crosses zero at X_S = 0.39608
     assert x_grid[0] == 0.4 and x_star[0] == pytest.approx(0.39608, abs=1e-5)
     # a gap that has not closed by the next cell (noise) is clipped to that cell
-    assert R.meeting_points(_jam_cells(x, [False, True, True, False, False], [np.nan, 0.1, 0.05, 0.049, 0.0]))[0][0] == pytest.approx(0.3)
+    cells = _jam_cells(x, [False, True, True, False, False], [np.nan, 0.1, 0.05, 0.049, 0.0])
+    assert R.meeting_points(cells)[0][0] == pytest.approx(0.3)
     # never two transitions (delta = 0.73), or two up to the largest X_S, or from the lowest X_S: not determinable
     assert np.isnan(R.meeting_points(_jam_cells(x, [False] * 5, [0.0] * 5))[0][0])
     assert np.isnan(R.meeting_points(_jam_cells(x, [False, True, True, True, True], [0.0, 0.1, 0.1, 0.1, 0.1]))[0][0])
@@ -185,7 +190,8 @@ def test_sub_grid_phi_j_from_fine_samples():
     fine_phi = np.round(np.arange(0.70, 0.60, -0.0005), 10)
     jump = 0.65137
     fine = xr.Dataset({"n_L": ("sample", np.where(fine_phi > jump, 0.9 * share_l, 0.0)),
-                       "n_S": ("sample", np.where(fine_phi > jump, 0.9 * share_s, 0.0))}, coords={"phi": ("sample", fine_phi)})
+                       "n_S": ("sample", np.where(fine_phi > jump, 0.9 * share_s, 0.0))},
+                      coords={"phi": ("sample", fine_phi)})
     fine.attrs["resolution"] = 0.0005
     jam = R.jamming_lines(ds, fine={(0.73, 0.1, 0): fine})
     run = jam.sel(delta=0.73, x_s=0.1, seed=0)
@@ -245,3 +251,25 @@ def test_writing_reductions_swaps_a_pointer_and_a_reader_always_finds_a_whole_ve
     current = reductions.reductions_path(store_path, "jamming")
     assert current.name.startswith("jamming.") and current.name.endswith(".zarr")
     assert len(list((store_path / "reductions").glob("jamming.*.zarr"))) == 2  # the current and the one it replaced
+
+
+def test_every_reductions_array_is_checksummed_and_plain_xarray_refuses_a_flipped_byte(tmp_path):
+    """The reductions carry the store's crc32c codec (sweeps.store.codecs) on every array, the
+    string coordinate included: a same-size change to one chunk is refused by xarray.open_zarr."""
+    import zarr
+
+    store_path = tmp_path / "s.zarr"
+    store_path.mkdir()
+    jam = R.jamming_lines(synthetic_study({(0.15, 0.1, 0): (0.66, 0.70), (0.15, 0.4, 0): (0.65, 0.65)}, seeds=1))
+    target = R.write_reductions(store_path, {"jamming": jam})["jamming"]
+    group = zarr.open_group(str(target), mode="r")
+    names = [name for name, _ in group.arrays()]
+    assert names and all(type(group[name].compressors[-1]).__name__ == "Crc32cCodec" for name in names)
+    ds = xr.open_zarr(str(target), consolidated=False)
+    name = next(n for n in ds.data_vars if ds[n].dtype == np.float64 and np.isfinite(ds[n].values).any())
+    chunk = next(p for p in (target / name).rglob("*") if p.is_file() and p.name != "zarr.json")
+    data = bytearray(chunk.read_bytes())
+    data[len(data) // 2] ^= 0x01
+    chunk.write_bytes(bytes(data))
+    with pytest.raises(ValueError, match="checksum"):
+        xr.open_zarr(str(target), consolidated=False).load()

@@ -94,7 +94,9 @@ def test_reductions_on_a_store_equal_the_analysis_on_the_same_series(study):
     found = values[np.isfinite(values)]  # the statistics are over the seeds where phi_J was found
     assert int(cell.phi_j_L_count) == len(found) >= 1
     assert float(cell.phi_j_L_mean) == pytest.approx(found.mean())
-    np.testing.assert_allclose(float(cell.phi_j_L_std), found.std(ddof=1) if len(found) >= 2 else np.nan, equal_nan=True)
+    np.testing.assert_allclose(
+        float(cell.phi_j_L_std), found.std(ddof=1) if len(found) >= 2 else np.nan, equal_nan=True
+    )
 
 
 def test_report_writes_tables_figures_and_reductions_without_touching_the_store(study, report):
@@ -102,7 +104,13 @@ def test_report_writes_tables_figures_and_reductions_without_touching_the_store(
     index, root_meta = report
     assert index == path.parent / "out" / "report.md"
     text = index.read_text()
-    for heading in ("## Spec", "## Code version and compute cost", "## Jamming densities", "## Partial Q̃ℓ at φ_J", "## Figures"):
+    for heading in (
+        "## Spec",
+        "## Code version and compute cost",
+        "## Jamming densities",
+        "## Partial Q̃ℓ at φ_J",
+        "## Figures",
+    ):
         assert heading in text
     assert "8 done, 0 failed, 0 missing of 8 runs" in text
     # compute cost: the sums of the run records
@@ -149,7 +157,9 @@ def test_report_writes_tables_figures_and_reductions_without_touching_the_store(
             gap = fine_phi[fine_phi > at].min() - fine_phi[fine_phi < at].max()
             assert gap == pytest.approx(0.004 / 4, rel=1e-6), (point.key, at, gap)
     q = R.open_reductions(path, "q_tilde")
-    assert list(q.at.values) == ["phi_j", "phi_j_2"] and {"q_LL6_mean", "q_paper_SL_std", "phi_sampled_count"} <= set(q.data_vars)
+    assert list(q.at.values) == ["phi_j", "phi_j_2"] and {"q_LL6_mean", "q_paper_SL_std", "phi_sampled_count"} <= set(
+        q.data_vars
+    )
     assert "| 0.73 | 0.1 | 2/2 | 8/8 |" in text  # the paper's l for delta = 0.73
     assert "all particles in contact, rattlers and single-contact particles included" in text  # the tables say which
     # provenance: one code version for every run of this store, the one this checkout reports
@@ -170,7 +180,9 @@ def test_report_writes_tables_figures_and_reductions_without_touching_the_store(
 def test_report_of_an_interrupted_sweep_shows_missing_and_failed_runs(tmp_path, dask_client):
     path = tmp_path / "broken.zarr"
     the_spec = spec(delta="[0.73]", seeds=2)
-    report = sweeps.run_sweep(the_spec, store=path, client=dask_client, runner="sweep_faults:run_protocol", progress=False)
+    report = sweeps.run_sweep(
+        the_spec, store=path, client=dask_client, runner="sweep_faults:run_protocol", progress=False
+    )
     assert report.done == 2 and report.failed == 2  # seed 1 fails on purpose
     # interrupt: the remaining done run of x_s = 0.3 never finished (no status, a stale running.json)
     victim = next(p for p in the_spec.points() if p.x_s == 0.3 and p.seed == 0)
@@ -234,6 +246,10 @@ def test_report_counts_damaged_runs_and_averages_only_intact_seeds(study, tmp_pa
     with open(tmp_path / "out" / "jamming.csv") as handle:
         cell = next(r for r in csv.DictReader(handle) if float(r["delta"]) == 0.73 and float(r["x_s"]) == 0.3)
     with open(tmp_path / "out" / "jamming_runs.csv") as handle:
-        seed0 = next(r for r in csv.DictReader(handle) if float(r["delta"]) == 0.73 and float(r["x_s"]) == 0.3 and r["seed"] == str(keep))
+        seed0 = next(
+            r
+            for r in csv.DictReader(handle)
+            if float(r["delta"]) == 0.73 and float(r["x_s"]) == 0.3 and r["seed"] == str(keep)
+        )
     assert cell["n_done"] == "1" and cell["n_damaged"] == "1"
     assert float(cell["phi_j_L_mean"]) == pytest.approx(float(seed0["phi_j_L"]), abs=1e-12)  # the intact seed alone

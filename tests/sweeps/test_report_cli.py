@@ -5,11 +5,10 @@ import sys
 from pathlib import Path
 
 import pytest
+from storage_faults import in_private_mounts, private_mounts_work, subprocess_env
 
 import sweeps
-from storage_faults import in_private_mounts, private_mounts_work, subprocess_env
 from sweeps.run import run_sweep
-
 
 SPEC = """\
 [sweep]

@@ -49,7 +49,11 @@ def test_combined_diagram_joins_the_deltas_of_two_stores_with_their_protocols(st
     before = [(p / "zarr.json").read_bytes() for p in (low, high)]
     index = combined_diagram([low, high], tmp_path / "out")
     text = index.read_text()
-    rows = {tuple(c.strip() for c in line.strip("|").split("|")[:4]) for line in text.splitlines() if line.startswith("| 0.")}
+    rows = {
+        tuple(c.strip() for c in line.strip("|").split("|")[:4])
+        for line in text.splitlines()
+        if line.startswith("| 0.")
+    }
     assert (("0.3", "0.2", str(low), "quasistatic_unload") in rows and ("0.73", "0.4", str(high), "dynamic") in rows)
     assert len([r for r in rows if len(r) == 4 and r[1] in ("0.05", "0.2", "0.4")]) == 9
     assert "it starts in (0.5, 0.73]" in text
@@ -110,7 +114,9 @@ def test_one_delta_from_two_stores_at_different_x_s(stores, protocol_stores, tmp
     joined, owner = join_stores(parts)
     assert list(joined.x_s.values) == [0.05, 0.2, 0.4, 0.6]
     assert owner[(0.3, 0.6)][0] == str(high_x) and owner[(0.3, 0.2)][0] == str(low)
-    assert int(joined.n_runs.sel(delta=0.5, x_s=0.6)) == 0 and np.isnan(float(joined.phi_j_mean.sel(delta=0.5, x_s=0.6)))
+    assert int(joined.n_runs.sel(delta=0.5, x_s=0.6)) == 0 and np.isnan(
+        float(joined.phi_j_mean.sel(delta=0.5, x_s=0.6))
+    )
     assert float(joined.x_s_end.sel(delta=0.3)) == 0.2 and float(joined.x_star_grid.sel(delta=0.3)) == 0.4
     text = combined_diagram([low, high_x], tmp_path / "out").read_text()
     assert f"| 0.3 | 0.6 | {high_x} | quasistatic_unload |" in text
@@ -186,8 +192,12 @@ def test_a_committed_report_folder_stands_in_for_its_store(stores, tmp_path, das
     assert _table_cells(from_folder.read_text(), str(folder)) == _table_cells(from_stores.read_text(), str(path))
     assert any("refined (x_star, level 1)" in line for line in _table_cells(from_folder.read_text(), str(folder)))
     assert f"{folder} (the report of `{path.name}`)" in from_folder.read_text()
-    x_star = [line for line in from_folder.read_text().split("## X*_S and X°_S")[1].splitlines() if line.startswith("| 0.5")]
-    assert x_star == [line for line in from_stores.read_text().split("## X*_S and X°_S")[1].splitlines() if line.startswith("| 0.5")]
+    x_star = [
+        line for line in from_folder.read_text().split("## X*_S and X°_S")[1].splitlines() if line.startswith("| 0.5")
+    ]
+    assert x_star == [
+        line for line in from_stores.read_text().split("## X*_S and X°_S")[1].splitlines() if line.startswith("| 0.5")
+    ]
     # the folder keeps standing in once its store is gone
     import shutil
 

@@ -9,7 +9,10 @@ def record(run_id, x_s, brackets, reason=""):
 
 
 def test_a_run_whose_range_does_not_bracket_is_named_with_its_reason():
-    records = {"a": record("a", 0.1, True), "b": record("b", 0.4, False, "still jammed at phi_0 = 0.7 (in contact: L 97 %)")}
+    records = {
+        "a": record("a", 0.1, True),
+        "b": record("b", 0.4, False, "still jammed at phi_0 = 0.7 (in contact: L 97 %)"),
+    }
     text = bracket_section(records)
     assert "1 of 2 done runs do not bracket" in text
     assert "| b | 0.3 | 0.4 | 0 | 0.7-0.8 | still jammed at phi_0 = 0.7 (in contact: L 97 %) |" in text
@@ -25,8 +28,15 @@ def test_runs_without_a_check_are_counted_not_hidden():
 
 
 def test_refinement_section_lists_the_added_points():
-    ref = {"levels": 2, "max_runs": 100, "complete": False, "note": "stopped: cap",
-           "added": [{"delta": 0.2, "x_s": 0.325, "feature": "x_star", "level": 1, "interval": [0.3, 0.35], "overrides": {}}]}
+    ref = {
+        "levels": 2,
+        "max_runs": 100,
+        "complete": False,
+        "note": "stopped: cap",
+        "added": [
+            {"delta": 0.2, "x_s": 0.325, "feature": "x_star", "level": 1, "interval": [0.3, 0.35], "overrides": {}}
+        ],
+    }
     text = refinement_section(ref)
     assert "1 X_S point(s) added; not complete (stopped: cap)" in text
     assert "| 0.2 | 0.325 | x_star | 1 | 0.3–0.35 | — |" in text

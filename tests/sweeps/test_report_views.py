@@ -34,7 +34,10 @@ def test_views_are_drawn_from_the_store_and_are_not_blank(faulty_store, tmp_path
     configs = KeptConfigurations(path)
     figures = figures_packings_at_jamming(jam, configs, tmp_path, [0.73], 4)
     figures.append(figure_packings_at_phi_max(jam, configs, tmp_path))
-    assert [f.file for f in figures] == ["figures/fig10_11_packings_delta0.73.png", "figures/fig03_packings_phi_max.png"]
+    assert [f.file for f in figures] == [
+        "figures/fig10_11_packings_delta0.73.png",
+        "figures/fig03_packings_phi_max.png",
+    ]
     for f in figures:
         image = imread(tmp_path / f.file)
         assert image.shape[0] > 300 and image.shape[1] > 300

@@ -1,19 +1,15 @@
-"""sweeps.run's coordinator: kernels compiled once before the workers start, CPU time per run, the live ETA."""
+"""sweeps.run's coordinator: kernels compiled once before the workers start, CPU time per run."""
 
 import os
 import re
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
 import xarray as xr
 
-from granjam.cost import makespan_s
 from sweeps import store
-from sweeps.estimate import run_remaining_s
-from sweeps.run import Progress
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -33,42 +29,6 @@ rate_load = 1e-2
 phi_step = 0.01
 relax_max_time = 20.0
 """
-
-
-# --------------------------------------------------------------------------- the live ETA
-
-
-def _progress(expected, workers=2):
-    return Progress(total=len(expected), already_done=0, enabled=False, expected=expected, workers=workers)
-
-
-def test_before_any_progress_the_eta_is_the_cost_models():
-    expected = [("a", 100.0), ("b", 50.0), ("c", 30.0), ("d", 20.0)]
-    display = _progress(expected)
-    assert display.eta_s() == pytest.approx(makespan_s([100.0, 50.0, 30.0, 20.0], 2, "grid")) == 100.0
-    assert "ETA 0:01:40" in display.line()
-
-
-def test_a_run_without_a_cost_model_counts_as_the_mean_of_the_others():
-    display = _progress([("a", 60.0), ("b", None), ("c", 20.0)], workers=1)
-    assert display.eta_s() == pytest.approx(60.0 + 40.0 + 20.0)
-    assert "ETA --" in _progress([("a", None), ("b", None)]).line()  # nothing to go on yet
-
-
-def test_a_running_run_counts_for_what_it_still_needs_and_finished_runs_set_the_speed():
-    display = _progress([("a", 100.0), ("b", 50.0), ("c", 30.0)])
-    display.on_event(("topic", {"run_id": "a", "event": "start", "fraction": 0.0}))
-    display.on_event(("topic", {"run_id": "a", "event": "progress", "fraction": 0.12}))
-    display.started["a"] = time.monotonic() - 600.0  # it started 10 minutes ago: far past its estimate
-    need = run_remaining_s(100.0, 0.12, 600.0)
-    assert need == pytest.approx(600.0 / 0.12 * 0.88, rel=1e-3)
-    assert display.eta_s() == pytest.approx(need, rel=1e-3)  # b and c run on the other worker meanwhile
-    # b took twice its estimate: the queued run c is expected at that speed too
-    display.on_event(("topic", {"run_id": "b", "event": "start", "fraction": 0.0}))
-    display.finished("b", "done", {"wall_s": 100.0})
-    display.finished("a", "done", {"wall_s": 200.0})  # a: 2x as well
-    assert display.eta_s() == pytest.approx(2 * 30.0)
-    assert "runs: 2 done, 0 running, 0 failed of 3" in display.line()
 
 
 # --------------------------------------------------------------------------- a first run on a fresh clone

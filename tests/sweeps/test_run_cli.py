@@ -15,11 +15,11 @@ from pathlib import Path
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from storage_faults import in_private_mounts, private_mounts_work, subprocess_env
 
 from sweeps import lock, store
 from sweeps.run import SweepReport, SweepStorageError, main, run_sweep, summary_table
 from sweeps.spec import parse_spec
-from storage_faults import in_private_mounts, private_mounts_work, subprocess_env
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -60,7 +60,10 @@ def test_an_unusable_store_path_is_bad_input_exit_2(tmp_path, capsys, case):
     (tmp_path / "afile").write_text("x")
     target, expected = {
         "file": (tmp_path / "afile", "is a file, not a store directory"),
-        "under_file": (tmp_path / "afile" / "s.zarr", f"lies under the file {tmp_path / 'afile'}, which is not a directory"),
+        "under_file": (
+            tmp_path / "afile" / "s.zarr",
+            f"lies under the file {tmp_path / 'afile'}, which is not a directory",
+        ),
         "not_creatable": (Path("/sys/granjam-test.zarr"), "cannot be created or locked"),
     }[case]
     assert main([str(spec_file(tmp_path)), "--store", str(target), "--no-progress", "--no-report"]) == 2
@@ -84,8 +87,22 @@ def test_a_store_with_a_corrupt_zarr_json_is_bad_input_exit_2(tmp_path, capsys):
 def test_an_unreachable_scheduler_is_exit_4_before_anything_is_created(tmp_path, capsys):
     path = tmp_path / "s.zarr"
     t0 = time.monotonic()
-    assert main([str(spec_file(tmp_path)), "--store", str(path), "--scheduler", "tcp://127.0.0.1:1", "--connect-timeout", "1",
-                 "--no-progress", "--no-report"]) == 4
+    assert (
+        main(
+            [
+                str(spec_file(tmp_path)),
+                "--store",
+                str(path),
+                "--scheduler",
+                "tcp://127.0.0.1:1",
+                "--connect-timeout",
+                "1",
+                "--no-progress",
+                "--no-report",
+            ]
+        )
+        == 4
+    )
     assert time.monotonic() - t0 < 20
     line = one_line(capsys.readouterr().err)
     assert line.startswith("cluster unreachable: scheduler tcp://127.0.0.1:1: no answer within 1 s")
@@ -96,7 +113,12 @@ def test_a_locked_store_and_another_study_are_conflicts_exit_3(tmp_path, capsys,
     path = tmp_path / "s.zarr"
     address = dask_cluster.scheduler_address
     with lock.StoreLock(path):
-        assert main([str(spec_file(tmp_path)), "--store", str(path), "--scheduler", address, "--no-progress", "--no-report"]) == 3
+        assert (
+            main(
+                [str(spec_file(tmp_path)), "--store", str(path), "--scheduler", address, "--no-progress", "--no-report"]
+            )
+            == 3
+        )
         line = one_line(capsys.readouterr().err)
         assert line.startswith(f"refused: store {path} is being written by another sweep (pid {os.getpid()} on ")
     store.prepare_store(path, parse_spec(spec_file(tmp_path).read_text()), ["n_L"])
@@ -110,7 +132,10 @@ def test_messages_keep_their_bracketed_words(tmp_path, capsys):
     bad = tmp_path / "bad.toml"
     bad.write_text('[sweep]\nname = "x"\n')
     assert main([str(bad)]) == 2
-    assert one_line(capsys.readouterr().err) == f"invalid spec: {bad}: grid: missing [grid] table with delta, x_s and seeds"
+    assert (
+        one_line(capsys.readouterr().err)
+        == f"invalid spec: {bad}: grid: missing [grid] table with delta, x_s and seeds"
+    )
     bad.write_text('[grid]\ndelta = [0.5]\nx_s = [0.3]\n[run]\ndelta = 0.4\n')
     assert main([str(bad)]) == 2
     assert "run.delta: is set by the grid ([grid] delta), not in [run]" in one_line(capsys.readouterr().err)
@@ -119,7 +144,14 @@ def test_messages_keep_their_bracketed_words(tmp_path, capsys):
 
     spec = parse_spec(spec_file(tmp_path).read_text())
     point = spec.points()[0]
-    record = {"run_id": point.run_id, "delta": 0.5, "x_s": 0.3, "seed": 0, "status": "failed", "reason": "bad [run] value [bold]x[/]"}
+    record = {
+        "run_id": point.run_id,
+        "delta": 0.5,
+        "x_s": 0.3,
+        "seed": 0,
+        "status": "failed",
+        "reason": "bad [run] value [bold]x[/]",
+    }
     table, failures = summary_table(spec, SweepReport(store=tmp_path, total=1, records={point.run_id: record}))
     console = Console(record=True, width=200)
     console.print(failures)
@@ -133,7 +165,11 @@ def _toml_value(value) -> str:
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, float):
-        return "nan" if math.isnan(value) else ("inf" if value == math.inf else "-inf" if value == -math.inf else repr(value))
+        return (
+            "nan"
+            if math.isnan(value)
+            else ("inf" if value == math.inf else "-inf" if value == -math.inf else repr(value))
+        )
     if isinstance(value, (int,)):
         return str(value)
     if isinstance(value, str):
@@ -142,30 +178,56 @@ def _toml_value(value) -> str:
 
 
 def _toml(tables: dict) -> str:
-    return "".join(f"[{name}]\n" + "".join(f"{k} = {_toml_value(v)}\n" for k, v in body.items()) for name, body in tables.items())
+    return "".join(
+        f"[{name}]\n" + "".join(f"{k} = {_toml_value(v)}\n" for k, v in body.items()) for name, body in tables.items()
+    )
 
 
 junk = st.one_of(st.text(max_size=4), st.booleans(), st.lists(st.text(max_size=2), max_size=2))
 bad_delta = st.one_of(st.floats(max_value=0.0), st.floats(min_value=1.0, exclude_min=True), st.just(math.nan), junk)
-bad_x_s = st.one_of(st.floats(max_value=0.0, exclude_max=True), st.floats(min_value=1.0, exclude_min=True), st.just(math.nan), junk)
+bad_x_s = st.one_of(
+    st.floats(max_value=0.0, exclude_max=True), st.floats(min_value=1.0, exclude_min=True), st.just(math.nan), junk
+)
 near_duplicates = st.floats(min_value=0.05, max_value=0.9).map(lambda v: [v, v + 1e-12])
 key_name = st.from_regex(r"[a-z][a-z_]{0,8}", fullmatch=True)
 MUTATIONS = st.one_of(
     st.tuples(st.just("table"), key_name.filter(lambda k: k not in ("sweep", "grid", "run"))),
     st.tuples(st.sampled_from(["sweep", "grid", "run"]), key_name.map(lambda k: "zz_" + k), junk),
-    st.tuples(st.just("sweep"), st.just("checkpoint_interval_s"), st.one_of(st.floats(max_value=0.0), st.just(math.inf), junk)),
-    st.tuples(st.just("sweep"), st.just("max_worker_losses"), st.one_of(st.integers(max_value=-1), st.floats(), st.booleans())),
-    st.tuples(st.just("grid"), st.just("delta"), st.one_of(bad_delta.map(lambda v: [0.5, v]), st.just([]), near_duplicates)),
+    st.tuples(
+        st.just("sweep"), st.just("checkpoint_interval_s"), st.one_of(st.floats(max_value=0.0), st.just(math.inf), junk)
+    ),
+    st.tuples(
+        st.just("sweep"), st.just("max_worker_losses"), st.one_of(st.integers(max_value=-1), st.floats(), st.booleans())
+    ),
+    st.tuples(
+        st.just("grid"), st.just("delta"), st.one_of(bad_delta.map(lambda v: [0.5, v]), st.just([]), near_duplicates)
+    ),
     st.tuples(st.just("grid"), st.just("x_s"), st.one_of(bad_x_s.map(lambda v: [v]), near_duplicates)),
-    st.tuples(st.just("grid"), st.just("seeds"), st.one_of(st.integers(max_value=0), st.just([0, 0]), st.lists(st.integers(max_value=-1), min_size=1, max_size=2), st.booleans(), st.floats())),
-    st.tuples(st.just("run"), st.sampled_from(["n", "rate_load", "phi_step", "rate_compress"]), st.one_of(st.integers(max_value=0), st.floats(max_value=0.0), junk)),
+    st.tuples(
+        st.just("grid"),
+        st.just("seeds"),
+        st.one_of(
+            st.integers(max_value=0),
+            st.just([0, 0]),
+            st.lists(st.integers(max_value=-1), min_size=1, max_size=2),
+            st.booleans(),
+            st.floats(),
+        ),
+    ),
+    st.tuples(
+        st.just("run"),
+        st.sampled_from(["n", "rate_load", "phi_step", "rate_compress"]),
+        st.one_of(st.integers(max_value=0), st.floats(max_value=0.0), junk),
+    ),
     st.tuples(st.just("run"), st.sampled_from(["delta", "x_s", "seed"]), st.floats(0.1, 0.9)),
     st.tuples(st.just("drop"), st.sampled_from(["grid"])),
     st.tuples(st.just("text"), st.sampled_from(["[grid\n", "delta = = 1\n", "[grid]\ndelta = [0.5,\n", "\x00"])),
 )
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@settings(
+    max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow]
+)
 @given(mutation=MUTATIONS)
 def test_fuzzed_bad_specs_are_refused_with_exit_2_before_any_store_exists(mutation, capsys):
     with tempfile.TemporaryDirectory() as tmp:
@@ -208,9 +270,27 @@ def test_a_stop_signal_checkpoints_running_runs_and_exits_130(tmp_path, dask_cli
     second SIGTERM, while the running runs checkpoint, does not cut that short."""
     path = tmp_path / "s.zarr"
     spec = spec_file(tmp_path, seeds=3, n=200, rate_load="5e-4")
-    cli = subprocess.Popen([sys.executable, "-m", "sweeps.run", str(spec), "--store", str(path), "--workers", "2", "--no-progress",
-                            "--no-report"], env=_env(), cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                           start_new_session=True, preexec_fn=_ignore_sigint if how.startswith("sigterm") else None)
+    cli = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "sweeps.run",
+            str(spec),
+            "--store",
+            str(path),
+            "--workers",
+            "2",
+            "--no-progress",
+            "--no-report",
+        ],
+        env=_env(),
+        cwd=tmp_path,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+        preexec_fn=_ignore_sigint if how.startswith("sigterm") else None,
+    )
     try:
         t0 = time.monotonic()
         while not glob.glob(str(path / "checkpoints" / "*.npz")):
@@ -229,7 +309,10 @@ def test_a_stop_signal_checkpoints_running_runs_and_exits_130(tmp_path, dask_cli
             os.killpg(cli.pid, signal.SIGKILL)
     assert cli.returncode == 130, err
     line = one_line(err)
-    assert line.startswith("interrupted: ") and "running run(s) checkpointed, lock released; run the same command again to resume" in line
+    assert (
+        line.startswith("interrupted: ")
+        and "running run(s) checkpointed, lock released; run the same command again to resume" in line
+    )
     checkpointed = int(line.split(" running run(s) checkpointed")[0].rsplit(" ", 1)[-1])
     points = parse_spec(spec.read_text()).points()
     assert checkpointed >= 1
@@ -259,8 +342,11 @@ def test_the_local_clusters_own_retry_allowance_is_above_max_worker_losses(tmp_p
         raise Stop
 
     monkeypatch.setattr(sweep_run, "make_local_cluster", fake_cluster)
-    spec = parse_spec(SPEC.format(seeds=1, n=100, rate_load="1e-2").replace("checkpoint_interval_s = 0.2",
-                                                                            "checkpoint_interval_s = 0.2\nmax_worker_losses = 0"))
+    spec = parse_spec(
+        SPEC.format(seeds=1, n=100, rate_load="1e-2").replace(
+            "checkpoint_interval_s = 0.2", "checkpoint_interval_s = 0.2\nmax_worker_losses = 0"
+        )
+    )
     with pytest.raises(Stop):
         run_sweep(spec, store=tmp_path / "s.zarr", progress=False)
     assert seen["allowed"] == 0 + sweep_run.DASK_RETRY_SLACK > 0

@@ -33,12 +33,13 @@ def mixed_store(faulty_store, tmp_path):
     store.write_json_atomic(store.running_path(path, rid(0.1, 2)),
                             {"pid": dead.pid, "host": socket.gethostname(), "started": "2026-01-01T00:00:00+00:00"})
     store.status_path(path, rid(0.3, 1)).unlink()
-    started = (dt.datetime.now(dt.timezone.utc) - dt.timedelta(seconds=30)).isoformat(timespec="seconds")
+    started = (dt.datetime.now(dt.UTC) - dt.timedelta(seconds=30)).isoformat(timespec="seconds")
     store.write_json_atomic(store.running_path(path, rid(0.3, 1)), {
         "pid": os.getpid(), "host": socket.gethostname(), "started": started, "phase": "unload", "phi": 0.6512,
         "fraction": 0.5, "updated": started, "last_checkpoint": "2026-12-16T12:00:00+00:00"})
     record = store.read_status(path, rid(0.3, 2))
-    store.write_json_atomic(store.status_path(path, rid(0.3, 2)), {**record, "status": "damaged", "reason": "checksum mismatch"})
+    store.write_json_atomic(store.status_path(path, rid(0.3, 2)),
+                            {**record, "status": "damaged", "reason": "checksum mismatch"})
     walls = {x: store.read_status(path, rid(x, 0))["wall_s"] for x in (0.1, 0.3)}
     return path, rid, walls
 
@@ -56,7 +57,7 @@ def _so_far(path, run_id, now):
 
 def test_status_counts_every_kind_of_run(mixed_store):
     path, rid, walls = mixed_store
-    now = dt.datetime.now(dt.timezone.utc)
+    now = dt.datetime.now(dt.UTC)
     status = sweep_status(path, now=now)
     assert status.counts[(0.73, 0.1)] == _counts(done=1, failed=1, missing=1)
     assert status.counts[(0.73, 0.3)] == _counts(done=1, running=1, damaged=1)
@@ -129,7 +130,7 @@ def test_runs_of_a_cell_without_a_done_run_are_estimated_by_the_cost_model(mixed
     _, spec = faulty_store
     store.status_path(path, rid(0.1, 0)).unlink()
     model = {p.seed: estimate_run(p.params).core_s for p in spec.points() if p.x_s == 0.1}
-    now = dt.datetime.now(dt.timezone.utc)
+    now = dt.datetime.now(dt.UTC)
     status = sweep_status(path, now=now)
     running = max(0.5 * walls[0.3], _so_far(path, rid(0.3, 1), now))  # as in test_status_counts_every_kind_of_run
     assert status.remaining_s == pytest.approx(running + model[0] + model[2])
@@ -176,7 +177,7 @@ def test_a_running_run_past_its_estimate_still_needs_time_at_its_own_pace(mixed_
     """At 12 % of its phases after 600 s, with done runs of its cell that took a few seconds, a running run
     needs 600 / 0.12 x 0.88 s more, not 0: the remaining time never drops below it."""
     path, rid, walls = mixed_store
-    now = dt.datetime.now(dt.timezone.utc)
+    now = dt.datetime.now(dt.UTC)
     started = (now - dt.timedelta(seconds=600)).isoformat()
     store.write_json_atomic(store.running_path(path, rid(0.3, 1)), {
         "pid": os.getpid(), "host": socket.gethostname(), "started": started, "phase": "relax", "phi": 0.55,

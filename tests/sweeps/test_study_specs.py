@@ -64,7 +64,7 @@ def test_a_piece_narrowed_to_some_x_s_keeps_its_store_and_run_ids(tmp_path):
     """`second_line_study.py run PIECE --x-s ...` runs a subset of the piece's own runs."""
     import importlib.util
 
-    path = Path(__file__).resolve().parents[2] / "benchmarks" / "second_line_study.py"
+    path = Path(__file__).resolve().parents[2] / "studies" / "second_line_study.py"
     module_spec = importlib.util.spec_from_file_location("second_line_study", path)
     study = importlib.util.module_from_spec(module_spec)
     module_spec.loader.exec_module(study)

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import sweeps
-from granjam.protocol import phi_grid, run_protocol
+from granjam.protocol import Schedule, run_protocol
 from sweeps import store
 from sweeps.run import main, run_sweep
 from sweeps.spec import parse_spec
@@ -49,7 +49,9 @@ def assert_run_matches(ds, path, point, direct):
     got = ds.sel(delta=point.delta, x_s=point.x_s, seed=point.seed)
     inside = got.sel(phi=direct.series.phi)
     for name in direct.series.data_vars:
-        np.testing.assert_array_equal(inside[name].values, direct.series[name].transpose("branch", "phi").values, err_msg=name)
+        np.testing.assert_array_equal(
+            inside[name].values, direct.series[name].transpose("branch", "phi").values, err_msg=name
+        )
     outside = got.drop_sel(phi=direct.series.phi.values)
     assert all(np.isnan(outside[v].values).all() for v in direct.series.data_vars)
     configs = sweeps.load_configurations(path, point.delta, point.x_s, point.seed)
@@ -80,7 +82,7 @@ def test_end_to_end_store_matches_direct_runs_and_readme_queries(tmp_path, dask_
 
     # the queries of docs/guide/querying.md
     curve = ds.n_S.sel(delta=0.5, x_s=0.3, seed=0, branch="unload")
-    own = phi_grid(next(p for p in spec.points() if p.key == (0.5, 0.3, 0)).params)  # the run's own phi range
+    own = Schedule.of(next(p for p in spec.points() if p.key == (0.5, 0.3, 0)).params).phi  # the run's own phi range
     assert curve.dims == ("phi",) and np.isfinite(curve.sel(phi=own).values).all()
     mean = ds.n_S.sel(delta=0.5, x_s=0.3, branch="unload").mean("seed")
     np.testing.assert_allclose(mean.values, ds.n_S.sel(delta=0.5, x_s=0.3, branch="unload").values.mean(axis=0))
@@ -173,7 +175,12 @@ def test_resume_redo_and_extend(tmp_path, dask_client):
         run_sweep(tiny(rate_load="2e-2"), store=path, client=dask_client, progress=False)
     assert sorted(str(p) for p in path.rglob("*")) == before
     # ... unless a new store is named
-    assert run_sweep(tiny(rate_load="2e-2", delta="[0.73]", seeds="1"), store=tmp_path / "other.zarr", client=dask_client, progress=False).ok
+    assert run_sweep(
+        tiny(rate_load="2e-2", delta="[0.73]", seeds="1"),
+        store=tmp_path / "other.zarr",
+        client=dask_client,
+        progress=False,
+    ).ok
 
 
 def test_second_sweep_on_the_same_store_is_refused(tmp_path, dask_client):
@@ -189,7 +196,11 @@ def test_a_failing_run_is_recorded_and_the_others_complete(tmp_path, dask_client
     report = run_sweep(spec, store=path, client=dask_client, runner="sweep_faults:run_protocol", progress=False)
     assert not report.ok and report.done == 2 and report.failed == 1
     failed = store.read_status(path, spec.points()[1].run_id)
-    assert failed["status"] == "failed" and "injected failure" in failed["reason"] and "SimulationError" in failed["reason"]
+    assert (
+        failed["status"] == "failed"
+        and "injected failure" in failed["reason"]
+        and "SimulationError" in failed["reason"]
+    )
     ds = sweeps.open_results(path)
     assert list(ds.status.sel(delta=0.73, x_s=0.3).values) == ["done", "failed", "done"]
     assert np.isnan(ds.n_L.sel(delta=0.73, x_s=0.3, seed=1).values).all()
@@ -214,7 +225,9 @@ def test_worker_killed_mid_run_resumes_from_its_checkpoint_bit_for_bit(tmp_path,
     spec = tiny(delta="[0.5]", seeds="2", n=200, rate_load="5e-4")
     victim = spec.points()[0]
     result = {}
-    thread = threading.Thread(target=lambda: result.update(report=run_sweep(spec, store=path, client=dask_client, progress=False)))
+    thread = threading.Thread(
+        target=lambda: result.update(report=run_sweep(spec, store=path, client=dask_client, progress=False))
+    )
     thread.start()
     try:
         _wait_for(lambda: store.checkpoint_path(path, victim.run_id).exists())
@@ -248,23 +261,67 @@ def test_scheduler_and_workers_as_separate_processes(tmp_path):
     env = {**os.environ, "NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1",
            "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
     dask = [sys.executable, "-m", "distributed.cli.dask_scheduler"]
-    procs = [subprocess.Popen(dask + ["--host", "127.0.0.1", "--port", str(port), "--no-dashboard"], env=env, cwd=tmp_path,
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    procs = [
+        subprocess.Popen(
+            dask + ["--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+            env=env,
+            cwd=tmp_path,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+    ]
     try:
         for _ in range(2):
-            procs.append(subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", address, "--nthreads", "1",
-                                           "--nworkers", "1", "--no-dashboard"], env=env, cwd=tmp_path,
-                                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+            procs.append(
+                subprocess.Popen(
+                    [
+                        sys.executable,
+                        "-m",
+                        "distributed.cli.dask_worker",
+                        address,
+                        "--nthreads",
+                        "1",
+                        "--nworkers",
+                        "1",
+                        "--no-dashboard",
+                    ],
+                    env=env,
+                    cwd=tmp_path,
+                    stdout=subprocess.DEVNULL,
+                    stderr=subprocess.DEVNULL,
+                )
+            )
         spec_file = tmp_path / "tiny.toml"
         spec_file.write_text(TINY.format(delta="[0.5, 0.73]", x_s="[0.3]", seeds=2, n=100, rate_load="1e-2"))
-        cli = subprocess.run([sys.executable, "-m", "sweeps.run", str(spec_file), "--scheduler", address, "--workers", "2",
-                              "--store", str(tmp_path / "shared" / "study.zarr"), "--no-progress", "--no-report"],
-                             env=env, cwd=ROOT, capture_output=True, text=True, timeout=180)
+        cli = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "sweeps.run",
+                str(spec_file),
+                "--scheduler",
+                address,
+                "--workers",
+                "2",
+                "--store",
+                str(tmp_path / "shared" / "study.zarr"),
+                "--no-progress",
+                "--no-report",
+            ],
+            env=env,
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=180,
+        )
         assert cli.returncode == 0, cli.stdout + cli.stderr
         assert "4/4 done" in cli.stdout
         ds = sweeps.open_results(tmp_path / "shared" / "study.zarr")
         assert (ds.status == "done").all() and ds.sizes["delta"] == 2
-        hosts = {json.loads(store.status_path(tmp_path / "shared" / "study.zarr", rid).read_text())["pid"] for rid in ds.run_id.values.ravel()}
+        hosts = {
+            json.loads(store.status_path(tmp_path / "shared" / "study.zarr", rid).read_text())["pid"]
+            for rid in ds.run_id.values.ravel()
+        }
         assert len(hosts) == 2  # both worker processes ran runs
     finally:
         for proc in reversed(procs):
@@ -287,8 +344,20 @@ def test_cli_exit_code_and_summary(tmp_path, dask_cluster, capsys):
     # the report is written at the end of every sweep
     index = tmp_path / "study-report" / "report.md"
     assert f"report: {index}" in out.out and index.stat().st_size > 0
-    assert main([str(spec_file), "--scheduler", dask_cluster.scheduler_address, "--store", str(store_path), "--no-progress",
-                 "--no-report"]) == 0
+    assert (
+        main(
+            [
+                str(spec_file),
+                "--scheduler",
+                dask_cluster.scheduler_address,
+                "--store",
+                str(store_path),
+                "--no-progress",
+                "--no-report",
+            ]
+        )
+        == 0
+    )
     assert "0 run(s) computed, 1 already done" in capsys.readouterr().out
 
 
@@ -300,9 +369,24 @@ def test_finished_runs_are_durable_when_the_coordinator_dies(tmp_path, dask_clus
     path = tmp_path / "study.zarr"
     spec = parse_spec(spec_file.read_text())
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
-    cli = subprocess.Popen([sys.executable, "-m", "sweeps.run", str(spec_file), "--scheduler", dask_cluster.scheduler_address,
-                            "--store", str(path), "--no-progress", "--no-report"], env=env, cwd=ROOT,
-                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    cli = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "sweeps.run",
+            str(spec_file),
+            "--scheduler",
+            dask_cluster.scheduler_address,
+            "--store",
+            str(path),
+            "--no-progress",
+            "--no-report",
+        ],
+        env=env,
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     try:
         _wait_for(lambda: all(store.running_path(path, p.run_id).exists() for p in spec.points()))
     finally:
@@ -322,7 +406,9 @@ def test_max_worker_losses_0_fails_only_the_run_whose_worker_died_and_a_rerun_re
     spec = parse_spec(TINY.format(delta="[0.5]", x_s="[0.3]", seeds=4, n=200, rate_load="5e-4").replace(
         "checkpoint_interval_s = 0.2", "checkpoint_interval_s = 0.2\nmax_worker_losses = 0"), "tiny.toml")
     result = {}
-    thread = threading.Thread(target=lambda: result.update(report=run_sweep(spec, store=path, client=dask_client, progress=False)))
+    thread = threading.Thread(
+        target=lambda: result.update(report=run_sweep(spec, store=path, client=dask_client, progress=False))
+    )
     thread.start()
     try:
         running = _wait_for(lambda: [p for p in spec.points() if store.checkpoint_path(path, p.run_id).exists()
@@ -335,7 +421,9 @@ def test_max_worker_losses_0_fails_only_the_run_whose_worker_died_and_a_rerun_re
     status = {p.run_id: report.records[p.run_id]["status"] for p in spec.points()}
     assert status[victim.run_id] == "failed"
     assert report.records[victim.run_id]["reason"] == "worker lost 1 time(s) while running it (max_worker_losses = 0)"
-    assert [s for rid, s in status.items() if rid != victim.run_id] == ["done"] * 3  # the queued ones never started there
+    assert [s for rid, s in status.items() if rid != victim.run_id] == [
+        "done"
+    ] * 3  # the queued ones never started there
     dask_client.wait_for_workers(2, timeout=60)
     again = run_sweep(spec, store=path, client=dask_client, progress=False)
     assert again.computed == [victim.run_id] and again.ok
@@ -352,7 +440,9 @@ def test_deleted_truncated_and_altered_files_are_found_and_recomputed(tmp_path, 
     assert run_sweep(spec, store=path, client=dask_client, progress=False).ok
     a, b, c, d = spec.points()
     files = {p.run_id: store.read_status(path, p.run_id)["files"] for p in spec.points()}
-    assert all(any(f.startswith("n_S/c/") for f in fs) and any("/configurations/" in f for f in fs) for fs in files.values())
+    assert all(
+        any(f.startswith("n_S/c/") for f in fs) and any("/configurations/" in f for f in fs) for fs in files.values()
+    )
     (path / next(f for f in files[a.run_id] if f.startswith("n_L/"))).unlink()  # a deleted chunk
     chunk = path / next(f for f in files[b.run_id] if f.startswith("z/"))
     chunk.write_bytes(chunk.read_bytes()[:-7])  # a truncated chunk
@@ -365,7 +455,9 @@ def test_deleted_truncated_and_altered_files_are_found_and_recomputed(tmp_path, 
     config.write_bytes(bytes(data))  # same size, other bytes
     ds = sweeps.open_results(path)
     assert sorted(ds.status.values.ravel()) == ["damaged"] * 3 + ["done"]
-    with pytest.raises(store.StoreReadError, match=rf"^run {d.run_id}: variable configurations/pos: file {config}: checksum mismatch"):
+    with pytest.raises(
+        store.StoreReadError, match=rf"^run {d.run_id}: variable configurations/pos: file {config}: checksum mismatch"
+    ):
         sweeps.load_configurations(path, d.delta, d.x_s, d.seed)
 
     address = dask_cluster.scheduler_address
@@ -373,8 +465,13 @@ def test_deleted_truncated_and_altered_files_are_found_and_recomputed(tmp_path, 
     out = capsys.readouterr()
     assert "3 run(s) computed (3 of them damaged), 1 already done" in out.out
     damaged_lines = [line for line in out.err.splitlines() if line.startswith("damaged: ")]
-    assert len(damaged_lines) == 3 and any(f"run {a.run_id}: variable n_L: file " in line and ": missing" in line for line in damaged_lines)
-    assert main([str(spec_file), "--store", str(path), "--scheduler", address, "--no-progress", "--no-report", "--verify"]) == 0
+    assert len(damaged_lines) == 3 and any(
+        f"run {a.run_id}: variable n_L: file " in line and ": missing" in line for line in damaged_lines
+    )
+    assert (
+        main([str(spec_file), "--store", str(path), "--scheduler", address, "--no-progress", "--no-report", "--verify"])
+        == 0
+    )
     assert "1 run(s) computed (1 of them damaged), 3 already done" in capsys.readouterr().out
     ds = sweeps.open_results(path, verify=True)
     assert (ds.status == "done").all()
@@ -384,8 +481,12 @@ def test_deleted_truncated_and_altered_files_are_found_and_recomputed(tmp_path, 
 
 def test_raising_the_fire_step_cap_reruns_only_the_failed_runs_from_their_checkpoints(tmp_path, dask_client):
     path = tmp_path / "qs.zarr"
-    text = TINY.format(delta="[1.0]", x_s="[0.0]", seeds="2", n=200, rate_load="1e-2").replace("phi_step = 0.01", "phi_step = 4e-3")
-    text = text.replace("checkpoint_interval_s = 0.2", "checkpoint_interval_s = 1e-6")  # a checkpoint at every boundary, on any machine
+    text = TINY.format(delta="[1.0]", x_s="[0.0]", seeds="2", n=200, rate_load="1e-2").replace(
+        "phi_step = 0.01", "phi_step = 4e-3"
+    )
+    text = text.replace(
+        "checkpoint_interval_s = 0.2", "checkpoint_interval_s = 1e-6"
+    )  # a checkpoint at every boundary, on any machine
     text += 'protocol = "quasistatic"\nphi_0 = 0.60\nphi_max = 0.68\nrate_compress = 5e-3\nkeep_every = 0.02\n'
     text = text.replace("rate_compress = 1e-2\n", "")
     capped = parse_spec(text + "fire_max_steps = 3000\n", "qs.toml")

@@ -44,8 +44,13 @@ def test_compile_time_is_recorded_apart_from_wall_s_and_cpu_s_on_a_fresh_process
     spec_file = tmp_path / "s.toml"
     spec_file.write_text(SPEC)
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
-    cli = subprocess.run([sys.executable, "-c", TWO_RUNS, str(spec_file), str(tmp_path / "s.zarr")], capture_output=True,
-                         text=True, env=env, timeout=600)
+    cli = subprocess.run(
+        [sys.executable, "-c", TWO_RUNS, str(spec_file), str(tmp_path / "s.zarr")],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=600,
+    )
     assert cli.returncode == 0, cli.stderr
     first, second = json.loads(cli.stdout.strip().splitlines()[-1])
     assert first["status"] == second["status"] == "done"
@@ -65,14 +70,24 @@ def test_a_run_queued_on_a_lost_worker_has_lost_nothing_and_a_started_one_counts
     path = tmp_path / "s.zarr"
     cells = store.prepare_store(path, spec, ["n_L"])
     point = spec.points()[0]
-    task = RunTask(store=str(path), run_id=point.run_id, params=point.params.to_dict(), cell=cells[point.key], phi_step=0.01,
-                   invocation="inv1", max_worker_losses=0)
+    task = RunTask(
+        store=str(path),
+        run_id=point.run_id,
+        params=point.params.to_dict(),
+        cell=cells[point.key],
+        phi_step=0.01,
+        invocation="inv1",
+        max_worker_losses=0,
+    )
     assert worker_losses(task) == 0  # never started: no running.json
     # an attempt of this invocation started and its process died (its running.json is left)
     store.write_json_atomic(store.running_path(path, point.run_id), {"pid": 1, "invocation": "inv1", "attempt": 1})
     assert worker_losses(task) == 1
     record = execute_run(task)
-    assert record["status"] == "failed" and record["reason"] == "worker lost 1 time(s) while running it (max_worker_losses = 0)"
+    assert (
+        record["status"] == "failed"
+        and record["reason"] == "worker lost 1 time(s) while running it (max_worker_losses = 0)"
+    )
     assert store.read_status(path, point.run_id)["status"] == "failed"
     # an attempt left by an earlier invocation does not count against a new one: a rerun redoes the run
     store.write_json_atomic(store.running_path(path, point.run_id), {"pid": 1, "invocation": "inv1", "attempt": 1})
@@ -87,7 +102,14 @@ def test_losses_up_to_the_limit_run(tmp_path):
     path = tmp_path / "s.zarr"
     cells = store.prepare_store(path, spec, ["n_L"])
     point = spec.points()[1]
-    task = RunTask(store=str(path), run_id=point.run_id, params=point.params.to_dict(), cell=cells[point.key], phi_step=0.01,
-                   invocation="inv1", max_worker_losses=1)
+    task = RunTask(
+        store=str(path),
+        run_id=point.run_id,
+        params=point.params.to_dict(),
+        cell=cells[point.key],
+        phi_step=0.01,
+        invocation="inv1",
+        max_worker_losses=1,
+    )
     store.write_json_atomic(store.running_path(path, point.run_id), {"pid": 1, "invocation": "inv1", "attempt": 1})
     assert execute_run(task)["status"] == "done"
