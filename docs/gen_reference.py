@@ -149,7 +149,7 @@ def dataclass_rows(cls) -> list[list[str]]:
 
 
 def spec_fields_page() -> str:
-    from granjam.params import FIELD_INFO, LIMIT_FIELDS, RunParams
+    from granjam.params import FIELD_INFO, LIMIT_FIELDS, OMITTED_AT_DEFAULT, RunParams
     from sweeps import spec as spec_module
     from sweeps.spec import (
         GRID_DEFAULTS,
@@ -219,7 +219,9 @@ def spec_fields_page() -> str:
         "", "## [run]", "",
         "Any field of `granjam.params.RunParams` except the grid fields; a field left out takes its default. The "
         "resolved parameters of a run (every default filled in) are its identity: its run id is a hash of them, "
-        f"with the step caps {limits} at fixed values, so that raising a cap keeps the store's done runs. Two specs "
+        f"with the step caps {limits} at fixed values, so that raising a cap keeps the store's done runs, and "
+        f"with {', '.join(code(n) for n in OMITTED_AT_DEFAULT)} only where it is not its default, so that the "
+        "runs made before it keep their ids. Two specs "
         "that write into one store must agree on every `[run]` value.",
         "",
         table(["Field", "Type", "Default", "Unit", "Valid values", "Meaning"], run_field_rows(run_names)),
@@ -381,7 +383,7 @@ def reduction_rows(ds) -> list[list[str]]:
 
 
 def store_schema_page() -> str:
-    from granjam.params import RunParams
+    from granjam.params import OMITTED_AT_DEFAULT, RunParams
     from sweeps import attributes, store
     from sweeps.spec import GRID_FIELDS
 
@@ -456,7 +458,10 @@ def store_schema_page() -> str:
         table(["Attribute", "Holds"], [[code(n), text(ROOT_ATTRIBUTES[n])] for n in ROOT_ATTRIBUTES]), "",
         "Besides these, one attribute per shared `[run]` parameter (" + ", ".join(code(n) for n in params)
         + f"): its value for every run of the store, or \"{text(attributes.PER_RUN)}\" where it differs between "
-        f"runs (phi_0, phi_max and skin default per (delta, x_s)). The attribute {code(store.ATTRS_KEY)} is the "
+        f"runs (phi_0, phi_max and skin default per (delta, x_s)); "
+        + ", ".join(code(n) for n in OMITTED_AT_DEFAULT)
+        + " only where it is not its default (granjam.params.OMITTED_AT_DEFAULT), so stores made before it "
+        f"read the same. The attribute {code(store.ATTRS_KEY)} is the "
         "coordinator's own record (" + ", ".join(code(n) for n in study) + "), read by "
         "`sweeps.store.read_store_info`.",
         "",

@@ -136,6 +136,15 @@ def default_phi_bounds(delta: float, x_s: float) -> tuple[float, float]:
 #: store: done runs stay done and failed ones resume from their last checkpoint.
 LIMIT_FIELDS = {"fire_max_steps": 1_000_000}
 
+#: Fields added after stores existed, {name: default}: at their default they are left out of
+#: RunParams.to_dict() (and so of identity(), run ids, checkpoints, run records and store
+#: attributes), so every run made before a field existed keeps its id and its records, and a
+#: new default store equals one written before; from_dict fills them in again.
+OMITTED_AT_DEFAULT = {"order_seed": 0}
+
+#: the largest order_seed (stored as int64, as seeds are)
+_INT64_MAX = 2**63 - 1
+
 
 @dataclass(frozen=True)
 class RunParams:
@@ -156,6 +165,10 @@ class RunParams:
         Small-particle volume concentration X_S, in [0, 1].
     seed : int
         Seed of the random placement and initial velocities (replicas differ only in it).
+    order_seed : int
+        0 keeps the particles in placement order; k > 0 permutes the placed particle arrays
+        with numpy.random.default_rng(k).permutation(n): the same physical start state, another
+        array order (and so another floating-point summation order for the engine).
     kappa : float
         Contact stiffness, kappa (1 sets the unit of force).
     gamma_n, gamma_b : float
@@ -224,6 +237,7 @@ class RunParams:
     delta: float = 1.0
     x_s: float = 0.0
     seed: int = 0
+    order_seed: int = 0
     kappa: float = 1.0
     gamma_n: float = 0.038
     gamma_b: float = 0.038
@@ -257,7 +271,7 @@ class RunParams:
             if f.name == "protocol":
                 if value not in FIELD_INFO["protocol"].choices:
                     raise ParameterError("protocol", f"must be {FIELD_INFO['protocol'].valid}, got {value!r}")
-            elif f.name in ("n", "seed", "refine", "fire_max_steps"):
+            elif f.name in ("n", "seed", "order_seed", "refine", "fire_max_steps"):
                 if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
                     raise ParameterError(f.name, f"must be an integer, got {value!r}")
                 set_(f.name, int(value))
@@ -273,6 +287,9 @@ class RunParams:
         if self.n not in FIELD_INFO["n"].range:
             raise ParameterError("n", f"need at least {FIELD_INFO['n'].range.low} particles, got {self.n}")
         self._check_range("seed")
+        self._check_range("order_seed")
+        if self.order_seed > _INT64_MAX:
+            raise ParameterError("order_seed", f"must be at most 2**63 - 1 (stored as int64), got {self.order_seed}")
         if self.skin is None:
             set_("skin", default_skin(self.delta, self.x_s))
         for name in ("kappa", "rate_compress", "rate_load", "phi_step", "skin", "overlap_limit", "keep_every",
@@ -354,12 +371,16 @@ class RunParams:
         return self.dt_fraction * self.contact_time_min
 
     def to_dict(self) -> dict:
-        """Plain dict of every field (resolved defaults), for storage."""
-        return dataclasses.asdict(self)
+        """Plain dict of every field (resolved defaults), for storage; the OMITTED_AT_DEFAULT
+        fields only where they differ from their default (from_dict fills them in)."""
+        return {k: v for k, v in dataclasses.asdict(self).items()
+                if not (k in OMITTED_AT_DEFAULT and v == OMITTED_AT_DEFAULT[k])}
 
     def identity(self) -> dict:
         """to_dict() with the LIMIT_FIELDS at their fixed identity values: what a run's id
-        and its checkpoints are keyed on, so raising a step cap reruns only failed runs."""
+        and its checkpoints are keyed on, so raising a step cap reruns only failed runs. The
+        OMITTED_AT_DEFAULT fields (order_seed) enter only away from their default, so the ids
+        of runs made before them stay as they were."""
         return {**self.to_dict(), **LIMIT_FIELDS}
 
     @classmethod
@@ -393,8 +414,8 @@ class RunParams:
 
 __all__ = [
     "LARGE", "SMALL", "PAIR_TYPES", "PROTOCOLS", "PHI_MONO", "DT_FRACTION_LIMIT", "SKIN_TABLE", "ParameterError",
-    "RunParams", "LIMIT_FIELDS", "FIELD_INFO", "FieldInfo", "ValueRange", "UNIT_TIME", "UNIT_RATE", "UNIT_VELOCITY",
-    "UNIT_ENERGY", "UNIT_DAMPING",
+    "RunParams", "LIMIT_FIELDS", "OMITTED_AT_DEFAULT", "FIELD_INFO", "FieldInfo", "ValueRange", "UNIT_TIME",
+    "UNIT_RATE", "UNIT_VELOCITY", "UNIT_ENERGY", "UNIT_DAMPING",
     "particle_counts", "realised_x_s", "SPECIES_RTOL", "species_from_radius", "sphere_mass",
     "effective_mass", "contact_time", "restitution", "pair_masses",
     "pair_types_present", "min_contact_time", "default_skin", "furnas_x_star", "furnas_lower", "furnas_upper",

@@ -251,7 +251,17 @@ def shared_parameters(run_params: dict, cells) -> dict:
 
 def protocol_text(params: dict) -> str:
     """One readable sentence of the protocol with the store's shared parameters (paper section 2;
-    RunParams.protocol "quasistatic": docs/design.md "Quasi-static protocol")."""
+    RunParams.protocol "quasistatic": docs/design.md "Quasi-static protocol"); a sentence on the
+    particle order follows only where order_seed is set and not 0."""
+    text = _protocol_sentence(params)
+    order_seed = params.get("order_seed", 0)
+    if order_seed not in (0, None):
+        text += (f" The placed particle arrays are permuted with order_seed = {_fmt(order_seed)} (the same start "
+                 "state as order_seed 0, another array order and so another floating-point summation order).")
+    return text
+
+
+def _protocol_sentence(params: dict) -> str:
     g = lambda name: _fmt(params.get(name, "?"))  # noqa: E731
     if params.get("protocol", "dynamic") == "quasistatic_unload":
         return (

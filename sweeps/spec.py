@@ -35,7 +35,7 @@ from dataclasses import dataclass, fields
 from importlib import resources
 from pathlib import Path
 
-from granjam.params import ParameterError, RunParams
+from granjam.params import OMITTED_AT_DEFAULT, ParameterError, RunParams
 from sweeps.spec_fields import (
     GRID_DECIMALS,
     GRID_DEFAULTS,
@@ -183,7 +183,9 @@ class SweepSpec:
 
     @property
     def run_defaults(self) -> dict:
-        """Every shared RunParams field with its value (given or the dataclass default), grid fields excluded.
+        """Every shared RunParams field with its value (given or the dataclass default), grid fields excluded;
+        a field of granjam.params.OMITTED_AT_DEFAULT (order_seed) only where it differs from its default,
+        as RunParams.to_dict() writes it, so the stores made before it read, grow and resume as they were.
 
         Two specs that may write into the same store must agree on this dict.
         """
@@ -191,7 +193,10 @@ class SweepSpec:
         for f in fields(RunParams):
             if f.name in GRID_FIELDS:
                 continue
-            out[f.name] = self.run.get(f.name, f.default)
+            value = self.run.get(f.name, f.default)
+            if f.name in OMITTED_AT_DEFAULT and value == OMITTED_AT_DEFAULT[f.name]:
+                continue
+            out[f.name] = value
         return out
 
     @property

@@ -151,6 +151,20 @@ def test_bad_parameters_name_the_field(changes, field):
     assert str(err.value).startswith(field)
 
 
+@pytest.mark.parametrize("value", [-1, 1.5, "a", 2**63, True, None])
+def test_a_bad_order_seed_is_refused_naming_the_field(value):
+    with pytest.raises(ParameterError) as err:
+        RunParams(n=200, order_seed=value)
+    assert err.value.field == "order_seed" and str(err.value).startswith("order_seed: ")
+
+
+def test_order_seed_accepts_the_int64_range_and_numpy_integers():
+    assert RunParams(n=200).order_seed == 0
+    assert RunParams(n=200, order_seed=2**63 - 1).order_seed == 2**63 - 1
+    value = RunParams(n=200, order_seed=np.int64(5)).order_seed
+    assert value == 5 and type(value) is int
+
+
 def test_too_large_time_step_message_gives_the_limit():
     with pytest.raises(ParameterError, match=r"limit is dt = 0\.02\d+") as err:
         RunParams(delta=0.15, x_s=0.1, dt_fraction=0.2)

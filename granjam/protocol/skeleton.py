@@ -50,12 +50,15 @@ def place(params: RunParams):
     Parameters
     ----------
     params : RunParams
-        The run's parameters (n, counts, delta, phi_ini, v_ini, seed).
+        The run's parameters (n, counts, delta, phi_ini, v_ini, seed, order_seed).
 
     Returns
     -------
     tuple
         pos (N, 3), vel (N, 3), radius (N,), species (N,) int8, box (float), in r_L units.
+        order_seed k > 0 permutes the four arrays together by
+        numpy.random.default_rng(k).permutation(N): the same particles in another order;
+        order_seed 0 leaves the placement order (large particles first) untouched.
     """
     n_large, n_small = params.counts
     radius, species = radii_and_species(n_large, n_small, params.delta)
@@ -63,6 +66,9 @@ def place(params: RunParams):
     rng = np.random.default_rng(params.seed)
     pos = rng.uniform(0.0, box, (params.n, 3))
     vel = rng.uniform(-params.v_ini, params.v_ini, (params.n, 3))
+    if params.order_seed:
+        order = np.random.default_rng(params.order_seed).permutation(params.n)
+        pos, vel, radius, species = pos[order], vel[order], radius[order], species[order]
     return pos, vel, radius, species, box
 
 

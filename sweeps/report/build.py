@@ -169,7 +169,14 @@ def _status_section(ds, records) -> tuple[str, dict]:
 
 
 def protocol_text(params: dict) -> str:
-    """Which protocol made a store's runs, in words (stores without the field are dynamic)."""
+    """Which protocol made a store's runs, in words (stores without the field are dynamic); the
+    particle order is named only where order_seed is set and not 0."""
+    text = _protocol_words(params)
+    order_seed = params.get("order_seed", 0)
+    return text if order_seed in (0, None) else f"{text}, particle arrays permuted (order_seed {order_seed})"
+
+
+def _protocol_words(params: dict) -> str:
     if params.get("protocol", "dynamic") == "quasistatic_unload":
         return (f"dynamic loading at rate_load {params.get('rate_load')}, then quasi-static unloading (FIRE 2.0 "
                 f"minimisation after every affine step of Δφ = {params.get('phi_step')}, max |F_i| ≤ "

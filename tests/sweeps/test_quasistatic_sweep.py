@@ -76,3 +76,23 @@ def test_one_protocol_per_store(qs_study):
         store.check_compatible(store.read_store_info(path), dynamic)
     assert {p.run_id for p in dynamic.points()}.isdisjoint(
         p.run_id for p in sweeps.parse_spec(SPEC.format(protocol='protocol = "quasistatic"'), "qs.toml").points())
+
+
+def test_a_shuffled_particle_order_is_its_own_store_and_records_order_seed(qs_study, tmp_path, dask_client):
+    """[run] order_seed = 1 through the service: run records and store attributes name it, and the
+    placement-order store of the same grid refuses it (issue 32: minimiser path dependence)."""
+    path, _ = qs_study
+    text = SPEC.format(protocol='protocol = "quasistatic"\norder_seed = 1').replace("seeds = 2", "seeds = 1")
+    spec = sweeps.parse_spec(text, "shuffled.toml")
+    with pytest.raises(store.StoreError, match="order_seed: store None vs spec 1"):
+        store.check_compatible(store.read_store_info(path), spec)
+    other = tmp_path / "shuffled.zarr"
+    assert sweeps.run_sweep(spec, store=other, client=dask_client, progress=False).ok
+    records = sweeps.run_records(other)
+    assert [r["params"]["order_seed"] for r in records.values()] == [1]
+    assert all("order_seed" not in r["params"] for r in sweeps.run_records(path).values())
+    ds = sweeps.open_results(other)
+    assert ds.attrs["order_seed"] == 1 and "order_seed = 1" in ds.attrs["protocol"]
+    assert "order_seed" not in sweeps.open_results(path).attrs
+    placed = sweeps.open_results(path).sel(seed=0).pressure.values
+    assert not np.array_equal(ds.sel(seed=0).pressure.values, placed)

@@ -241,6 +241,22 @@ def test_the_refinement_points_count_against_the_runs_and_core_hours_limits():
     assert parse_spec(text.replace('store = "x.zarr"', above))
 
 
+def test_run_order_seed_parses_and_gives_other_run_ids():
+    """[run] order_seed = k: the same grid with the particle arrays permuted, other runs; 0 (given or not)
+    keeps the run ids and the shared parameters a store records as they were before the field existed."""
+    before = ["87771854c493877b", "4bb33360bc7d442b", "fc7e853443ee5f19", "e8aa875f67b4a429"]  # base snapshot
+    plain, zero, three = (parse_spec(GOOD + extra) for extra in ("", "order_seed = 0\n", "order_seed = 3\n"))
+    assert [p.run_id for p in plain.points()] == before == [p.run_id for p in zero.points()]
+    shuffled = [p.run_id for p in three.points()]
+    assert len(set(shuffled)) == 4 and not set(shuffled) & set(before)
+    assert all(p.params.order_seed == 3 for p in three.points())
+    assert "order_seed" not in plain.run_defaults and plain.run_defaults == zero.run_defaults
+    assert three.run_defaults["order_seed"] == 3
+    error = error_of(GOOD + "order_seed = -2\n")
+    assert error.field == "run.order_seed" and ">= 0" in str(error)
+    assert error_of(GOOD + "order_seed = 1.5\n").field == "run.order_seed"
+
+
 def test_integers_beyond_int64_are_refused_not_overflowed():
     for change, field in [(("n = 100", "n = " + "9" * 40), "run.n"),
                           (("phi_step = 0.01", "phi_step = " + "1" * 400), "run.phi_step"),

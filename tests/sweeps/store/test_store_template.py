@@ -103,6 +103,35 @@ def test_contradicting_parameters_are_refused(tmp_path):
         store.check_compatible(store.read_store_info(path), finer)
 
 
+def test_order_seed_stays_out_of_default_stores_and_a_shuffled_spec_needs_its_own(tmp_path):
+    """A store made before RunParams.order_seed existed records no order_seed: a default spec (or one
+    with order_seed = 0) still matches it, and one with order_seed = 3 is refused naming the field."""
+    from sweeps.attributes import protocol_text, shared_parameters
+
+    path = tmp_path / "s.zarr"
+    spec = parse_spec(SPEC)
+    store.prepare_store(path, spec, VARIABLES)
+    info = store.read_store_info(path)
+    assert "order_seed" not in info["run_params"]
+    attrs = xr.open_zarr(path).attrs
+    assert "order_seed" not in attrs and "order_seed" not in attrs["protocol"]
+    store.check_compatible(info, parse_spec(SPEC + "order_seed = 0\n"))
+    store.prepare_store(path, parse_spec(SPEC.replace("seeds = 2", "seeds = 3") + "order_seed = 0\n"), VARIABLES)
+    with pytest.raises(store.StoreError, match=r"order_seed: store None vs spec 3"):
+        store.check_compatible(store.read_store_info(path), parse_spec(SPEC + "order_seed = 3\n"))
+    shuffled = parse_spec(SPEC + "order_seed = 3\n")
+    other = tmp_path / "shuffled.zarr"
+    store.prepare_store(other, shuffled, VARIABLES)
+    assert store.read_store_info(other)["run_params"]["order_seed"] == 3
+    shared = shared_parameters(shuffled.run_defaults, [p.key for p in shuffled.points()])
+    assert shared["order_seed"] == 3 and "order_seed = 3" in protocol_text(shared)
+    assert "order_seed" not in protocol_text(shared_parameters(spec.run_defaults, [p.key for p in spec.points()]))
+    from sweeps.report.build import protocol_text as report_protocol
+
+    assert report_protocol(spec.run_defaults) == "dynamic protocol (rate_load 0.0003, rate_unload 3e-05)"
+    assert report_protocol(shuffled.run_defaults).endswith(", particle arrays permuted (order_seed 3)")
+
+
 def test_checkpoint_roundtrip_is_exact(tmp_path):
     state = {"pos": np.random.default_rng(0).random((5, 3)), "step": np.array(17), "label": np.array("phi_max")}
     store.save_checkpoint(tmp_path, "r1", state)
