@@ -73,4 +73,5 @@ nav:
       - Engine performance against LAMMPS: studies/engine-performance.md
       - The paper's jamming densities: studies/paper-densities.md
       - Cost calibration: studies/cost-calibration.md
+      - Path dependence and the FIRE tolerance: studies/path-dependence.md
   - Changelog: changelog.md

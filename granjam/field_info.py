@@ -118,8 +118,11 @@ FIELD_INFO = {
                                  "placed positions, velocities, radii and species together with "
                                  "numpy.random.default_rng(k).permutation(n) before the engine state is built, so "
                                  "the physical start state is order_seed 0's and only the array order (the "
-                                 "floating-point summation order the integrator and FIRE see) differs; part of a "
-                                 "run's identity only when > 0 (design.md \"Protocol\")", ValueRange(0),
+                                 "floating-point summation order the integrator and FIRE see) differs. The engine "
+                                 "re-sorts the particles by position at every list build, and in the delta = 0.15, "
+                                 "N = 1000 runs measured 8 order seeds gave runs bit for bit equal to order_seed "
+                                 "0's (docs/studies/path-dependence.md). Part of a run's identity only when > 0",
+                            ValueRange(0),
                             constraint="at most 2**63 - 1 (stored as int64)"),
     "kappa": FieldInfo("kappa", "stiffness of the linear spring F_n = kappa xi - gamma_n v_n of a contact with "
                                 "overlap xi (paper section 2); 1 sets the unit of force", POSITIVE),
