@@ -168,10 +168,15 @@ def user_pages() -> list[Path]:
 
 @pytest.mark.parametrize("page", user_pages(), ids=lambda p: p.relative_to(DOCS).as_posix())
 def test_page_code_blocks_run(page, tmp_path):
+    text = page.read_text()
     try:
-        run_page(page.read_text(), tmp_path / "work", page.relative_to(ROOT).as_posix())
+        done = run_page(text, tmp_path / "work", page.relative_to(ROOT).as_posix())
     except BlockFailed as err:
         pytest.fail(str(err), pytrace=False)
+    # every block not marked no-test was written or run: none was passed over
+    expected = [b.line for b in parse_blocks(text)
+                if b.skip is None and (b.title is not None or b.language in ("bash", "python"))]
+    assert [b.line for b in done] == expected
 
 
 # --------------------------------------------------------------------------- the harness itself
