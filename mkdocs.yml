@@ -74,4 +74,5 @@ nav:
       - The paper's jamming densities: studies/paper-densities.md
       - Cost calibration: studies/cost-calibration.md
       - Path dependence and the FIRE tolerance: studies/path-dependence.md
+      - Where the second line ends: studies/second-line-onset.md
   - Changelog: changelog.md

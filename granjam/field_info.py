@@ -114,14 +114,13 @@ FIELD_INFO = {
                           "N_S is rounded to the nearest integer (paper section 2)", ValueRange(0.0, 1.0)),
     "seed": FieldInfo("1", "seed of the random placement and initial velocities; runs that differ only in it "
                            "are replicas", ValueRange(0)),
-    "order_seed": FieldInfo("1", "order of the particle arrays: 0 keeps the placement order; k > 0 permutes the "
-                                 "placed positions, velocities, radii and species together with "
-                                 "numpy.random.default_rng(k).permutation(n) before the engine state is built, so "
-                                 "the physical start state is order_seed 0's and only the array order (the "
-                                 "floating-point summation order the integrator and FIRE see) differs. The engine "
-                                 "re-sorts the particles by position at every list build, and in the delta = 0.15, "
-                                 "N = 1000 runs measured 8 order seeds gave runs bit for bit equal to order_seed "
-                                 "0's (docs/studies/path-dependence.md). Part of a run's identity only when > 0",
+    "order_seed": FieldInfo("1", "order of the particle arrays inside the engine: 0 keeps the engine's order; "
+                                 "k > 0 moves the origin of the engine's locality sort (which re-orders the "
+                                 "particles by position at every list build) by numpy.random.default_rng(k)."
+                                 "uniform(size=3) of its cell, so the physical start state and the physics are "
+                                 "order_seed 0's and only the array order (the floating-point summation order "
+                                 "the integrator and FIRE see) differs (docs/studies/path-dependence.md). Part of "
+                                 "a run's identity only when > 0",
                             ValueRange(0),
                             constraint="at most 2**63 - 1 (stored as int64)"),
     "kappa": FieldInfo("kappa", "stiffness of the linear spring F_n = kappa xi - gamma_n v_n of a contact with "

@@ -166,9 +166,10 @@ class RunParams:
     seed : int
         Seed of the random placement and initial velocities (replicas differ only in it).
     order_seed : int
-        0 keeps the particles in placement order; k > 0 permutes the placed particle arrays
-        with numpy.random.default_rng(k).permutation(n): the same physical start state, another
-        array order (and so another floating-point summation order for the engine).
+        0 keeps the engine's particle order; k > 0 moves the origin of the engine's locality
+        sort by a seeded fraction of its cell (protocol.skeleton.sort_shift): the same physical
+        start state, another array order at every list build (and so another floating-point
+        summation order for the integrator and FIRE).
     kappa : float
         Contact stiffness, kappa (1 sets the unit of force).
     gamma_n, gamma_b : float

@@ -1,4 +1,4 @@
-"""Minimiser path dependence at delta = 0.15, X_S = 0.2, N = 1000 (issue 32's first piece).
+"""Minimiser path dependence at delta = 0.15, X_S = 0.2, N = 1000 and 2000 (issue 32's first piece).
 
     python -m studies.path_dependence run --base DIR                    # every piece; resumes
     python -m studies.path_dependence run --base DIR --pieces pd_seeds --hours 2
@@ -7,11 +7,14 @@
 A probe of FIRE near phi_J found that minimising one start state with its particles in
 another array order reaches another minimum, so minimiser settings can only be compared over
 ensembles. The pieces (sweep specs under sweeps/specs/path_dependence/, one store each under
-DIR/results/path_dependence/), all quasistatic_unload at delta = 0.15, X_S = 0.2, N = 1000:
+DIR/results/path_dependence/), all quasistatic_unload at delta = 0.15, X_S = 0.2, N = 1000
+unless named:
 
   pd_seeds          seeds 0..7, order_seed 0, fire_force_tol 1e-6 (the default);
-  pd_order_1 .. 8   seed 0 with order_seed k (the same start state, the particle arrays permuted);
-  pd_tol1e-4        seeds 0..7 at fire_force_tol 1e-4.
+  pd_order_1 .. 8   seed 0 with order_seed k (the same start state, the engine's particle order moved);
+  pd_tol1e-4        seeds 0..7 at fire_force_tol 1e-4;
+  pd_n2000_seeds, pd_n2000_tol1e-4
+                    the same two ensembles at N = 2000.
 
 `run` runs the pieces through the sweep service (`python -m sweeps.run SPEC --order cheapest`
 from DIR, each piece's output in DIR/results/path_dependence/PIECE.log): an 8-seed piece alone
@@ -32,13 +35,14 @@ the Markdown tables beside it (path_dependence.md). The ensembles:
 
   seeds     pd_seeds (seeds 0..7, order_seed 0);
   orders    seed 0 with order_seed 0 (pd_seeds) and 1..8 (pd_order_1..8): 9 runs;
-  tol1e-4   pd_tol1e-4 (seeds 0..7).
+  tol1e-4   pd_tol1e-4 (seeds 0..7);
+  seeds_n2000, tol1e-4_n2000   pd_n2000_seeds, pd_n2000_tol1e-4 (seeds 0..7, N = 2000).
 
 Per ensemble and quantity (phi_J^L, phi_J^S sub-grid and grid, the two-transition fraction,
 FIRE steps, particle-steps and CPU seconds per run): n, mean, standard deviation (ddof = 1)
 and standard error; a phi_J a run did not find (found_L / found_S false) is left out of that
 quantity and counted. Then the order-shuffle standard deviation over the seed standard
-deviation, and tol1e-4 minus tol1e-6 (= seeds): the difference of the means +- its standard
+deviation, and per N tol1e-4 minus tol1e-6 (seeds, seeds_n2000): the difference of the means +- its standard
 error sqrt(se_1^2 + se_2^2), the difference in units of it, and the ratio of the means of the
 costs.
 """
@@ -49,22 +53,22 @@ import argparse
 import math
 import os
 import signal
-import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 
 import numpy as np
 
-from studies.second_line_study import _interrupt, store_path
+from studies import pieces as pieces_runner
+from studies.pieces import interrupt, store_path
 
 ROOT = Path(__file__).resolve().parents[1]
 
 SPECS = ROOT / "sweeps" / "specs" / "path_dependence"  # --specs DIR replaces it
 SEEDS, TOL = "pd_seeds", "pd_tol1e-4"
 ORDERS = tuple(f"pd_order_{k}" for k in range(1, 9))
-PIECES = (SEEDS, *ORDERS, TOL)  # the order worth running them in
+SEEDS_N2000, TOL_N2000 = "pd_n2000_seeds", "pd_n2000_tol1e-4"
+PIECES = (SEEDS, *ORDERS, TOL, SEEDS_N2000, TOL_N2000)  # the order worth running them in
 DEFAULT_OUT = ROOT / "studies" / "results" / "path_dependence.json"
 
 #: what each ensemble is made of (`ensembles`)
@@ -72,7 +76,12 @@ ENSEMBLES = {
     "seeds": "pd_seeds: seeds 0..7, order_seed 0, fire_force_tol 1e-6",
     "orders": "seed 0: order_seed 0 (pd_seeds) and order_seed 1..8 (pd_order_1..8)",
     "tol1e-4": "pd_tol1e-4: seeds 0..7, order_seed 0, fire_force_tol 1e-4",
+    "seeds_n2000": "pd_n2000_seeds: N = 2000, seeds 0..7, order_seed 0, fire_force_tol 1e-6",
+    "tol1e-4_n2000": "pd_n2000_tol1e-4: N = 2000, seeds 0..7, order_seed 0, fire_force_tol 1e-4",
 }
+#: the tolerance comparisons: summary key -> (N, the 1e-4 ensemble, the 1e-6 ensemble)
+TOL_COMPARISONS = {"tol1e-4_minus_tol1e-6": (1000, "tol1e-4", "seeds"),
+                   "tol1e-4_minus_tol1e-6_n2000": (2000, "tol1e-4_n2000", "seeds_n2000")}
 
 #: (record key, found flag that must be true for the value to count, label); the cost
 #: quantities last. A run without the key (fire_steps, cpu_s of older records) is left out.
@@ -109,109 +118,19 @@ def load(name: str):
 
 def sweep_command(name: str, workers: int) -> list[str]:
     """The sweep of one piece (tests replace it)."""
-    return [sys.executable, "-m", "sweeps.run", str(SPECS / f"{name}.toml"), "--order", "cheapest",
-            "--workers", str(workers), "--no-progress"]
-
-
-def _env() -> dict:
-    return {
-        **os.environ,
-        "PYTHONPATH": os.pathsep.join(
-            [str(ROOT)] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]
-        ),
-    }
+    return pieces_runner.sweep_command(SPECS / f"{name}.toml", workers)
 
 
 def plan(names: list[str], workers: int, parallel: int) -> list[tuple[str, int, int]]:
-    """[(piece, workers of its sweep, slots it takes)]: a piece of one run takes one slot and one
-    worker, a larger piece `workers` workers and min(workers, parallel) slots (so it runs alone
-    at the default --workers 2 --parallel 2)."""
-    out = []
-    for name in names:
-        runs = len(load(name))
-        w = 1 if runs <= 1 else min(workers, runs)
-        out.append((name, w, max(1, min(w, parallel))))
-    return out
-
-
-def _stop(processes: list[subprocess.Popen]) -> None:
-    """SIGTERM to each (a sweep stops as on a first Ctrl-C; a runner started in the background by a
-    script passes SIGINT on ignored), SIGKILL to those still running 120 s later (runs resume
-    from their last checkpoint)."""
-    for process in processes:
-        if process.poll() is None:
-            process.send_signal(signal.SIGTERM)
-    until = time.monotonic() + 120.0
-    for process in processes:
-        try:
-            process.wait(timeout=max(0.0, until - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait()
+    """studies.pieces.plan of these pieces."""
+    return pieces_runner.plan({name: len(load(name)) for name in names}, workers, parallel)
 
 
 def run_pieces(names: list[str], base: Path, hours: float | None, workers: int = 2, parallel: int = 2,
                poll_s: float = 1.0) -> int:
-    """Run the pieces in their order, as many at a time as their slots allow (`plan`), for at most
-    `hours` in all. Returns 0 when every piece exited 0, 130 when the time box or an interrupt
-    stopped the command before that, otherwise the first nonzero exit code in piece order."""
-    queue = plan(names, workers, parallel)
-    t0 = time.monotonic()
-    deadline = None if hours is None else t0 + hours * 3600.0
-    running: dict[str, tuple[subprocess.Popen, int, float, object]] = {}
-    codes: dict[str, int] = {}
-    stopped = None  # why the command stopped early
-    logs = {}
-    try:
-        while queue or running:
-            for name, (process, _slots, started, log) in list(running.items()):
-                code = process.poll()
-                if code is None:
-                    continue
-                log.close()
-                del running[name]
-                codes[name] = code
-                print(f"{name}: finished, exit {code} after {(time.monotonic() - started) / 3600:.2f} h"
-                      + ("" if code == 0 else f" (see {logs[name]})"), flush=True)
-            if deadline is not None and time.monotonic() >= deadline and (queue or running):
-                stopped = f"stopped after {hours} h"
-                break
-            free = parallel - sum(slots for _, slots, _, _ in running.values())
-            while queue and queue[0][2] <= free:
-                name, w, slots = queue.pop(0)
-                logs[name] = store_path(load(name), base).with_suffix(".log")
-                logs[name].parent.mkdir(parents=True, exist_ok=True)
-                log = open(logs[name], "a")  # noqa: SIM115 - closed when the piece ends
-                process = subprocess.Popen(sweep_command(name, w), cwd=base, env=_env(), stdout=log,
-                                           stderr=subprocess.STDOUT)
-                running[name] = (process, slots, time.monotonic(), log)
-                free -= slots
-                print(f"{name}: started ({len(load(name))} run(s), --workers {w}; output in {logs[name]})",
-                      flush=True)
-            if queue or running:
-                time.sleep(poll_s)
-    except KeyboardInterrupt:  # Ctrl-C, or SIGTERM to this runner (_interrupt): stop the sweeps the same way
-        stopped = "interrupted"
-        if threading.current_thread() is threading.main_thread():
-            signal.signal(signal.SIGINT, signal.SIG_IGN)  # once: the stop is under way
-        deadline_wait = time.monotonic() + 5.0  # Ctrl-C in a terminal reaches the sweeps too: let them start
-        for process, *_ in running.values():
-            try:
-                process.wait(timeout=max(0.0, deadline_wait - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                pass
-    _stop([process for process, *_ in running.values()])
-    for name, (process, _slots, _started, log) in running.items():
-        log.close()
-        codes[name] = process.returncode
-        print(f"{name}: {stopped}; run the same command again to continue", flush=True)
-    for name, *_ in queue:
-        print(f"{name}: not started ({stopped})", flush=True)
-    print(f"path_dependence run: {len(codes)} piece(s) run, {len(queue)} not started, "
-          f"after {(time.monotonic() - t0) / 3600:.2f} h", flush=True)
-    if stopped is not None:
-        return 130
-    return next((codes[n] for n in names if codes.get(n, 0) != 0), 0)
+    """studies.pieces.run_pieces of this study's pieces (exit 0, 130 or a piece's first nonzero)."""
+    return pieces_runner.run_pieces(names, base, hours, load=load, command=lambda n, w: sweep_command(n, w),
+                                    workers=workers, parallel=parallel, poll_s=poll_s, label="path_dependence")
 
 
 # ------------------------------------------------------------------------------------------- reduce
@@ -242,8 +161,11 @@ def ensembles(runs: list[dict]) -> dict[str, list[dict]]:
     orders = [r for r in seeds if r["seed"] == 0] + sorted(
         (r for r in runs if r["piece"] in ORDERS and r["seed"] == 0), key=lambda r: ORDERS.index(r["piece"])
     )
-    tol = sorted((r for r in runs if r["piece"] == TOL), key=lambda r: r["seed"])
-    return {"seeds": seeds, "orders": orders, "tol1e-4": tol}
+    def piece(name):
+        return sorted((r for r in runs if r["piece"] == name), key=lambda r: r["seed"])
+
+    return {"seeds": seeds, "orders": orders, "tol1e-4": piece(TOL), "seeds_n2000": piece(SEEDS_N2000),
+            "tol1e-4_n2000": piece(TOL_N2000)}
 
 
 def statistics(values) -> dict:
@@ -307,7 +229,7 @@ def summary(runs: list[dict]) -> dict:
                              "run_ids": [r["run_id"] for r in groups[name]], "quantities": per[name]}
                       for name in groups},
         "orders_over_seeds_std": spread_ratio(per["orders"], per["seeds"]),
-        "tol1e-4_minus_tol1e-6": difference(per["tol1e-4"], per["seeds"]),
+        **{key: {"n": n, **difference(per[loose], per[tight])} for key, (n, loose, tight) in TOL_COMPARISONS.items()},
     }
 
 
@@ -323,7 +245,7 @@ def markdown(document: dict, done: dict) -> str:
     s = document["summary"]
     labels = {key: label for key, _, label in QUANTITIES}
     lines = [f"Command: `{document['command']}` (code {document['code_version']}, {document['cores']} cores)", "",
-             "δ = 0.15, X_S = 0.2, N = 1000, quasistatic_unload. Runs done per piece: "
+             "δ = 0.15, X_S = 0.2, N = 1000 (N = 2000: the pd_n2000 pieces), quasistatic_unload. Runs done per piece: "
              + ", ".join(f"{name} {d}/{n}" for name, (d, n) in done.items()), ""]
     lines += ["Ensembles: " + "; ".join(f"**{name}** = {e['definition']} ({e['runs']} runs done)"
                                         for name, e in s["ensembles"].items()), ""]
@@ -339,15 +261,18 @@ def markdown(document: dict, done: dict) -> str:
     for key, r in s["orders_over_seeds_std"].items():
         lines.append(f"| {labels[key]} | {_num(r['std_orders'], '.3g')} ({r['n_orders']}) | "
                      f"{_num(r['std_seeds'], '.3g')} ({r['n_seeds']}) | {_num(r['ratio'], '.3g')} |")
-    lines += ["", "fire_force_tol 1e-4 (tol1e-4) against 1e-6 (seeds), the same seeds as ensembles: difference of "
-              "the means ± sqrt(se₁² + se₂²):", "",
-              "| quantity | mean 1e-4 (n) | mean 1e-6 (n) | difference ± se | difference / se | ratio of means |",
-              "|---|---|---|---|---|---|"]
-    for key, r in s["tol1e-4_minus_tol1e-6"].items():
-        fmt = _mean_format(key)
-        lines.append(f"| {labels[key]} | {_num(r['mean_a'], fmt)} ({r['n_a']}) | {_num(r['mean_b'], fmt)} ({r['n_b']}) "
-                     f"| {_num(r['difference'], '.3g')} ± {_num(r['se'], '.3g')} | {_num(r['z'], '.2f')} "
-                     f"| {_num(r.get('ratio_of_means'), '.3g')} |")
+    for name, (n, loose, tight) in TOL_COMPARISONS.items():
+        lines += ["", f"N = {n}: fire_force_tol 1e-4 ({loose}) against 1e-6 ({tight}), the same seeds as ensembles: "
+                  "difference of the means ± sqrt(se₁² + se₂²):", "",
+                  "| quantity | mean 1e-4 (n) | mean 1e-6 (n) | difference ± se | difference / se | ratio of means |",
+                  "|---|---|---|---|---|---|"]
+        for key, r in s[name].items():
+            if key == "n":
+                continue
+            fmt = _mean_format(key)
+            lines.append(f"| {labels[key]} | {_num(r['mean_a'], fmt)} ({r['n_a']}) | {_num(r['mean_b'], fmt)} "
+                         f"({r['n_b']}) | {_num(r['difference'], '.3g')} ± {_num(r['se'], '.3g')} "
+                         f"| {_num(r['z'], '.2f')} | {_num(r.get('ratio_of_means'), '.3g')} |")
     lines += ["", "The runs (sub-grid φ_J; — where not found):", "",
               "| piece | seed | run id | φ_J^L | φ_J^S | two transitions | FIRE steps | CPU s |",
               "|---|---|---|---|---|---|---|---|"]
@@ -422,7 +347,7 @@ def main(argv=None) -> int:
             print(why, file=sys.stderr)
             return 2
         if threading.current_thread() is threading.main_thread():  # `kill PID` stops the pieces as Ctrl-C does
-            signal.signal(signal.SIGTERM, _interrupt)
+            signal.signal(signal.SIGTERM, interrupt)
         return run_pieces(names, base, args.hours, args.workers, args.parallel)
     command = "python -m studies.path_dependence " + " ".join(argv if argv is not None else sys.argv[1:])
     return reduce(base, Path(args.out), command, args.replace_conflicts)

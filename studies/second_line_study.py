@@ -61,6 +61,8 @@ from pathlib import Path
 
 import numpy as np
 
+from studies.pieces import interrupt, store_path
+
 ROOT = Path(__file__).resolve().parents[1]
 
 SPECS = ROOT / "sweeps" / "specs"  # --specs DIR replaces it (e.g. a smoke study)
@@ -99,10 +101,6 @@ def load(name: str):
     from sweeps.spec import load_spec
 
     return load_spec(SPECS / f"{name}.toml")
-
-
-def store_path(spec, base: Path) -> Path:
-    return (base / spec.store).resolve() if not Path(spec.store).is_absolute() else Path(spec.store)
 
 
 def status(name: str, base: Path) -> dict:
@@ -372,11 +370,6 @@ def final_table(rows: list[dict], piece: str = FINAL) -> tuple[str, dict]:
     return "\n".join(lines) + f"\n\n{sentence}; paper X*_S ≈ 0.21, X_S° ≈ 0.1\n", ends
 
 
-def _interrupt(signum, frame):
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)  # once: the stop is under way
-    raise KeyboardInterrupt
-
-
 def main(argv=None) -> int:
     global SPECS
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -403,7 +396,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     SPECS = Path(args.specs)
     if threading.current_thread() is threading.main_thread():  # `kill PID` stops a piece as Ctrl-C does
-        signal.signal(signal.SIGTERM, _interrupt)
+        signal.signal(signal.SIGTERM, interrupt)
     base = Path(args.base)
     if args.action == "list":
         for name in pieces():

@@ -46,7 +46,8 @@ VOLUME = 7  # total particle volume
 SORT_WIDTH = 8  # cell width of the locality sort
 R_MAX = 9
 UNIFORM_CONTACT = 10  # 2 r when every particle has radius r, else 0 (forces.add_pair_forces)
-N_SIM = 11
+SORT_SHIFT = 11  # 11, 12, 13: origin of the locality sort's grid in r_L (Model.sort_shift)
+N_SIM = 14
 
 # slots of the float64 `box_state` array
 BOX = 0
@@ -93,7 +94,8 @@ def rebuild(particles, nlist, work, sim, box_state, counters):
     (keys, order, counts, cell_start_l, cell_items_l, cell_start_s, cell_items_s, cell_of, tmp3, tmp1, tmp_int,
      tmp_species) = work
     box = box_state[BOX]
-    wrap_and_sort(pos, box, sim[SORT_WIDTH], keys, order, counts)
+    wrap_and_sort(pos, box, sim[SORT_WIDTH], sim[SORT_SHIFT], sim[SORT_SHIFT + 1], sim[SORT_SHIFT + 2], keys, order,
+                  counts)
     _permute3(pos, order, tmp3)
     _permute3(vel, order, tmp3)
     _permute3(force, order, tmp3)

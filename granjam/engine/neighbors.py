@@ -97,11 +97,24 @@ def _bin_species(pos, species, which, box, n_side, cell_start, cell_items, cell_
     cell_start[0] = 0
 
 
+@nb.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _shifted(x, shift, box):
+    """Return x + shift wrapped into [0, box), for x in [0, box): x itself, exactly, when shift is 0."""
+    y = x + shift
+    if y >= box:
+        y -= box
+    return y
+
+
 @nb.njit(cache=True, nogil=True, error_model="numpy")
-def wrap_and_sort(pos, box, sort_width, keys, order, counts):
+def wrap_and_sort(pos, box, sort_width, shift_x, shift_y, shift_z, keys, order, counts):
     """Wrap pos into [0, box) and return a permutation sorting particles by fine cell.
 
     pos : (N, 3) float64, modified in place (wrapped)
+    shift_x, shift_y, shift_z : origin of the sort grid in r_L, each in [0, box): a particle
+        at x falls in the cell of x + shift (wrapped). All 0 for the default order; another
+        origin re-orders the arrays (and so every floating-point sum over particles) while
+        keeping the sort's locality (RunParams.order_seed).
     keys, order : (N,) int64 work / output; order[k] = old index of new particle k
     counts : (>= n_side^3 + 1,) int64 work array; n_side = floor(box / sort_width)
     """
@@ -120,9 +133,9 @@ def wrap_and_sort(pos, box, sort_width, keys, order, counts):
     for c in range(n_cells + 1):
         counts[c] = 0
     for i in range(n):
-        cx = _cell_coordinate(pos[i, 0], scale, n_side)
-        cy = _cell_coordinate(pos[i, 1], scale, n_side)
-        cz = _cell_coordinate(pos[i, 2], scale, n_side)
+        cx = _cell_coordinate(_shifted(pos[i, 0], shift_x, box), scale, n_side)
+        cy = _cell_coordinate(_shifted(pos[i, 1], shift_y, box), scale, n_side)
+        cz = _cell_coordinate(_shifted(pos[i, 2], shift_z, box), scale, n_side)
         keys[i] = (cx * n_side + cy) * n_side + cz
         counts[keys[i] + 1] += 1
     for c in range(n_cells):

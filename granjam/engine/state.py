@@ -39,11 +39,18 @@ class Model:
         Background damping coefficient, >= 0: the force -gamma_b v on every particle.
     skin : float
         Verlet skin in r_L, > 0.
+    sort_shift : tuple of float
+        (3,) origin of the locality sort's cell grid, in units of its cell width
+        2 r_S + skin, each in [0, 1). The default (0, 0, 0) is the engine's order; another
+        origin orders the particle arrays otherwise at every list build, and with them every
+        floating-point sum over particles, without changing the physics
+        (RunParams.order_seed).
 
     Raises
     ------
     ValueError
-        For dt, kappa or skin not > 0, or a negative damping.
+        For dt, kappa or skin not > 0, a negative damping, or a sort_shift not of three
+        values in [0, 1).
     """
 
     dt: float
@@ -51,6 +58,7 @@ class Model:
     gamma_n: float = 0.038
     gamma_b: float = 0.038
     skin: float = 0.1
+    sort_shift: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     def __post_init__(self):
         for name in ("dt", "kappa", "skin"):
@@ -59,6 +67,10 @@ class Model:
         for name in ("gamma_n", "gamma_b"):
             if not getattr(self, name) >= 0.0:
                 raise ValueError(f"{name}: must be >= 0, got {getattr(self, name)}")
+        shift = tuple(self.sort_shift)
+        if len(shift) != 3 or not all(0.0 <= float(x) < 1.0 for x in shift):
+            raise ValueError(f"sort_shift: must be three values in [0, 1), got {self.sort_shift}")
+        object.__setattr__(self, "sort_shift", tuple(float(x) for x in shift))
 
 
 @dataclass
@@ -253,6 +265,8 @@ def make_state(pos, vel, radius, box: float, model: Model, species=None, force=N
     sim[it.SORT_WIDTH] = 2.0 * min(r_large, r_small) + model.skin
     sim[it.R_MAX] = r_max
     sim[it.UNIFORM_CONTACT] = 2.0 * r_max if float(radius.min()) == r_max else 0.0
+    for d in range(3):
+        sim[it.SORT_SHIFT + d] = model.sort_shift[d] * sim[it.SORT_WIDTH]
     state = EngineState(pos=pos, vel=vel, force=force, radius=radius, inv_mass=1.0 / (4.0 / 3.0 * math.pi * radius**3),
                         species=species, ids=ids, model=model, box_state=np.array([box, box]), sim=sim)
     state.counters[it.NEED_REBUILD] = 1
@@ -324,7 +338,11 @@ def restore_arrays(state: EngineState, saved: dict) -> None:
         A dict of `snapshot_arrays` (or one read back from a checkpoint).
     """
     for name in _SNAPSHOT_FIELDS:
-        setattr(state, name, np.ascontiguousarray(saved[name]).copy())
+        array = np.ascontiguousarray(saved[name]).copy()
+        if name == "sim" and array.shape[0] < it.N_SIM:
+            # a snapshot from before the sort-shift slots: those of the state's own model
+            array = np.concatenate([array, state.sim[array.shape[0]:]])
+        setattr(state, name, array)
     state.work = tuple(np.ascontiguousarray(saved[f"work{i}"]).copy() for i in range(len(state.work)))
     state.grid_sides = tuple(int(x) for x in saved["grid_sides"])
 

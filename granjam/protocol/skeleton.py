@@ -55,10 +55,9 @@ def place(params: RunParams):
     Returns
     -------
     tuple
-        pos (N, 3), vel (N, 3), radius (N,), species (N,) int8, box (float), in r_L units.
-        order_seed k > 0 permutes the four arrays together by
-        numpy.random.default_rng(k).permutation(N): the same particles in another order;
-        order_seed 0 leaves the placement order (large particles first) untouched.
+        pos (N, 3), vel (N, 3), radius (N,), species (N,) int8, box (float), in r_L units,
+        large particles first. order_seed does not enter: it orders the arrays inside the
+        engine (`engine_model`).
     """
     n_large, n_small = params.counts
     radius, species = radii_and_species(n_large, n_small, params.delta)
@@ -66,16 +65,34 @@ def place(params: RunParams):
     rng = np.random.default_rng(params.seed)
     pos = rng.uniform(0.0, box, (params.n, 3))
     vel = rng.uniform(-params.v_ini, params.v_ini, (params.n, 3))
-    if params.order_seed:
-        order = np.random.default_rng(params.order_seed).permutation(params.n)
-        pos, vel, radius, species = pos[order], vel[order], radius[order], species[order]
     return pos, vel, radius, species, box
 
 
+def sort_shift(order_seed: int) -> tuple[float, float, float]:
+    """Origin of the engine's locality sort for an order seed, in sort cells (Model.sort_shift).
+
+    Parameters
+    ----------
+    order_seed : int
+        RunParams.order_seed, >= 0.
+
+    Returns
+    -------
+    tuple of float
+        (0, 0, 0) for 0, the engine's own order; for k > 0 three values in [0, 1) drawn by
+        numpy.random.default_rng(k).uniform(size=3).
+    """
+    if not order_seed:
+        return (0.0, 0.0, 0.0)
+    return tuple(float(x) for x in np.random.default_rng(order_seed).uniform(size=3))
+
+
 def engine_model(params: RunParams) -> Model:
-    """The engine's contact model and numerics for a run: dt, kappa, gamma_n, gamma_b and the
-    Verlet skin (params.skin: set by the spec, or `default_skin` of the scene)."""
-    return Model(dt=params.dt, kappa=params.kappa, gamma_n=params.gamma_n, gamma_b=params.gamma_b, skin=params.skin)
+    """The engine's contact model and numerics for a run: dt, kappa, gamma_n, gamma_b, the
+    Verlet skin (params.skin: set by the spec, or `default_skin` of the scene) and the
+    origin of the locality sort (`sort_shift` of params.order_seed)."""
+    return Model(dt=params.dt, kappa=params.kappa, gamma_n=params.gamma_n, gamma_b=params.gamma_b, skin=params.skin,
+                 sort_shift=sort_shift(params.order_seed))
 
 
 class Run:

@@ -1,5 +1,6 @@
-"""RunParams.order_seed: the same start state with the particle arrays permuted (issue 32's minimiser
-path dependence); order_seed 0 leaves every run and run id as it was."""
+"""RunParams.order_seed: the same start state, the particle arrays in another order inside the engine
+(another origin of its locality sort; issue 32's minimiser path dependence); order_seed 0 leaves every
+run and run id as it was."""
 
 import numpy as np
 import pytest
@@ -7,7 +8,7 @@ from protocol_runs import TINY_QS, assert_same_fine, assert_same_result
 
 from granjam.params import RunParams
 from granjam.protocol import run_protocol
-from granjam.protocol.skeleton import place
+from granjam.protocol.skeleton import engine_model, place, sort_shift
 from sweeps.spec import run_id
 
 #: run ids computed with the code before order_seed existed (base snapshot of issue 32)
@@ -30,36 +31,26 @@ def test_order_seed_0_keeps_the_run_ids_made_before_it_and_k_gives_another(expec
     assert RunParams.from_dict(params.to_dict()) == params
 
 
-def _rows(pos, vel, radius, species):
-    """The particles as sorted rows (x, y, z, vx, vy, vz, radius, species): order-free."""
-    rows = np.column_stack([pos, vel, radius, species.astype(np.float64)])
-    return rows[np.lexsort(rows.T[::-1])]
-
-
-def test_the_start_state_of_order_seed_k_is_a_permutation_of_order_seed_0s():
+def test_the_start_state_does_not_depend_on_the_order_seed():
     base = RunParams(n=300, delta=0.5, x_s=0.3, seed=4)
-    pos, vel, radius, species, box = place(base)
+    placed = place(base)
     for k in (1, 7):
-        pos_k, vel_k, radius_k, species_k, box_k = place(base.replace(order_seed=k))
-        assert box_k == box and species_k.dtype == species.dtype
-        order = np.random.default_rng(k).permutation(base.n)
-        for a, b in ((pos_k, pos), (vel_k, vel), (radius_k, radius), (species_k, species)):
-            np.testing.assert_array_equal(a, b[order])  # the four arrays permuted together
-        np.testing.assert_array_equal(_rows(pos_k, vel_k, radius_k, species_k), _rows(pos, vel, radius, species))
-        assert not np.array_equal(species_k, species)  # the order changed (large first no longer)
+        for a, b in zip(place(base.replace(order_seed=k)), placed, strict=True):
+            np.testing.assert_array_equal(a, b)
 
 
-def test_order_seed_0_draws_no_permutation(monkeypatch):
-    """Only the placement's generator is made at order_seed 0 (the arrays stay as placed, bit for bit)."""
+def test_order_seed_k_moves_the_sort_origin_within_one_cell_and_0_draws_nothing(monkeypatch):
     seeds = []
     default_rng = np.random.default_rng
     monkeypatch.setattr(np.random, "default_rng", lambda seed=None: seeds.append(seed) or default_rng(seed))
     base = RunParams(n=200, delta=0.5, x_s=0.3, seed=1)
-    pos, vel, radius, species, _ = place(base)
-    assert seeds == [1]
-    np.testing.assert_array_equal(species, np.sort(species))  # placement order: large (0) first
-    place(base.replace(order_seed=3))
-    assert seeds == [1, 1, 3]
+    assert engine_model(base).sort_shift == (0.0, 0.0, 0.0) and sort_shift(0) == (0.0, 0.0, 0.0)
+    assert seeds == []
+    shifts = {k: engine_model(base.replace(order_seed=k)).sort_shift for k in (1, 2, 3)}
+    assert seeds == [1, 2, 3]
+    assert len(set(shifts.values())) == 3
+    assert all(0.0 <= x < 1.0 for shift in shifts.values() for x in shift)
+    assert shifts[2] == sort_shift(2) == tuple(default_rng(2).uniform(size=3))
 
 
 @pytest.fixture(scope="module")

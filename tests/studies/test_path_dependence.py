@@ -89,7 +89,8 @@ def _study_records(specs):
     for name in pd.pieces():
         for run_id, (_, _, seed) in spec_run_ids(pd.load(name)).items():
             order = pd.ORDERS.index(name) + 1 if name in pd.ORDERS else 0
-            shift = {"pd_seeds": 0.002 * seed, "pd_tol1e-4": 0.001 + 0.002 * seed}.get(name, 0.0005 * order)
+            shift = {"pd_seeds": 0.002 * seed, "pd_tol1e-4": 0.001 + 0.002 * seed, "pd_n2000_seeds": 0.003 * seed,
+                     "pd_n2000_tol1e-4": -0.002 + 0.003 * seed}.get(name, 0.0005 * order)
             runs.append(record(name, seed, run_id, phi_l=0.80 + shift, phi_s=0.82 - shift, cpu_s=100.0 + seed,
                                fire_steps=1e6, found_s=not (name == "pd_tol1e-4" and seed == 7)))
     return runs
@@ -107,17 +108,21 @@ def test_reduce_writes_the_ledger_and_tables_keeps_runs_whose_stores_are_gone_an
     assert pd.main(argv) == 0
     first = json.loads(out.read_text())
     assert "sha256" in first and first["command"].startswith("python -m studies.path_dependence reduce")
-    assert first["code_version"] and first["cores"] >= 1 and len(first["runs"]) == 8 + 8 + 8
+    assert first["code_version"] and first["cores"] >= 1 and len(first["runs"]) == 8 + 8 + 8 + 8 + 8
     assert first["pieces"]["pd_order_3"] == {"spec": "sweeps/specs/path_dependence/pd_order_3.toml", "done": 1,
                                              "runs": 1}
     s = first["summary"]
-    assert {k: e["runs"] for k, e in s["ensembles"].items()} == {"seeds": 8, "orders": 9, "tol1e-4": 8}
+    assert {k: e["runs"] for k, e in s["ensembles"].items()} == {"seeds": 8, "orders": 9, "tol1e-4": 8,
+                                                                 "seeds_n2000": 8, "tol1e-4_n2000": 8}
     seeds = s["ensembles"]["seeds"]["quantities"]["phi_j_L_fine"]
     assert seeds["mean"] == pytest.approx(0.80 + 0.002 * 3.5) and seeds["std"] == pytest.approx(0.002 * 2.449490, 1e-5)
     assert s["ensembles"]["tol1e-4"]["quantities"]["phi_j_S_fine"]["left_out"] == 1
     diff = s["tol1e-4_minus_tol1e-6"]["phi_j_L_fine"]
     assert diff["difference"] == pytest.approx(0.001) and diff["se"] == pytest.approx(math.sqrt(2) * seeds["sem"])
     assert s["tol1e-4_minus_tol1e-6"]["cpu_s"]["ratio_of_means"] == pytest.approx(1.0)
+    n2000 = s["tol1e-4_minus_tol1e-6_n2000"]
+    assert n2000["n"] == 2000 and n2000["phi_j_L_fine"]["difference"] == pytest.approx(-0.002)
+    assert n2000["phi_j_L_fine"]["n_a"] == n2000["phi_j_L_fine"]["n_b"] == 8
     orders = s["orders_over_seeds_std"]["phi_j_L_fine"]
     # orders: 0.80 + 0.0005 k, k = 0..8 (order 0 is pd_seeds' seed 0): std 0.0005 sqrt(7.5)
     assert (orders["n_orders"], orders["n_seeds"]) == (9, 8)
@@ -125,7 +130,7 @@ def test_reduce_writes_the_ledger_and_tables_keeps_runs_whose_stores_are_gone_an
     assert orders["ratio"] == pytest.approx(0.0005 * 7.5**0.5 / (0.002 * 6**0.5))
     text = out.with_suffix(".md").read_text()
     assert "| φ_J^L (sub-grid) | seeds | 8 | 0 | 0.80700 |" in text and "orders / seeds" in text
-    assert "pd_order_8 1/1" in text
+    assert "pd_order_8 1/1" in text and "N = 2000: fire_force_tol 1e-4 (tol1e-4_n2000)" in text
     assert f"| pd_tol1e-4 | 7 | {by_piece['pd_tol1e-4'][7]['run_id']} | 0.81500 | — | yes |" in text  # phi_S not found
 
     monkeypatch.setattr(pd, "piece_runs", lambda name, base: [])  # the next machine has no store
