@@ -4,6 +4,7 @@ from pathlib import Path
 
 import pytest
 
+from granjam.params import LIMIT_FIELDS
 from sweeps.spec import load_spec
 
 SPECS = Path(__file__).resolve().parents[2] / "sweeps" / "specs"
@@ -22,11 +23,26 @@ def test_every_spec_is_valid_and_has_its_own_store():
     # the diagram study (issue 10): one store per piece, each piece a whole set of delta, the
     # dynamic protocol at delta >= 0.41 and quasistatic_unload at delta <= 0.3 (one Fig. 6 from
     # all of them or their committed reports: sweeps.report.combined)
-    diagram = {name: s for name, s in specs.items() if name.startswith("paper_diagram")}
-    protocols = {d: s.run_defaults.get("protocol", "dynamic") for s in diagram.values() for d in s.delta}
+    mixed = {name: specs[name] for name in ["paper_diagram"] + [f"paper_diagram_{k}" for k in range(2, 7)]}
+    protocols = {d: s.run_defaults.get("protocol", "dynamic") for s in mixed.values() for d in s.delta}
     assert sorted(protocols) == [0.15, 0.2, 0.22, 0.25, 0.3, 0.41, 0.5, 0.73, 1.0]  # each delta in one piece
     assert all(p == ("dynamic" if d >= 0.41 else "quasistatic_unload") for d, p in protocols.items())
-    assert sum(len(s.delta) for s in diagram.values()) == len(protocols)
+    assert sum(len(s.delta) for s in mixed.values()) == len(protocols)
+    # the diagram under one protocol (issue 32): pieces 2 ... 9, every delta once, all with the
+    # [run] settings and grid of pieces 2 ... 6, so that their done runs count unchanged
+    one = {name: specs[name] for name in (f"paper_diagram_{k}" for k in range(2, 10))}
+    deltas = sorted(d for s in one.values() for d in s.delta)
+    assert deltas == [0.15, 0.2, 0.22, 0.25, 0.3, 0.35, 0.41, 0.5, 0.73, 1.0]
+    reference = specs["paper_diagram_5"]
+
+    def identity(spec):  # the [run] values a run id depends on (the step caps are not among them)
+        return {k: v for k, v in spec.run_defaults.items() if k not in LIMIT_FIELDS}
+
+    assert identity(reference)["n"] == 2000 and identity(reference)["protocol"] == "quasistatic_unload"
+    for name, spec in one.items():
+        assert identity(spec) == identity(reference), name
+        assert spec.seeds == reference.seeds and spec.x_s_refine == reference.x_s_refine, name
+        assert spec.x_s == (reference.x_s if spec.delta != (0.15,) else tuple(x for x in reference.x_s if x <= 0.45))
     for name, spec in specs.items():
         assert spec.name == name and spec.checkpoint_interval_s <= 600.0  # pieces resume from recent checkpoints
 
