@@ -24,8 +24,9 @@ interval, at the X_S where delta <= 0.3 shows the line:
 --out (default studies/results/second_line_onset.json; a run in both must agree on its
 deterministic values, studies.ledger, else exit 3 and nothing is written), and writes --out
 (command, code version, cores, each piece's refinement points, the per-run records as a
-checksummed ledger, the table, the onset and the CPU time against the dry-run's estimate), the
-table as second_line_onset.csv:
+checksummed ledger, the table, the onset, the CPU time against the dry-run's estimate, and the
+runs shared with the one-protocol diagram's pieces 7 and 8 compared with their committed reports),
+the table as second_line_onset.csv:
 
   delta, x_s, n, protocol, runs, n_done, two_transition_fraction, two_transition_low,
   two_transition_high, phi_j_L, phi_j_L_sem, phi_j_S, phi_j_S_sem, gap, gap_sem
@@ -62,8 +63,11 @@ SPECS = ROOT / "sweeps" / "specs" / "second_line_onset"  # --specs DIR replaces 
 PIECES = ("onset_n2000", "onset_n2000_seeds", "onset_n6000")  # the order worth running them in
 DEFAULT_OUT = ROOT / "studies" / "results" / "second_line_onset.json"
 #: the committed one-protocol rows below the interval (the diagram's delta <= 0.3 pieces)
-CONTEXT = ROOT / "studies" / "results" / "paper_diagram_combined" / "jamming_combined.csv"
+CONTEXT = ROOT / "studies" / "results" / "paper_diagram_combined" / "jamming_diagram.csv"
 CONTEXT_DELTA = (0.25, 0.3)
+#: the one-protocol diagram's pieces whose runs include onset runs (the same run ids) and their
+#: committed reports (studies/results/PIECE/jamming_runs.csv)
+DIAGRAM_PIECES = ("paper_diagram_7", "paper_diagram_8")
 #: geometry: a small sphere fits the tetrahedral / octahedral hole of touching large ones below these
 TETRAHEDRAL, OCTAHEDRAL = math.sqrt(1.5) - 1.0, math.sqrt(2.0) - 1.0
 PAPER_DELTA_MIN = 0.225
@@ -215,6 +219,49 @@ def context_rows(path: Path = CONTEXT, deltas=CONTEXT_DELTA, x_lo: float = 0.1, 
     return out
 
 
+def _same(a: float, b: float) -> bool:
+    return (math.isnan(a) and math.isnan(b)) or a == b
+
+
+def shared_with_diagram(runs: list[dict], pieces=DIAGRAM_PIECES, results: Path = ROOT / "studies" / "results",
+                        specs: Path = ROOT / "sweeps" / "specs") -> dict:
+    """Whether the onset runs that the one-protocol diagram ran too come out the same in both.
+
+    A row of a diagram piece's committed jamming_runs.csv (grid and refinement points) is the run
+    of the piece's spec parameters at its (delta, X_S, seed); where that run id is an onset run's,
+    its sub-grid phi_J^L, phi_J^S and two-transition flag must be equal, bit for bit. Pieces
+    without a committed report are skipped.
+
+    Returns {"reports": [piece], "runs": shared runs, "equal": how many agree, "differ": [run id]}.
+    """
+    from granjam.params import RunParams
+    from sweeps.spec import load_spec, run_id
+
+    by_id = {r["run_id"]: r for r in runs}
+    out = {"reports": [], "runs": 0, "equal": 0, "differ": []}
+    for name in pieces:
+        table = results / name / "jamming_runs.csv"
+        if not table.exists():
+            continue
+        out["reports"].append(name)
+        spec = load_spec(specs / f"{name}.toml")
+        with open(table, newline="") as handle:
+            for row in csv.DictReader(handle):
+                given = {**spec.run, "delta": float(row["delta"]), "x_s": float(row["x_s"]), "seed": int(row["seed"])}
+                record = by_id.get(run_id(RunParams.from_dict(given)))
+                if record is None:
+                    continue
+                out["runs"] += 1
+                values = [float(row[k]) if row[k] else math.nan for k in ("phi_j_L_fine", "phi_j_S_fine")]
+                same = (all(_same(v, float(record[k])) for v, k in zip(values, ("phi_j_L_fine", "phi_j_S_fine")))
+                        and (row["two_transitions"] == "True") == bool(record["two_transitions"]))
+                if same:
+                    out["equal"] += 1
+                else:
+                    out["differ"].append(record["run_id"])
+    return out
+
+
 def cpu_against_estimate(specs: dict, records: list[dict]) -> dict:
     """Total measured CPU time of the done runs against granjam.cost.estimate_run (the dry-run's
     model) over the runs it has a model for."""
@@ -269,7 +316,7 @@ def markdown(document: dict) -> str:
                      f"{_pm(row['phi_j_S'], row['phi_j_S_sem'])} | {_pm(row['gap'], row['gap_sem'])} |")
     if document["context"]:
         lines += ["", "Below the interval, the committed diagram (cell means; "
-                  "studies/results/paper_diagram_combined/jamming_combined.csv):", "",
+                  "studies/results/paper_diagram_combined/jamming_diagram.csv):", "",
                   "| δ | X_S | protocol | done | two-transition fraction | gap of the means |",
                   "|---|---|---|---|---|---|"]
         for row in document["context"]:
@@ -288,6 +335,12 @@ def markdown(document: dict) -> str:
               f"covers {c['runs_with_cost_model']} of them: estimate {c['estimate_cpu_h_of_those']:.3f} against "
               f"measured {c['measured_cpu_h_of_those']:.3f} CPU-hours "
               f"(ratio {c['estimate_over_measured']})."]
+    shared = document.get("shared_with_diagram")
+    if shared and shared["reports"]:
+        lines += ["", f"Runs shared with the one-protocol diagram ({', '.join(shared['reports'])}, the same run ids): "
+                  f"{shared['equal']} of {shared['runs']} have the same sub-grid φ_J^L, φ_J^S and two-transition "
+                  "flag in both, bit for bit" + (f"; differ: {', '.join(shared['differ'])}" if shared["differ"] else "")
+                  + "."]
     for note in document["notes"]:
         lines.append(f"- {note}")
     return "\n".join(lines) + "\n"
@@ -375,6 +428,7 @@ def reduce(base: Path, out: Path, command: str, replace: bool = False) -> int:
         "context": context_rows(),
         "onset": {f"{n}": onset([r for r in table if r["n"] == n]) for n in sorted({r["n"] for r in table})},
         "cpu": cpu_against_estimate(specs, runs),
+        "shared_with_diagram": shared_with_diagram(runs),
         "runs": runs,
     }
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -14,7 +14,7 @@ and writes into OUT:
                                protocol and N of each cell (and its store's notes: range
                                does not bracket, refined point), X*_S and X°_S per delta,
                                and where the second line starts in delta
-    jamming_combined.csv       the table's numbers
+    jamming_diagram.csv       the table's numbers
     figures/fig06_phi_j_vs_x_s.png
 
 The stores are read, never written (no reductions are stored back). A source may also be a
@@ -266,7 +266,7 @@ def combined_diagram(stores, out_dir) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     figure = figure_phi_j(joined, out)
     table, records = _table(joined, owner, notes)
-    with open(out / "jamming_combined.csv", "w", newline="") as f:
+    with open(out / "jamming_diagram.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(records[0]) if records else ["delta"])
         writer.writeheader()
         writer.writerows(records)

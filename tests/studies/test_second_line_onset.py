@@ -179,3 +179,37 @@ def test_bad_arguments_exit_2_before_anything_runs(specs, capsys):
     assert onset.main(["run", "--specs", str(specs), "--pieces", "nope"]) == 2
     assert "--pieces: expected some of onset_n2000" in capsys.readouterr().err
     assert onset.main(["run", "--specs", str(specs), "--hours", "0"]) == 2
+
+
+
+def write_diagram_report(folder, spec_file, rows):
+    """A committed diagram report folder (jamming_runs.csv only) and its piece's spec, under folder."""
+    (folder / "results" / "piece").mkdir(parents=True)
+    (folder / "specs").mkdir()
+    shutil.copy(spec_file, folder / "specs" / "piece.toml")
+    with open(folder / "results" / "piece" / "jamming_runs.csv", "w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=["delta", "x_s", "seed", "phi_j_L_fine", "phi_j_S_fine",
+                                                    "two_transitions"])
+        writer.writeheader()
+        writer.writerows(rows)
+    return folder
+
+
+def test_runs_shared_with_a_diagram_piece_are_compared_bit_for_bit(specs, tmp_path):
+    records = grid_records(onset.load("onset_n2000"), two_at={(0.35, 0.15)})
+    by_key = {(r["delta"], r["x_s"], r["seed"]): r for r in records}
+    keys = ((0.35, 0.15, 0), (0.35, 0.2, 1))
+    rows = [{"delta": d, "x_s": x, "seed": s, "phi_j_L_fine": repr(by_key[(d, x, s)]["phi_j_L_fine"]),
+             "phi_j_S_fine": repr(by_key[(d, x, s)]["phi_j_S_fine"]),
+             "two_transitions": str(by_key[(d, x, s)]["two_transitions"])} for d, x, s in keys]
+    rows[1]["phi_j_S_fine"] = repr(by_key[(0.35, 0.2, 1)]["phi_j_S_fine"] + 1e-12)
+    rows.append({"delta": 0.5, "x_s": 0.3, "seed": 0, "phi_j_L_fine": "0.7", "phi_j_S_fine": "",
+                 "two_transitions": "False"})  # a diagram run the onset study does not have
+    same_n = write_diagram_report(tmp_path / "same_n", specs / "onset_n2000.toml", rows)
+    shared = onset.shared_with_diagram(records, pieces=("piece", "absent"), results=same_n / "results",
+                                       specs=same_n / "specs")
+    assert shared["reports"] == ["piece"] and shared["runs"] == 2 and shared["equal"] == 1
+    assert shared["differ"] == [by_key[(0.35, 0.2, 1)]["run_id"]]
+    other_n = write_diagram_report(tmp_path / "other_n", specs / "onset_n6000.toml", rows[:1])
+    assert onset.shared_with_diagram(records, pieces=("piece",), results=other_n / "results",
+                                     specs=other_n / "specs")["runs"] == 0  # other run ids: nothing shared

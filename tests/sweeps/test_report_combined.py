@@ -58,7 +58,7 @@ def test_combined_diagram_joins_the_deltas_of_two_stores_with_their_protocols(st
     assert len([r for r in rows if len(r) == 4 and r[1] in ("0.05", "0.2", "0.4")]) == 9
     assert "it starts in (0.5, 0.73]" in text
     assert (tmp_path / "out" / "figures" / "fig06_phi_j_vs_x_s.png").stat().st_size > 0
-    assert (tmp_path / "out" / "jamming_combined.csv").read_text().count("\n") == 10  # header + 9 cells
+    assert (tmp_path / "out" / "jamming_diagram.csv").read_text().count("\n") == 10  # header + 9 cells
     assert [(p / "zarr.json").read_bytes() for p in (low, high)] == before
 
 
