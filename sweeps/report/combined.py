@@ -14,7 +14,7 @@ and writes into OUT:
                                protocol and N of each cell (and its store's notes: range
                                does not bracket, refined point), X*_S and X°_S per delta,
                                and where the second line starts in delta
-    jamming_diagram.csv       the table's numbers
+    jamming_diagram.csv        the table's numbers
     figures/fig06_phi_j_vs_x_s.png
 
 The stores are read, never written (no reductions are stored back). A source may also be a

@@ -181,7 +181,6 @@ def test_bad_arguments_exit_2_before_anything_runs(specs, capsys):
     assert onset.main(["run", "--specs", str(specs), "--hours", "0"]) == 2
 
 
-
 def write_diagram_report(folder, spec_file, rows):
     """A committed diagram report folder (jamming_runs.csv only) and its piece's spec, under folder."""
     (folder / "results" / "piece").mkdir(parents=True)
