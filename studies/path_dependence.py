@@ -49,18 +49,15 @@ costs.
 
 from __future__ import annotations
 
-import argparse
 import math
 import os
-import signal
 import sys
-import threading
 from pathlib import Path
 
 import numpy as np
 
 from studies import pieces as pieces_runner
-from studies.pieces import interrupt, store_path
+from studies.pieces import store_path
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -324,30 +321,18 @@ def reduce(base: Path, out: Path, command: str, replace: bool = False) -> int:
 
 def main(argv=None) -> int:
     global SPECS
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("action", choices=("run", "reduce"))
-    parser.add_argument("--base", default=str(ROOT), help="directory the specs' relative store paths start from")
-    parser.add_argument("--pieces", nargs="+", default=None, help="run: only these pieces (default: all, in order)")
-    parser.add_argument("--hours", type=float, default=None, help="run: wall-time budget of the whole command")
-    parser.add_argument("--parallel", type=int, default=2, help="run: cores in use at once (one-run pieces at a time)")
-    parser.add_argument("--workers", type=int, default=2, help="run: workers of a piece with more than one run")
-    parser.add_argument("--out", default=str(DEFAULT_OUT), help="reduce: the results JSON (the .md beside it)")
-    parser.add_argument("--specs", default=str(SPECS), help="folder of the study's spec files")
-    parser.add_argument("--replace-conflicts", action="store_true",
-                        help="reduce: a run whose store and ledger differ takes the store's values, named in the notes")
+    parser = pieces_runner.study_parser(__doc__, SPECS, DEFAULT_OUT, "reduce: the results JSON (the .md beside it)",
+                                        parallel=True)
     args = parser.parse_args(argv)
     SPECS = Path(args.specs)
     base = Path(args.base).resolve()
     if args.action == "run":
         names = args.pieces or pieces()
-        unknown = [n for n in names if n not in pieces()]
-        if unknown or args.parallel < 1 or args.workers < 1 or (args.hours is not None and not args.hours > 0):
-            why = (f"--pieces: expected some of {', '.join(pieces())}, got {', '.join(unknown)}" if unknown
-                   else "--parallel, --workers and --hours must be positive")
+        why = pieces_runner.run_arguments_error(args, names, pieces())
+        if why:
             print(why, file=sys.stderr)
             return 2
-        if threading.current_thread() is threading.main_thread():  # `kill PID` stops the pieces as Ctrl-C does
-            signal.signal(signal.SIGTERM, interrupt)
+        pieces_runner.stop_on_sigterm()
         return run_pieces(names, base, args.hours, args.workers, args.parallel)
     command = "python -m studies.path_dependence " + " ".join(argv if argv is not None else sys.argv[1:])
     return reduce(base, Path(args.out), command, args.replace_conflicts)

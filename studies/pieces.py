@@ -11,6 +11,7 @@ studies.second_line_onset.
 
 from __future__ import annotations
 
+import argparse
 import os
 import signal
 import subprocess
@@ -164,3 +165,41 @@ def run_pieces(names: list[str], base: Path, hours: float | None, *, load: Calla
     if stopped is not None:
         return 130
     return next((codes[n] for n in names if codes.get(n, 0) != 0), 0)
+
+
+def study_parser(doc: str, specs: Path, out: Path, out_help: str, parallel: bool = False) -> argparse.ArgumentParser:
+    """The command line of a study with `run` and `reduce` (studies.path_dependence,
+    studies.second_line_onset): --base, --pieces, --hours, --workers (and --parallel), --out,
+    --specs, --replace-conflicts."""
+    parser = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("action", choices=("run", "reduce"))
+    parser.add_argument("--base", default=str(ROOT), help="directory the specs' relative store paths start from")
+    parser.add_argument("--pieces", nargs="+", default=None, help="run: only these pieces (default: all, in order)")
+    parser.add_argument("--hours", type=float, default=None, help="run: wall-time budget of the whole command")
+    if parallel:
+        parser.add_argument("--parallel", type=int, default=2,
+                            help="run: cores in use at once (one-run pieces at a time)")
+    parser.add_argument("--workers", type=int, default=2, help="run: LocalCluster workers of a piece")
+    parser.add_argument("--out", default=str(out), help=out_help)
+    parser.add_argument("--specs", default=str(specs), help="folder of the study's spec files")
+    parser.add_argument("--replace-conflicts", action="store_true",
+                        help="reduce: a run whose store and ledger differ takes the store's values, named in the notes")
+    return parser
+
+
+def run_arguments_error(args: argparse.Namespace, names: list[str], known: list[str]) -> str | None:
+    """Why `run` cannot start with these arguments (unknown pieces, a count or --hours not
+    positive), or None."""
+    unknown = [n for n in names if n not in known]
+    if unknown:
+        return f"--pieces: expected some of {', '.join(known)}, got {', '.join(unknown)}"
+    counts = [name for name in ("parallel", "workers") if hasattr(args, name)]
+    if any(getattr(args, name) < 1 for name in counts) or (args.hours is not None and not args.hours > 0):
+        return ", ".join(f"--{name}" for name in counts) + " and --hours must be positive"
+    return None
+
+
+def stop_on_sigterm() -> None:
+    """`kill PID` stops the pieces as Ctrl-C does (signals are set from the main thread only)."""
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, interrupt)

@@ -43,20 +43,17 @@ onset lies between the largest delta that shows it and the next one above that d
 
 from __future__ import annotations
 
-import argparse
 import csv
 import io
 import math
 import os
-import signal
 import sys
-import threading
 from pathlib import Path
 
 import numpy as np
 
 from studies import pieces as pieces_runner
-from studies.pieces import interrupt, store_path
+from studies.pieces import store_path
 
 ROOT = Path(__file__).resolve().parents[1]
 SPECS = ROOT / "sweeps" / "specs" / "second_line_onset"  # --specs DIR replaces it
@@ -451,29 +448,18 @@ def reduce(base: Path, out: Path, command: str, replace: bool = False) -> int:
 
 def main(argv=None) -> int:
     global SPECS
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("action", choices=("run", "reduce"))
-    parser.add_argument("--base", default=str(ROOT), help="directory the specs' relative store paths start from")
-    parser.add_argument("--pieces", nargs="+", default=None, help="run: only these pieces (default: all, in order)")
-    parser.add_argument("--hours", type=float, default=None, help="run: wall-time budget of the whole command")
-    parser.add_argument("--workers", type=int, default=2, help="run: LocalCluster workers of each piece")
-    parser.add_argument("--out", default=str(DEFAULT_OUT), help="reduce: the results JSON (.csv, .md, .png beside it)")
-    parser.add_argument("--specs", default=str(SPECS), help="folder of the study's spec files")
-    parser.add_argument("--replace-conflicts", action="store_true",
-                        help="reduce: a run whose store and ledger differ takes the store's values, named in the notes")
+    parser = pieces_runner.study_parser(__doc__, SPECS, DEFAULT_OUT,
+                                        "reduce: the results JSON (.csv, .md, .png beside it)")
     args = parser.parse_args(argv)
     SPECS = Path(args.specs)
     base = Path(args.base).resolve()
     if args.action == "run":
         names = args.pieces or pieces()
-        unknown = [n for n in names if n not in pieces()]
-        if unknown or args.workers < 1 or (args.hours is not None and not args.hours > 0):
-            why = (f"--pieces: expected some of {', '.join(pieces())}, got {', '.join(unknown)}" if unknown
-                   else "--workers and --hours must be positive")
+        why = pieces_runner.run_arguments_error(args, names, pieces())
+        if why:
             print(why, file=sys.stderr)
             return 2
-        if threading.current_thread() is threading.main_thread():  # `kill PID` stops the pieces as Ctrl-C does
-            signal.signal(signal.SIGTERM, interrupt)
+        pieces_runner.stop_on_sigterm()
         return run_pieces(names, base, args.hours, args.workers)
     command = "python -m studies.second_line_onset " + " ".join(argv if argv is not None else sys.argv[1:])
     return reduce(base, Path(args.out), command, args.replace_conflicts)
