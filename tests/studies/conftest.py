@@ -1,6 +1,7 @@
 """The small faulty store of the sweeps tests (tests/sweeps/conftest.py), shared with the study tests."""
 
 import importlib.util
+import shutil
 from pathlib import Path
 
 import pytest
@@ -23,3 +24,17 @@ faulty_store = _SWEEPS.faulty_store
 def faulty_spec() -> str:
     """The TOML text of the faulty store's spec."""
     return _SWEEPS.FAULTY_SPEC
+
+
+
+@pytest.fixture
+def copy_specs(tmp_path, monkeypatch):
+    """copy_specs(study): a copy of a study module's spec folder as its SPECS (main() sets the
+    module's SPECS; monkeypatch restores it)."""
+    def copy(study):
+        folder = tmp_path / "specs"
+        shutil.copytree(study.SPECS, folder)
+        monkeypatch.setattr(study, "SPECS", folder)
+        return folder
+
+    return copy

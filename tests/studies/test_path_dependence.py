@@ -3,7 +3,6 @@ its ensembles, its reduce and its runner's schedule, without a protocol run."""
 
 import json
 import math
-import shutil
 import sys
 
 import pytest
@@ -13,12 +12,9 @@ from studies.ledger import spec_run_ids
 
 
 @pytest.fixture
-def specs(tmp_path, monkeypatch):
-    """A copy of the study's spec folder (main() sets the module's SPECS; monkeypatch restores it)."""
-    folder = tmp_path / "specs"
-    shutil.copytree(pd.SPECS, folder)
-    monkeypatch.setattr(pd, "SPECS", folder)
-    return folder
+def specs(copy_specs):
+    """A copy of the study's spec folder."""
+    return copy_specs(pd)
 
 
 def record(piece, seed=0, run_id=None, phi_l=0.8, phi_s=0.82, found_l=True, found_s=True, two=True, **more):

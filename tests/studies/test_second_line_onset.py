@@ -14,12 +14,9 @@ from studies.ledger import LedgerDamaged, read_ledger
 
 
 @pytest.fixture
-def specs(tmp_path, monkeypatch):
-    """A copy of the study's spec folder (main() sets the module's SPECS; monkeypatch restores it)."""
-    folder = tmp_path / "specs"
-    shutil.copytree(onset.SPECS, folder)
-    monkeypatch.setattr(onset, "SPECS", folder)
-    return folder
+def specs(copy_specs):
+    """A copy of the study's spec folder."""
+    return copy_specs(onset)
 
 
 def grid_records(spec, piece="onset_n2000", two_at=(), gap=0.02, skip=()):
