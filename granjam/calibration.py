@@ -11,6 +11,7 @@ phi_bounds.json     params.BOUNDS_* (default_phi_bounds)         studies/calibra
 cpu_cost.json       cost.CALIBRATION, SAMPLE_S, QS_CALIBRATION,  studies/calibration/cpu_cost_calibration.py
                     QS_SAMPLE_S, COMPILE_S
 qs_cost_table.json  cost.QS_FIRE_STEPS, QS_N_EXPONENT            studies/calibration/qs_cost_table.py
+fire_tolerance.json cost.QS_FORCE_TOL_RATIOS (fire_step_ratio)   studies/calibration/fire_tolerance.py
 ==================  ===========================================  ==============================================
 
 A file is a JSON object: "name", "description" (what the values are, with units),
@@ -30,7 +31,7 @@ from importlib import resources
 from pathlib import Path
 
 #: the calibrations, by name: the file under granjam/data/ is NAME.json
-NAMES = ("skin", "phi_bounds", "cpu_cost", "qs_cost_table")
+NAMES = ("skin", "phi_bounds", "cpu_cost", "qs_cost_table", "fire_tolerance")
 
 #: keys of every calibration file
 FILE_KEYS = ("name", "description", "command", "record", "values")
@@ -113,8 +114,18 @@ def _check_qs_cost_table(values: dict, where: str) -> None:
     _require(_number(values.get("n_exponent")), where, "'n_exponent' must be a number")
 
 
+def _check_fire_tolerance(values: dict, where: str) -> None:
+    reference = values.get("reference_force_tol")
+    _require(_number(reference) and reference > 0, where, "'reference_force_tol' must be a number > 0")
+    table = values.get("table")
+    _require(isinstance(table, list) and len(table) > 0, where, "'table' must be a non-empty list")
+    _require(all(isinstance(r, list) and len(r) == 4 and all(map(_number, r)) and r[0] > reference and r[1] >= 2
+                 and r[2] > 0 and r[3] >= 1 for r in table), where,
+             "'table': every row must be [force_tol > reference_force_tol, n >= 2, ratio > 0, seeds >= 1]")
+
+
 _CHECKS = {"skin": _check_skin, "phi_bounds": _check_phi_bounds, "cpu_cost": _check_cpu_cost,
-           "qs_cost_table": _check_qs_cost_table}
+           "qs_cost_table": _check_qs_cost_table, "fire_tolerance": _check_fire_tolerance}
 
 
 def check(name: str, document, where: str | None = None) -> dict:

@@ -21,7 +21,8 @@ minimisations, each of a measured mean number of FIRE steps) and "quasistatic_un
 (compress, the dynamic load, then 2 + grid intervals + bisection points minimisations). FIRE's steps depend on the
 packing far more than a dynamic step does (30 000 per minimisation at delta = 0.15,
 X_S = 0.15, 4 000 at delta = 0.73), so the quasi-static model counts them from a measured
-table, QS_FIRE_STEPS, per (delta, X_S), prices them at their own measured CPU cost per
+table, QS_FIRE_STEPS, per (delta, X_S) at fire_force_tol 1e-6 (scaled to a run's own
+tolerance by a measured ratio, fire_step_ratio), prices them at their own measured CPU cost per
 particle-step (QS_CALIBRATION, QS_SAMPLE_S), and refuses (CostModelError) parameters far
 from every measured row rather than guess.
 """
@@ -127,7 +128,8 @@ def dynamic_phase_steps(params: RunParams) -> dict:
 #: mean bisection points per run, worker wall seconds per particle-step, runs), read from the
 #: package data file granjam/data/qs_cost_table.json, which studies/calibration/qs_cost_table.py
 #: writes from the calibration's runs (the issue 9 study's, the calibration specs
-#: sweeps/specs/qs_cost_calibration*.toml and the diagram pieces at delta 0.15, 0.2, 0.22, 0.25, 0.3).
+#: sweeps/specs/qs_cost_calibration*.toml, the diagram pieces at every delta of the
+#: one-protocol diagram and the onset study's N = 6000 runs).
 #: The estimate takes the counts (FIRE steps per minimisation, bisection points) and prices the
 #: steps at their CPU cost (QS_CALIBRATION); the wall seconds per particle-step (the runs' wall
 #: time over their particle-steps, analysis included, both cores of the 2-core machine busy) are
@@ -145,6 +147,15 @@ QS_N_EXPONENT: float = _QS_TABLE["n_exponent"]
 #: reach from the rows of QS_FIRE_STEPS
 QS_REACH_DELTA = 0.05
 QS_REACH_X_S = 0.05
+
+#: FIRE steps of a quasi-static run at a looser fire_force_tol over those at the tolerance
+#: every row of QS_FIRE_STEPS was measured at (QS_REFERENCE_FORCE_TOL, 1e-6): rows
+#: (force_tol, n, ratio, seeds), read from granjam/data/fire_tolerance.json, which
+#: studies/calibration/fire_tolerance.py derives from the path-dependence study's ensembles
+#: (one scene, delta 0.15 and X_S 0.2, at two N; `fire_step_ratio` applies it to every scene)
+_TOL_TABLE = _calibration.values("fire_tolerance")
+QS_REFERENCE_FORCE_TOL: float = _TOL_TABLE["reference_force_tol"]
+QS_FORCE_TOL_RATIOS: tuple[tuple, ...] = tuple(tuple(row) for row in _TOL_TABLE["table"])
 
 
 def points_text(points) -> str:
@@ -201,6 +212,41 @@ def _quasistatic_row(params: RunParams) -> tuple[float, float]:
     return tuple(float(np.interp(params.x_s, x, column)) for column in columns)
 
 
+def fire_step_ratio(params: RunParams) -> float:
+    """FIRE steps of a quasi-static run at params.fire_force_tol over those at QS_REFERENCE_FORCE_TOL.
+
+    Parameters
+    ----------
+    params : RunParams
+        A quasi-static run; its fire_force_tol and n are read.
+
+    Returns
+    -------
+    float
+        1 at the reference tolerance. Above it, a power law in the tolerance (log-log) through
+        1 at the reference and the ratio of each measured tolerance (QS_FORCE_TOL_RATIOS),
+        that ratio taken at params.n linearly in log N between the measured N (the nearest
+        measured N beyond them).
+
+    Raises
+    ------
+    CostModelError
+        Naming fire_force_tol, below the reference or above the loosest measured tolerance.
+    """
+    tol, reference = params.fire_force_tol, QS_REFERENCE_FORCE_TOL
+    if math.isclose(tol, reference, rel_tol=1e-9):
+        return 1.0
+    measured = sorted({row[0] for row in QS_FORCE_TOL_RATIOS})
+    if not reference < tol <= measured[-1] * (1.0 + 1e-9):
+        raise CostModelError(f"fire_force_tol: no FIRE-step calibration at {tol:g} (measured from {reference:g} to "
+                             f"{measured[-1]:g}; studies/calibration/fire_tolerance.py adds rows)")
+    log_ratio = [0.0]
+    for t in measured:
+        rows = sorted((row for row in QS_FORCE_TOL_RATIOS if row[0] == t), key=lambda row: row[1])
+        log_ratio.append(float(np.interp(np.log(params.n), np.log([r[1] for r in rows]), np.log([r[2] for r in rows]))))
+    return float(np.exp(np.interp(np.log(tol), np.log([reference, *measured]), log_ratio)))
+
+
 def minimisations(params: RunParams, bisections: float = 0.0) -> float:
     """Minimisations of a quasi-static run: one at phi_0, one per grid point unloading and
     one per bisection point; "quasistatic" adds one per grid point loading,
@@ -213,13 +259,13 @@ def minimisations(params: RunParams, bisections: float = 0.0) -> float:
 def quasistatic_phase_steps(params: RunParams) -> dict:
     """{phase: steps} of the quasi-static protocols: the compression (exact), the dynamic
     loading of "quasistatic_unload" (exact), then `minimisations` of the measured mean FIRE
-    steps each (QS_FIRE_STEPS)."""
+    steps each (QS_FIRE_STEPS), scaled to the run's tolerance (`fire_step_ratio`)."""
     fire_per_minimisation, bisections = _quasistatic_row(params)
     steps = {"compress": compress_steps(params)}
     if params.protocol == "quasistatic_unload":
         _, intervals = grid_intervals(params)
         steps["load"] = intervals * Schedule.of(params).load_steps
-    steps["minimise"] = int(round(minimisations(params, bisections) * fire_per_minimisation))
+    steps["minimise"] = int(round(minimisations(params, bisections) * fire_per_minimisation * fire_step_ratio(params)))
     return steps
 
 
@@ -301,7 +347,8 @@ def makespan_s(costs, workers: int, order: str = "longest", busy=()) -> float:
 
 
 __all__ = ["CALIBRATION", "SAMPLE_S", "QS_CALIBRATION", "QS_SAMPLE_S", "COMPILE_S", "RELAX_TIME", "NEAR_FRACTION",
-           "QS_FIRE_STEPS", "QS_N_EXPONENT", "QS_REACH_DELTA", "QS_REACH_X_S", "CostModelError", "RunEstimate",
+           "QS_FIRE_STEPS", "QS_N_EXPONENT", "QS_REFERENCE_FORCE_TOL", "QS_FORCE_TOL_RATIOS", "fire_step_ratio",
+           "QS_REACH_DELTA", "QS_REACH_X_S", "CostModelError", "RunEstimate",
            "measured_points", "points_text", "PHASE_MODELS", "grid_intervals", "compress_steps", "minimisations",
            "dynamic_phase_steps", "quasistatic_phase_steps", "seconds_per_particle_step", "compile_s", "estimate_run",
            "RUN_ORDERS", "run_order", "makespan_s"]

@@ -172,7 +172,10 @@ FIELD_INFO = {
                               "at every sample of both branches; quasistatic_unload: dynamic loading, quasi-static "
                               "unloading (design.md \"Quasi-static protocol\")", choices=PROTOCOLS),
     "fire_force_tol": FieldInfo("1", "a FIRE minimisation converges at max |F_i| <= fire_force_tol x the mean "
-                                     "contact force (quasi-static)", POSITIVE),
+                                     "contact force (quasi-static)", POSITIVE,
+                                default="1e-4 for the quasi-static protocols (as good as 1e-6 over ensembles "
+                                        "at half the FIRE steps, docs/studies/path-dependence.md); 1e-6, unread, "
+                                        "for dynamic"),
     "fire_max_steps": FieldInfo("1", "most FIRE steps of one minimisation before the run fails (quasi-static); "
                                      "not part of a run's identity: raising it keeps a store's done runs",
                                 AT_LEAST_ONE),

@@ -142,6 +142,31 @@ LIMIT_FIELDS = {"fire_max_steps": 1_000_000}
 #: new default store equals one written before; from_dict fills them in again.
 OMITTED_AT_DEFAULT = {"order_seed": 0}
 
+#: fire_force_tol by protocol when a run does not set it. The quasi-static protocols converge
+#: at max |F_i| <= 1e-4 x the mean contact force: over ensembles of 8 seeds at delta 0.15,
+#: X_S 0.2 it gives phi_J^L and phi_J^S within 0.6 standard errors of 1e-6 at N = 1000 and
+#: 2000, for 0.45-0.50x the FIRE steps (docs/studies/path-dependence.md). The dynamic
+#: protocol never minimises; it keeps 1e-6, the value its run ids were made with, so that a
+#: dynamic run's id and store do not move with the quasi-static default.
+DEFAULT_FIRE_FORCE_TOL = {"dynamic": 1e-6, "quasistatic": 1e-4, "quasistatic_unload": 1e-4}
+
+
+def default_fire_force_tol(protocol: str) -> float:
+    """fire_force_tol of a run of `protocol` that does not set it (DEFAULT_FIRE_FORCE_TOL).
+
+    Parameters
+    ----------
+    protocol : str
+        One of PROTOCOLS.
+
+    Returns
+    -------
+    float
+        max |F_i| over the mean contact force at which a FIRE minimisation has converged.
+    """
+    return DEFAULT_FIRE_FORCE_TOL[protocol]
+
+
 #: the largest order_seed (stored as int64, as seeds are)
 _INT64_MAX = 2**63 - 1
 
@@ -203,7 +228,8 @@ class RunParams:
     protocol : str
         "dynamic", "quasistatic" or "quasistatic_unload" (PROTOCOLS).
     fire_force_tol, fire_max_steps, phi_resolution : float, int, float
-        Quasi-static: FIRE's convergence (max |F_i| over the mean contact force), its step cap
+        Quasi-static: FIRE's convergence (max |F_i| over the mean contact force; defaults to
+        DEFAULT_FIRE_FORCE_TOL[protocol], 1e-4 for the quasi-static protocols), its step cap
         per minimisation (not part of a run's identity) and the bisection spacing in phi.
 
     Raises
@@ -261,7 +287,7 @@ class RunParams:
     near_change: float = 0.03
     refine: int = 4
     protocol: str = "dynamic"
-    fire_force_tol: float = 1e-6
+    fire_force_tol: float | None = None
     fire_max_steps: int = 10_000_000
     phi_resolution: float = 1e-4
 
@@ -293,6 +319,8 @@ class RunParams:
             raise ParameterError("order_seed", f"must be at most 2**63 - 1 (stored as int64), got {self.order_seed}")
         if self.skin is None:
             set_("skin", default_skin(self.delta, self.x_s))
+        if self.fire_force_tol is None:
+            set_("fire_force_tol", default_fire_force_tol(self.protocol))
         for name in ("kappa", "rate_compress", "rate_load", "phi_step", "skin", "overlap_limit", "keep_every",
                      "relax_max_time", "gamma_n", "gamma_b", "v_ini", "relax_ke", "fire_force_tol", "phi_resolution",
                      "fire_max_steps"):
@@ -415,11 +443,12 @@ class RunParams:
 
 __all__ = [
     "LARGE", "SMALL", "PAIR_TYPES", "PROTOCOLS", "PHI_MONO", "DT_FRACTION_LIMIT", "SKIN_TABLE", "ParameterError",
-    "RunParams", "LIMIT_FIELDS", "OMITTED_AT_DEFAULT", "FIELD_INFO", "FieldInfo", "ValueRange", "UNIT_TIME",
-    "UNIT_RATE", "UNIT_VELOCITY", "UNIT_ENERGY", "UNIT_DAMPING",
+    "RunParams", "LIMIT_FIELDS", "OMITTED_AT_DEFAULT", "DEFAULT_FIRE_FORCE_TOL", "FIELD_INFO", "FieldInfo",
+    "ValueRange", "UNIT_TIME", "UNIT_RATE", "UNIT_VELOCITY", "UNIT_ENERGY", "UNIT_DAMPING",
     "particle_counts", "realised_x_s", "SPECIES_RTOL", "species_from_radius", "sphere_mass",
     "effective_mass", "contact_time", "restitution", "pair_masses",
-    "pair_types_present", "min_contact_time", "default_skin", "furnas_x_star", "furnas_lower", "furnas_upper",
+    "pair_types_present", "min_contact_time", "default_skin", "default_fire_force_tol", "furnas_x_star",
+    "furnas_lower", "furnas_upper",
     "furnas_phi_j", "furnas_second_line", "default_phi_bounds", "BOUNDS_DELTA", "BOUNDS_X_S", "radii_and_species",
     "box_length",
     "particle_volume",

@@ -10,7 +10,7 @@ ensembles. The pieces (sweep specs under sweeps/specs/path_dependence/, one stor
 DIR/results/path_dependence/), all quasistatic_unload at delta = 0.15, X_S = 0.2, N = 1000
 unless named:
 
-  pd_seeds          seeds 0..7, order_seed 0, fire_force_tol 1e-6 (the default);
+  pd_seeds          seeds 0..7, order_seed 0, fire_force_tol 1e-6;
   pd_order_1 .. 8   seed 0 with order_seed k (the same start state, the engine's particle order moved);
   pd_tol1e-4        seeds 0..7 at fire_force_tol 1e-4;
   pd_n2000_seeds, pd_n2000_tol1e-4

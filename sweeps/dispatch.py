@@ -118,7 +118,9 @@ def compute(spec, path, todo, cells, client, runner, report, progress, console) 
     pending = set(submitted)
     stop_file = _store.stop_path(path, invocation)
     try:
-        with display:
+        # as_completed finds its event loop through the current client: this one, whether or not
+        # it is the process's default (a caller's client may not be)
+        with display, client.as_current():
             try:
                 for future in as_completed(submitted, raise_errors=False):
                     pending.discard(future)

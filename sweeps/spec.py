@@ -35,7 +35,7 @@ from dataclasses import dataclass, fields
 from importlib import resources
 from pathlib import Path
 
-from granjam.params import OMITTED_AT_DEFAULT, ParameterError, RunParams
+from granjam.params import OMITTED_AT_DEFAULT, ParameterError, RunParams, default_fire_force_tol
 from sweeps.spec_fields import (
     GRID_DECIMALS,
     GRID_DEFAULTS,
@@ -185,7 +185,8 @@ class SweepSpec:
     def run_defaults(self) -> dict:
         """Every shared RunParams field with its value (given or the dataclass default), grid fields excluded;
         a field of granjam.params.OMITTED_AT_DEFAULT (order_seed) only where it differs from its default,
-        as RunParams.to_dict() writes it, so the stores made before it read, grow and resume as they were.
+        as RunParams.to_dict() writes it, so the stores made before it read, grow and resume as they were;
+        fire_force_tol resolved for the protocol when not given (granjam.params.default_fire_force_tol).
 
         Two specs that may write into the same store must agree on this dict.
         """
@@ -196,6 +197,8 @@ class SweepSpec:
             value = self.run.get(f.name, f.default)
             if f.name in OMITTED_AT_DEFAULT and value == OMITTED_AT_DEFAULT[f.name]:
                 continue
+            if f.name == "fire_force_tol" and value is None:  # shared: it depends on the protocol alone
+                value = default_fire_force_tol(self.run.get("protocol", RunParams.protocol))
             out[f.name] = value
         return out
 

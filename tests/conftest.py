@@ -38,6 +38,8 @@ def dask_cluster():
 def dask_client(dask_cluster):
     from distributed import Client
 
-    with Client(dask_cluster) as client:
+    # not the session's default client: code that builds no client of its own (the docs' code
+    # blocks, xarray reads) computes in this process, where relative paths mean what they say
+    with Client(dask_cluster, set_as_default=False) as client:
         client.wait_for_workers(2, timeout=60)
         yield client

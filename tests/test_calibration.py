@@ -10,7 +10,7 @@ import pytest
 
 from granjam import calibration, cost, params
 from granjam.calibration import CalibrationError
-from studies.calibration import cpu_cost_calibration, phi_bounds_prescan, qs_cost_table, skin_table
+from studies.calibration import cpu_cost_calibration, fire_tolerance, phi_bounds_prescan, qs_cost_table, skin_table
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "studies" / "results"
@@ -29,6 +29,9 @@ def test_each_package_file_is_what_its_script_derives_from_the_committed_record(
         calibration.values("phi_bounds")
     assert cpu_cost_calibration.derive(record("cpu_cost_calibration")) == calibration.values("cpu_cost")
     assert qs_cost_table.derive_table(record("qs_cost_table")["runs"]) == calibration.values("qs_cost_table")
+    ledger = record("path_dependence")
+    assert fire_tolerance.derive(ledger["runs"], fire_tolerance.piece_settings(ledger["pieces"])) == \
+        calibration.values("fire_tolerance")
 
 
 @pytest.mark.parametrize("name, main, argv", [
@@ -36,6 +39,7 @@ def test_each_package_file_is_what_its_script_derives_from_the_committed_record(
     ("phi_bounds", phi_bounds_prescan.main, ["--derive"]),
     ("cpu_cost", cpu_cost_calibration.main, ["--from-json", "studies/results/cpu_cost_calibration.json"]),
     ("qs_cost_table", qs_cost_table.main, ["--from-json", "studies/results/qs_cost_table.json"]),
+    ("fire_tolerance", fire_tolerance.main, []),
 ])
 def test_each_package_file_is_rewritten_by_its_recorded_command(name, main, argv, tmp_path, monkeypatch):
     """The file's own command, run again (into a temporary file), writes the same file."""
@@ -64,7 +68,7 @@ def test_each_file_names_its_command_and_the_record_it_came_from():
 
 def _script(name: str) -> str:
     return {"skin": "skin_table", "phi_bounds": "phi_bounds_prescan", "cpu_cost": "cpu_cost_calibration",
-            "qs_cost_table": "qs_cost_table"}[name]
+            "qs_cost_table": "qs_cost_table", "fire_tolerance": "fire_tolerance"}[name]
 
 
 def test_the_constants_are_the_package_files_values():
@@ -79,6 +83,9 @@ def test_the_constants_are_the_package_files_values():
     assert (cost.SAMPLE_S, cost.QS_SAMPLE_S, cost.COMPILE_S) == (cpu["sample_s"], cpu["qs_sample_s"], cpu["compile_s"])
     table = calibration.values("qs_cost_table")
     assert cost.QS_FIRE_STEPS == tuple(map(tuple, table["table"])) and cost.QS_N_EXPONENT == table["n_exponent"]
+    tolerance = calibration.values("fire_tolerance")
+    assert cost.QS_REFERENCE_FORCE_TOL == tolerance["reference_force_tol"]
+    assert cost.QS_FORCE_TOL_RATIOS == tuple(map(tuple, tolerance["table"]))
 
 
 # --------------------------------------------------------------------------- the derivations on tiny inputs
@@ -157,6 +164,19 @@ def test_qs_cost_table_on_tiny_runs():
     assert derived["n_exponent_pairs"] == [{"protocol": "quasistatic_unload", "delta": 0.3, "x_s": 0.2,
                                             "n": [1000, 4000], "runs": [2, 1], "exponent": 1.0}]
     assert qs_cost_table.derive_table(runs[-1:])["n_exponent"] == 0.0  # no point at two N
+
+
+def test_fire_tolerance_on_tiny_runs():
+    """Per (tolerance, N) the ratio of the mean FIRE steps per run over the seeds done at both that
+    tolerance and the reference, at that N; other particle orders and unpaired seeds left out."""
+    settings = {"tight": (1e-6, 1000, 0), "loose": (1e-4, 1000, 0), "order": (1e-6, 1000, 3),
+                "loose_n2000": (1e-4, 2000, 0)}
+    runs = [{"piece": "tight", "seed": 0, "fire_steps": 100.0}, {"piece": "tight", "seed": 1, "fire_steps": 300.0},
+            {"piece": "loose", "seed": 0, "fire_steps": 50.0}, {"piece": "loose", "seed": 1, "fire_steps": 70.0},
+            {"piece": "loose", "seed": 2, "fire_steps": 1.0},  # no reference run of seed 2
+            {"piece": "order", "seed": 0, "fire_steps": 1e6},  # the same seed in another order
+            {"piece": "loose_n2000", "seed": 0, "fire_steps": 10.0}]  # no reference at N = 2000
+    assert fire_tolerance.derive(runs, settings) == {"reference_force_tol": 1e-6, "table": [[1e-4, 1000, 0.3, 2]]}
 
 
 # --------------------------------------------------------------------------- the loader

@@ -40,6 +40,9 @@ rate_unload = 1e-4
 phi_step = 0.002
 """
 
+#: the tolerance the rows of cost.QS_FIRE_STEPS were measured at
+AT_TABLE = cost.QS_REFERENCE_FORCE_TOL
+
 
 def test_phase_steps_are_the_protocols_own():
     """The model's step counts are those the protocol takes (relaxation aside: it stops on its own)."""
@@ -117,7 +120,7 @@ def test_quasistatic_table_is_the_package_data_and_refuses_far_parameters():
     assert cost.QS_N_EXPONENT == measured["n_exponent"]
     for protocol, loading in (("quasistatic", 1), ("quasistatic_unload", 0)):
         row = next(r for r in cost.QS_FIRE_STEPS if r[0] == protocol and _only_n(r))
-        at_row = RunParams(n=row[3], delta=row[1], x_s=row[2], protocol=protocol)
+        at_row = RunParams(n=row[3], delta=row[1], x_s=row[2], protocol=protocol, fire_force_tol=AT_TABLE)
         est = estimate_run(at_row)
         _, intervals = grid_intervals(at_row)
         # minimisations at phi_0 and phi_max (qsu) or on every loading grid point (qs), unloading, bisections
@@ -128,9 +131,9 @@ def test_quasistatic_table_is_the_package_data_and_refuses_far_parameters():
         assert est.samples == 2 * (intervals + 1) + row[5]
         assert est.core_s == pytest.approx(est.particle_steps * cost.seconds_per_particle_step(row[1], protocol)
                                            + est.samples * row[3] * cost.QS_SAMPLE_S)
-    assert all(abs(r[1] - 0.45) > cost.QS_REACH_DELTA for r in cost.QS_FIRE_STEPS)
-    with pytest.raises(CostModelError, match="no quasistatic calibration near delta = 0.45"):
-        estimate_run(RunParams(n=2000, delta=0.45, x_s=0.3, protocol="quasistatic"))
+    assert all(abs(r[1] - 0.6) > cost.QS_REACH_DELTA for r in cost.QS_FIRE_STEPS)
+    with pytest.raises(CostModelError, match="no quasistatic calibration near delta = 0.6"):
+        estimate_run(RunParams(n=2000, delta=0.6, x_s=0.3, protocol="quasistatic"))
 
 
 def test_the_cpu_cost_constants_are_the_calibration_files():
@@ -165,8 +168,8 @@ def test_quasistatic_fire_steps_scale_with_n_as_the_measured_exponent(monkeypatc
     point measured at two N, as the power law through both between them (each measured N
     gives back its own row) and from the nearest row beyond them."""
     row = next(r for r in cost.QS_FIRE_STEPS if r[0] == "quasistatic_unload" and _only_n(r))
-    base = RunParams(n=row[3], delta=row[1], x_s=row[2], protocol=row[0])
-    double = RunParams(n=2 * row[3], delta=row[1], x_s=row[2], protocol=row[0])
+    base = RunParams(n=row[3], delta=row[1], x_s=row[2], protocol=row[0], fire_force_tol=AT_TABLE)
+    double = RunParams(n=2 * row[3], delta=row[1], x_s=row[2], protocol=row[0], fire_force_tol=AT_TABLE)
     count = cost.minimisations(base, row[5])
     assert cost.minimisations(double, row[5]) == count  # the grid does not depend on N
     assert estimate_run(double).steps["minimise"] == round(count * row[4] * 2 ** cost.QS_N_EXPONENT)
@@ -181,10 +184,33 @@ def test_quasistatic_fire_steps_scale_with_n_as_the_measured_exponent(monkeypatc
         500: (1000 * 0.5 ** 0.5, 10), 8000: (4000 * 2 ** 0.5, 20),  # QS_N_EXPONENT beyond
     }
     for n, (per_minimisation, bisections) in expected.items():
-        params = RunParams(n=n, delta=0.3, x_s=0.2, protocol="quasistatic_unload")
+        params = RunParams(n=n, delta=0.3, x_s=0.2, protocol="quasistatic_unload", fire_force_tol=AT_TABLE)
         assert cost._quasistatic_row(params) == pytest.approx((per_minimisation, bisections))
         est = estimate_run(params)
         assert est.steps["minimise"] == round(cost.minimisations(params, bisections) * per_minimisation)
+
+
+def test_fire_steps_scale_with_the_tolerance_as_the_measured_ratio(monkeypatch):
+    """1 at the table's tolerance; a measured (tolerance, N) gives its row's ratio, linear in
+    log N between two measured N and the nearest beyond; a power law in the tolerance between
+    the table's and a measured one; outside them the model refuses, naming the field. The
+    estimate's FIRE steps carry the ratio."""
+    monkeypatch.setattr(cost, "QS_FORCE_TOL_RATIOS", ((1e-4, 1000, 0.4, 8), (1e-4, 4000, 0.6, 8)))
+
+    def params(tol, n):
+        return RunParams(n=n, delta=0.3, x_s=0.2, protocol="quasistatic_unload", fire_force_tol=tol)
+
+    assert cost.fire_step_ratio(params(AT_TABLE, 1000)) == 1.0
+    expected = {1000: 0.4, 4000: 0.6, 2000: 0.4 ** 0.5 * 0.6 ** 0.5, 500: 0.4, 8000: 0.6}
+    for n, ratio in expected.items():
+        assert cost.fire_step_ratio(params(1e-4, n)) == pytest.approx(ratio)
+    assert cost.fire_step_ratio(params(1e-5, 1000)) == pytest.approx(0.4 ** 0.5)  # halfway in log tolerance
+    for tol in (1e-7, 1e-3):
+        with pytest.raises(CostModelError, match="^fire_force_tol: no FIRE-step calibration at"):
+            estimate_run(params(tol, 1000))
+    loose, tight = estimate_run(params(1e-4, 4000)), estimate_run(params(AT_TABLE, 4000))
+    assert loose.steps["minimise"] == pytest.approx(0.6 * tight.steps["minimise"], abs=1)
+    assert loose.steps["compress"] == tight.steps["compress"] and loose.steps["load"] == tight.steps["load"]
 
 
 def test_dry_run_writes_nothing_and_its_estimate_is_within_2x_of_the_measured_cost(tmp_path, monkeypatch, capsys):
@@ -218,7 +244,7 @@ def test_dry_run_names_the_runs_its_core_hours_leave_out(tmp_path, monkeypatch, 
     spec_file = tmp_path / "mixed.toml"
     spec_file.write_text(TINY_SPEC.replace('name = "tiny-cost"', 'name = "mixed"')
                          .replace("n = 500", 'n = 500\nprotocol = "quasistatic_unload"')
-                         .replace("delta = [0.3, 0.73]", "delta = [0.45, 0.73]").replace("x_s = [0.3]", "x_s = [0.4]")
+                         .replace("delta = [0.3, 0.73]", "delta = [0.6, 0.73]").replace("x_s = [0.3]", "x_s = [0.4]")
                          .replace("seeds = 1", "seeds = 2"))
     monkeypatch.chdir(tmp_path)
     assert main([str(spec_file), "--dry-run", "--workers", "1"]) == 0
@@ -228,7 +254,7 @@ def test_dry_run_names_the_runs_its_core_hours_leave_out(tmp_path, monkeypatch, 
     # two seeds at one uncalibrated point: the point and the table are named once
     assert out.count("calibration near") == 1 and out.count("measured:") == 1
     measured = measured_points("quasistatic_unload")
-    assert f"no quasistatic_unload calibration near delta 0.45 at x_s 0.4 (measured: {measured};" in out
+    assert f"no quasistatic_unload calibration near delta 0.6 at x_s 0.4 (measured: {measured};" in out
 
 
 def test_refinement_points_are_priced_as_the_costliest_grid_run_of_their_delta(tmp_path):

@@ -183,3 +183,15 @@ def test_defaults_resolve_and_round_trip():
     assert (p.phi_0, p.phi_max) == (phi_0, phi_max)
     assert p.rate_unload == pytest.approx(p.rate_load / 10)
     assert RunParams.from_dict(p.to_dict()) == p
+
+
+def test_fire_force_tol_defaults_by_protocol_and_a_given_value_wins():
+    """The quasi-static protocols converge at 1e-4 unless told otherwise; the dynamic protocol,
+    which never minimises, resolves to 1e-6, the value its run ids were made with."""
+    assert RunParams(protocol="quasistatic").fire_force_tol == 1e-4
+    assert RunParams(protocol="quasistatic_unload").fire_force_tol == 1e-4
+    assert RunParams().fire_force_tol == 1e-6
+    given = RunParams(protocol="quasistatic_unload", fire_force_tol=1e-6)
+    assert given.fire_force_tol == 1e-6 and RunParams.from_dict(given.to_dict()) == given
+    p = RunParams(protocol="quasistatic_unload")
+    assert p.to_dict()["fire_force_tol"] == 1e-4 and RunParams.from_dict(p.to_dict()) == p

@@ -9,7 +9,8 @@ Runs, one after another in this process (one thread), short protocol runs of the
 sweep's settings (sweeps/default.toml [run]: N = 500, its rates and phi_step, the default
 phi bounds) at every delta of the dynamic calibration and two X_S each, two of them again at
 N = 2000 (does the cost per particle-step depend on N?), and quasi-static runs
-("quasistatic_unload", N = 1000, default settings) at a few (delta, X_S) of the quasi-static
+("quasistatic_unload", N = 1000, default settings but fire_force_tol 1e-6, the tolerance of
+the quasi-static table's runs) at a few (delta, X_S) of the quasi-static
 table. Per run it measures the CPU time of the thread (time.thread_time: CPU, not wall, so
 other jobs on the machine do not count) and, apart, the CPU time of the analysis
 (_Run.measure / sample / fine_sample: contacts, statistics, Q~l, kept configurations).
@@ -48,7 +49,7 @@ import time
 from pathlib import Path
 
 from granjam import calibration, protocol
-from granjam.cost import grid_intervals
+from granjam.cost import QS_REFERENCE_FORCE_TOL, grid_intervals
 from granjam.params import RunParams
 from sweeps.spec import load_spec
 
@@ -270,7 +271,9 @@ def runs_part() -> dict:
     for delta, x_s in LARGE_N_POINTS:
         point = RunParams.from_dict({**base.to_dict(), "delta": delta, "x_s": x_s, "n": 2000, **RESOLVED})
         large.append(measure(point))
-    quasistatic = [measure(RunParams(n=1000, delta=d, x_s=x, protocol="quasistatic_unload")) for d, x in QS_POINTS]
+    # at the tolerance of the runs QS_FIRE_STEPS counts, whose steps these prices multiply
+    quasistatic = [measure(RunParams(n=1000, delta=d, x_s=x, protocol="quasistatic_unload",
+                                     fire_force_tol=QS_REFERENCE_FORCE_TOL)) for d, x in QS_POINTS]
     return {
         "load_average_at_start": load_start, "load_average_at_end": os.getloadavg(),
         "clock": "time.thread_time (CPU seconds of the one thread running the protocol)",

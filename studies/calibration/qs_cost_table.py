@@ -9,7 +9,9 @@ Reads every done run of the quasi-static protocols ("quasistatic", "quasistatic_
 in the second-line study's stores (and any store named with --store), and per run: the
 minimisations, the FIRE steps, the bisection points, the worker's wall time and CPU time
 (cpu_s, where the run recorded it) (runs at a
-phi_max other than the default bounds' are left out: the model is for the default range). Runs
+phi_max other than the default bounds' are left out: the model is for the default range; so
+are runs at a fire_force_tol other than 1e-6, the table's own, which
+granjam.cost.fire_step_ratio scales to other tolerances). Runs
 finished before the records carried the FIRE counts (`minimizations`, `fire_steps`) are
 counted from their steps: total steps less the compression's (granjam.cost.compress_steps,
 exact), over granjam.cost.minimisations (their bisection points are unknown and left
@@ -50,7 +52,7 @@ from pathlib import Path
 from unittest import mock
 
 from granjam import calibration, cost
-from granjam.cost import compress_steps, estimate_run, minimisations
+from granjam.cost import QS_REFERENCE_FORCE_TOL, compress_steps, estimate_run, minimisations
 from granjam.params import RunParams, default_phi_bounds
 from studies.ledger import LedgerConflict, join, read_ledger, write_ledger
 from sweeps import store
@@ -80,6 +82,8 @@ def run_rows(path: Path) -> list[dict]:
         p = RunParams.from_dict(params)
         if abs(p.phi_max - default_phi_bounds(p.delta, p.x_s)[1]) > 1e-9:
             continue  # the model is for the default range; a lower phi_max skips the dearest minimisations
+        if p.fire_force_tol != QS_REFERENCE_FORCE_TOL:
+            continue  # the table is at one tolerance; granjam.cost.fire_step_ratio scales it to others
         if record.get("minimizations") is not None:
             count, fire, bisection, counted = (record["minimizations"], record["fire_steps"],
                                                record["bisection_points"], "record")
@@ -101,10 +105,12 @@ def run_rows(path: Path) -> list[dict]:
 def _with_params(row: dict) -> dict:
     """A committed run row with its RunParams dict: its own, or (rows written before the
     file kept them) rebuilt from its protocol, N, delta, X_S and seed with every other
-    parameter at its default, which must give back the row's run id."""
+    parameter at its default and fire_force_tol at the table's 1e-6 (every such run's), which
+    must give back the row's run id."""
     row = dict(row)
     if "params" not in row:
-        p = RunParams(protocol=row["protocol"], n=row["n"], delta=row["delta"], x_s=row["x_s"], seed=row["seed"])
+        p = RunParams(protocol=row["protocol"], n=row["n"], delta=row["delta"], x_s=row["x_s"], seed=row["seed"],
+                      fire_force_tol=QS_REFERENCE_FORCE_TOL)
         if run_id(p) != row["run_id"]:
             raise ValueError(f"run {row['run_id']}: its parameters cannot be rebuilt (the defaults give run "
                              f"{run_id(p)})")

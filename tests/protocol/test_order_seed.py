@@ -11,9 +11,10 @@ from granjam.protocol import run_protocol
 from granjam.protocol.skeleton import engine_model, place, sort_shift
 from sweeps.spec import run_id
 
-#: run ids computed with the code before order_seed existed (base snapshot of issue 32)
+#: run ids computed with the code before order_seed existed (base snapshot of issue 32), when
+#: every protocol's fire_force_tol was 1e-6
 IDS_BEFORE = {
-    "a6bca69c5981a0ba": dict(n=1000, delta=0.15, x_s=0.2, seed=3, protocol="quasistatic_unload"),
+    "a6bca69c5981a0ba": dict(n=1000, delta=0.15, x_s=0.2, seed=3, protocol="quasistatic_unload", fire_force_tol=1e-6),
     "e63ae5fbf7897bf5": dict(n=200, delta=0.5, x_s=0.3, seed=0),
 }
 

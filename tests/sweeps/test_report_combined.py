@@ -132,7 +132,8 @@ def test_one_delta_under_two_sets_of_run_parameters_is_refused_naming_them(store
     _, slow, fast = protocol_stores
     sources, expected = {
         "protocol": ([low, dynamic_0_3], f"delta = 0.3: its cells come from stores with different run parameters "
-                     f"(protocol: 'quasistatic_unload' vs 'dynamic'; {low} vs {dynamic_0_3}): X_S 0.05, 0.2, 0.4 from "
+                     f"(fire_force_tol: 0.0001 vs 1e-06, protocol: 'quasistatic_unload' vs 'dynamic'; {low} vs "
+                     f"{dynamic_0_3}): X_S 0.05, 0.2, 0.4 from "
                      f"{low}; X_S 0.6 from {dynamic_0_3}; one line of the diagram is one protocol"),
         "rate": ([slow, fast], f"delta = 0.73: its cells come from stores with different run parameters "
                  f"(rate_unload: 3e-05 vs 5e-05; {slow} vs {fast}): X_S 0.05, 0.2 from {slow}; "

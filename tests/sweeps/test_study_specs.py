@@ -1,5 +1,8 @@
-"""The committed study specs (sweeps/specs/) parse, and cover what issue 9's study needs."""
+"""The committed study specs (sweeps/specs/) parse, cover what issue 9's study needs, and give
+the run ids their committed records name."""
 
+import functools
+import json
 from pathlib import Path
 
 import pytest
@@ -7,7 +10,8 @@ import pytest
 from granjam.params import LIMIT_FIELDS
 from sweeps.spec import load_spec
 
-SPECS = Path(__file__).resolve().parents[2] / "sweeps" / "specs"
+ROOT = Path(__file__).resolve().parents[2]
+SPECS = ROOT / "sweeps" / "specs"
 X_S = (0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4)
 
 
@@ -90,3 +94,34 @@ def test_a_piece_narrowed_to_some_x_s_keeps_its_store_and_run_ids(tmp_path):
     assert {p.run_id for p in narrowed.points()} == {p.run_id for p in whole.points() if p.x_s in (0.15, 0.2)}
     with pytest.raises(ValueError, match=r"--x-s: 0.17 not in the grid of final_qsu_n6000"):
         study.subset_spec("final_qsu_n6000", [0.17], tmp_path)
+
+
+@functools.cache
+def _ids(spec_file: str) -> dict:
+    """{(delta, x_s, seed): run id} of a spec's grid points (9 digits, as the ledgers round)."""
+    return {(round(p.delta, 9), round(p.x_s, 9), p.seed): p.run_id for p in load_spec(ROOT / spec_file).points()}
+
+
+def test_the_committed_run_ids_are_the_ids_their_specs_give_now():
+    """A default that moved a run's identity would orphan every ledger record and store made
+    before it: each committed run record (the studies' ledgers, whose "pieces" name the specs,
+    and the dry-run checks, whose command does) names the id its spec gives today. Refinement
+    points, which no spec's grid holds, are not checked."""
+    checked = 0
+    for file in sorted((ROOT / "studies" / "results").glob("*.json")):
+        document = json.loads(file.read_text())
+        runs = [r for r in document.get("runs", []) if isinstance(r, dict) and {"run_id", "seed"} <= set(r)]
+        command = document.get("command", "").split()
+        if "pieces" in document:
+            spec_of = {name: piece["spec"] for name, piece in document["pieces"].items()}
+            specs = [spec_of[r["piece"]] for r in runs]
+        elif command[:3] == ["python", "-m", "studies.estimate_check"]:
+            specs = [command[3]] * len(runs)
+        else:
+            continue
+        for run, spec_file in zip(runs, specs):
+            key = (round(run["delta"], 9), round(run["x_s"], 9), int(run["seed"]))
+            if key in _ids(spec_file):
+                assert _ids(spec_file)[key] == run["run_id"], (file.name, spec_file, key)
+                checked += 1
+    assert checked >= 300
