@@ -3,6 +3,7 @@
     python -m studies.second_line_study list                       # pieces, runs done per store
     python -m studies.second_line_study run qs_n3000 --hours 2     # one piece: ~2 h, then stop
     python -m studies.second_line_study run final_qsu_n6000 --x-s 0.15 0.2   # only these X_S of it
+    python -m studies.second_line_study run final_qsu_n6000 --x-s 0.2 --seeds 2   # and these seeds
     python -m studies.second_line_study reduce                     # tables from whatever is done
 
 Every piece of the study is a sweep spec under sweeps/specs/ (one store per spec under
@@ -114,10 +115,11 @@ def status(name: str, base: Path) -> dict:
     return {"piece": name, "runs": len(spec), "done": done, "store": str(path)}
 
 
-def subset_spec(name: str, x_s: list[float], folder: Path) -> Path:
-    """A copy of piece `name`'s spec in `folder` with [grid] x_s narrowed to `x_s`: the same
-    store and parameters, so its runs are the piece's own runs (same run ids). ValueError,
-    naming --x-s, when a value is not in the piece's grid."""
+def subset_spec(name: str, x_s: list[float], folder: Path, seeds: list[int] | None = None) -> Path:
+    """A copy of piece `name`'s spec in `folder` with [grid] x_s narrowed to `x_s` (and seeds to
+    `seeds` when given): the same store and parameters, so its runs are the piece's own runs
+    (same run ids), e.g. those a session did not finish while the ledger holds the others.
+    ValueError, naming --x-s or --seeds, when a value is not in the piece's grid."""
     from sweeps.spec import load_spec
 
     spec = load(name)
@@ -127,12 +129,21 @@ def subset_spec(name: str, x_s: list[float], folder: Path) -> Path:
             f"--x-s: {', '.join(f'{x:g}' for x in unknown) or 'nothing given'} not in the grid of {name} "
             f"({', '.join(f'{g:g}' for g in spec.x_s)})"
         )
+    if seeds is not None and (not seeds or not set(seeds) <= set(spec.seeds)):
+        raise ValueError(f"--seeds: {', '.join(str(s) for s in seeds if s not in spec.seeds) or 'nothing given'} "
+                         f"not among the seeds of {name} ({', '.join(str(s) for s in spec.seeds)})")
     text = (SPECS / f"{name}.toml").read_text()
-    grid_x_s = re.compile(r"^x_s\s*=.*$", re.M)
-    if len(grid_x_s.findall(text)) != 1:
-        raise ValueError(f"--x-s: {name}.toml has no single 'x_s = [...]' line to narrow")
+    narrowed = {"x_s": f"x_s = [{', '.join(repr(float(x)) for x in x_s)}]"}
+    if seeds is not None:
+        narrowed["seeds"] = f"seeds = [{', '.join(str(int(s)) for s in sorted(set(seeds)))}]"
+    for key, line in narrowed.items():
+        pattern = re.compile(rf"^{key}\s*=.*$", re.M)
+        if len(pattern.findall(text)) != 1:
+            option = "--x-s" if key == "x_s" else "--seeds"
+            raise ValueError(f"{option}: {name}.toml has no single '{key} = ...' line to narrow")
+        text = pattern.sub(line, text)
     path = Path(folder) / f"{name}.toml"
-    path.write_text(grid_x_s.sub(f"x_s = [{', '.join(repr(float(x)) for x in x_s)}]", text))
+    path.write_text(text)
     subset = {p.run_id for p in load_spec(path).points()}
     if not subset <= {p.run_id for p in spec.points()}:
         raise ValueError(f"--x-s: the narrowed spec of {name} names runs that the piece does not")
@@ -384,6 +395,8 @@ def main(argv=None) -> int:
         default=None,
         help="run only these X_S of the piece (run; same store and run ids, e.g. the X_S a table lacks)",
     )
+    parser.add_argument("--seeds", type=int, nargs="+", default=None,
+                        help="with --x-s: only these seeds (run; e.g. the runs the ledger does not hold yet)")
     parser.add_argument("--base", default=str(ROOT), help="directory the specs' relative store paths start from")
     parser.add_argument("--results", default=str(ROOT / "studies" / "results"))
     parser.add_argument("--specs", default=str(SPECS), help="folder of the study's spec files")
@@ -410,7 +423,9 @@ def main(argv=None) -> int:
         t0 = time.time()
         with tempfile.TemporaryDirectory() as folder:
             try:
-                spec_path = subset_spec(args.piece, args.x_s, Path(folder)) if args.x_s else None
+                if args.seeds is not None and not args.x_s:
+                    raise ValueError("--seeds: give --x-s too (the X_S whose seeds to run)")
+                spec_path = subset_spec(args.piece, args.x_s, Path(folder), args.seeds) if args.x_s else None
             except ValueError as error:
                 print(error, file=sys.stderr)
                 return 2

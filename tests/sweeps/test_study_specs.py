@@ -94,6 +94,11 @@ def test_a_piece_narrowed_to_some_x_s_keeps_its_store_and_run_ids(tmp_path):
     assert {p.run_id for p in narrowed.points()} == {p.run_id for p in whole.points() if p.x_s in (0.15, 0.2)}
     with pytest.raises(ValueError, match=r"--x-s: 0.17 not in the grid of final_qsu_n6000"):
         study.subset_spec("final_qsu_n6000", [0.17], tmp_path)
+    seeds = load_spec(study.subset_spec("final_qsu_n6000", [0.2], tmp_path, seeds=[2]))
+    assert seeds.x_s == (0.2,) and seeds.seeds == (2,) and seeds.store == whole.store
+    assert [p.run_id for p in seeds.points()] == [p.run_id for p in whole.points() if (p.x_s, p.seed) == (0.2, 2)]
+    with pytest.raises(ValueError, match=r"--seeds: 7 not among the seeds of final_qsu_n6000 \(0, 1, 2\)"):
+        study.subset_spec("final_qsu_n6000", [0.2], tmp_path, seeds=[7])
 
 
 @functools.cache
