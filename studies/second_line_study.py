@@ -31,7 +31,8 @@ and then stops it (SIGTERM, which the sweep takes as a first Ctrl-C): finished r
 the store, running ones resume from their last checkpoint (every 300 s) when the same
 command runs again, so a study of any size is paid in pieces of H hours. Ctrl-C, or `kill
 PID` of this runner (SIGTERM; a runner started in the background by a script ignores
-SIGINT), stops the piece the same way and exits 130. `reduce` writes studies/results/second_line_study.{md,json}:
+SIGINT), stops the piece the same way and exits 130. `reduce` writes studies/results/second_line_study.{md,json}
+(and the final table as second_line_n6000.csv, `final_csv`):
 per store and X_S, phi_J^L and phi_J^S (grid rule and sub-grid value, mean +- standard
 error over the seeds where found), the two-transition fraction and the cost per run
 (particle-steps, core-hours), with the command that made it; the N = 3000 protocols side
@@ -381,6 +382,34 @@ def final_table(rows: list[dict], piece: str = FINAL) -> tuple[str, dict]:
     return "\n".join(lines) + f"\n\n{sentence}; paper X*_S ≈ 0.21, X_S° ≈ 0.1\n", ends
 
 
+#: columns of the final table's CSV (final_csv)
+FINAL_CSV_COLUMNS = ("x_s", "n", "runs", "n_done", "phi_j_L", "phi_j_L_se", "phi_j_S", "phi_j_S_se",
+                     "two_transition_fraction", "paper_phi_j_L", "paper_phi_j_S")
+
+
+def final_csv(rows: list[dict], piece: str = FINAL) -> str:
+    """second_line_n6000.csv: one line per X_S of `piece`'s grid, FINAL_CSV_COLUMNS: the sub-grid
+    phi_J^L and phi_J^S (mean and standard error over the done seeds that found them), the
+    two-transition fraction and the paper's values; empty fields where nothing is known yet."""
+    spec = load(piece)
+    by_x_s = {round(r["x_s"], 9): r for r in rows if r["piece"] == piece}
+
+    def value(row, key):
+        number = row.get(key, math.nan)
+        return f"{number:.6g}" if number is not None and np.isfinite(number) else ""
+
+    lines = [",".join(FINAL_CSV_COLUMNS)]
+    for x_s in spec.x_s:
+        row = by_x_s.get(round(x_s, 9), {})
+        paper = PAPER.get(round(x_s, 6), ("", ""))
+        lines.append(",".join([
+            f"{x_s:g}", str(spec.run_defaults["n"]), str(len(spec.seeds)), str(row.get("done", 0)),
+            value(row, "phi_j_L_fine"), value(row, "phi_j_L_fine_sem"), value(row, "phi_j_S_fine"),
+            value(row, "phi_j_S_fine_sem"), value(row, "two_fraction") if row else "", str(paper[0]), str(paper[1]),
+        ]))
+    return "\n".join(lines) + "\n"
+
+
 def main(argv=None) -> int:
     global SPECS
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -479,6 +508,8 @@ def main(argv=None) -> int:
         + f"\n\nFinal table ({FINAL}: δ = 0.15, N = 6000, sub-grid values):\n\n"
         + final,
     )
+    if FINAL in pieces():
+        write_text_atomic(results / "second_line_n6000.csv", final_csv(rows))
     for note in notes:
         print(note, file=sys.stderr)
     print(markdown(rows))
