@@ -71,7 +71,8 @@ def test_records_of_runs_the_spec_no_longer_names_are_dropped_and_named(faulty_s
     assert kept == [] and len(notes) == len(records) and all("no longer a run of that spec" in n for n in notes)
 
 
-def test_the_study_reduce_keeps_a_gone_stores_runs_and_refuses_a_contradiction(faulty_store, faulty_spec, tmp_path):
+def test_the_study_reduce_keeps_a_gone_stores_runs_and_refuses_a_contradiction(faulty_store, faulty_spec, tmp_path,
+                                                                              monkeypatch):
     path, _ = faulty_store
     store = tmp_path / "packings.zarr"
     shutil.copytree(path, store)
@@ -81,6 +82,7 @@ def test_the_study_reduce_keeps_a_gone_stores_runs_and_refuses_a_contradiction(f
         faulty_spec.replace('name = "packings"', f'name = "packings"\nstore = "{store}"')
     )
     study = second_line_study
+    monkeypatch.setattr(study, "SPECS", study.SPECS)  # main(--specs) sets the module's folder: restored after
     argv = ["reduce", "--base", str(tmp_path), "--results", str(results), "--specs", str(specs)]
     assert study.main(argv) == 0
     first = json.loads((results / "second_line_study.json").read_text())

@@ -7,9 +7,10 @@ import math
 from studies import second_line_study as study
 
 
-def test_the_final_csv_has_every_x_s_of_the_piece_and_leaves_unknowns_empty():
+def test_the_final_csv_has_every_x_s_of_the_piece_and_leaves_unknowns_empty(monkeypatch):
     """One line per X_S of final_qsu_n6000's grid, done or not; sub-grid means and standard
     errors where a row has them, empty fields where it has none, the paper's values beside."""
+    monkeypatch.setattr(study, "SPECS", study.ROOT / "sweeps" / "specs")  # main(--specs) sets it
     row = {"piece": study.FINAL, "x_s": 0.2, "done": 2, "phi_j_L_fine": 0.79525, "phi_j_L_fine_sem": 0.0042,
            "phi_j_S_fine": 0.8178, "phi_j_S_fine_sem": math.nan, "two_fraction": 1.0}
     other = {**row, "piece": "qsu_n3000", "x_s": 0.1, "done": 3}  # another piece: not in the table
