@@ -33,6 +33,8 @@ from pathlib import Path
 
 import numpy as np
 
+from studies import ledger
+
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "studies" / "results"
 
@@ -46,20 +48,16 @@ PHI = ("phi_j_L_fine", "phi_j_S_fine")
 FIRE_RECORD = "qs_cost_table.json"
 
 
-def _key(delta, x_s, seed) -> tuple[float, float, int]:
-    return round(float(delta), 9), round(float(x_s), 9), int(seed)
-
-
 def read_runs(report: Path, estimate_check: Path) -> dict[tuple, dict]:
     """{(delta, x_s, seed): run} of one sweep: the done runs of its report's jamming_runs.csv
     with cpu_s and estimate_cpu_s from its estimate_check file (None where it has none)."""
-    costs = {_key(r["delta"], r["x_s"], r["seed"]): r for r in json.loads(estimate_check.read_text())["runs"]}
+    costs = {ledger.cell(r["delta"], r["x_s"], r["seed"]): r for r in json.loads(estimate_check.read_text())["runs"]}
     runs = {}
     with open(report / "jamming_runs.csv", newline="") as handle:
         for row in csv.DictReader(handle):
             if row["done"] != "True":
                 continue
-            key = _key(row["delta"], row["x_s"], row["seed"])
+            key = ledger.cell(row["delta"], row["x_s"], row["seed"])
             cost = costs.get(key, {})
             runs[key] = {
                 **{name: float(row[name]) if row[name] else math.nan for name in PHI},
