@@ -23,12 +23,20 @@ a damaged or truncated archive leaves nothing at STORE. The extracted store is t
 original one, so ``python -m sweeps.run SPEC --store STORE`` skips its done runs and
 continues its checkpointed ones from their checkpoints.
 
+``--unfinished`` carries only what is not done: the archive leaves out the done runs'
+series chunks and runs/<run_id>/ folders and the store's reductions (made from them), and
+holds per-run coordinates rewritten to match, i.e. the store as it would be had those
+runs never run; the manifest lists them (done_runs_left_out) and both lines name their
+count. It is for a study whose done runs travel otherwise (its ledger) and whose
+unfinished runs' checkpoints must fit a small committed file; a sweep on the extracted
+store computes the left-out runs again unless told to run only the others.
+
 Exit codes: 0 done, 2 bad input, 3 store conflict (a sweep holds the lock, OUT or STORE
 exists), 5 storage error (damaged archive or store, a failed read or write), 130
 interrupted.
 
-This module is the command (build_parser, main); its modules do the work: format (the
-manifest, what an archive holds, the errors), write (archive_store) and extract
+This module is the command (build_parser, main); its modules do the work: members (the
+manifest, what an archive holds), errors, write (archive_store) and extract
 (extract_archive).
 """
 
@@ -59,6 +67,10 @@ def build_parser() -> argparse.ArgumentParser:
                         help="the archive to write (OUT.zip); with --extract, the new store")
     parser.add_argument("--extract", action="store_true", help="make the store TARGET from the archive SOURCE")
     parser.add_argument("--force", action="store_true", help="replace an existing archive (never a store)")
+    parser.add_argument("--unfinished", action="store_true",
+                        help="carry only what is not done: leave out the done runs (their data, records and "
+                        "configurations) and the reductions, as if those runs had never run; a sweep on the extracted "
+                        "store computes them again, so use it where they travel otherwise (a study's ledger)")
     add_version_argument(parser)
     return parser
 
@@ -83,12 +95,16 @@ def main(argv=None) -> int:
     if args.extract and args.force:
         print("bad input: --force: only for writing an archive; --extract never replaces a store", file=sys.stderr)
         return 2
+    if args.extract and args.unfinished:
+        print("bad input: --unfinished: only for writing an archive; --extract makes the store the archive holds",
+              file=sys.stderr)
+        return 2
     saved = signal.signal(signal.SIGTERM, _interrupt)  # a killed command cleans up like a Ctrl-C
     try:
         if args.extract:
             summary = extract_archive(args.source, args.target)
         else:
-            summary = archive_store(args.source, args.target, args.force)
+            summary = archive_store(args.source, args.target, args.force, args.unfinished)
     except ArchiveError as err:
         print(f"{err.label}: {err}", file=sys.stderr)
         return _exit_code(err)
@@ -98,15 +114,18 @@ def main(argv=None) -> int:
         return 130
     finally:
         signal.signal(signal.SIGTERM, saved)
+    left = (f"; {len(summary.left_out)} done run(s) left out (written with --unfinished): a sweep on the store "
+            "computes them again" if args.extract else f", {len(summary.left_out)} done run(s) left out"
+            ) if summary.left_out else ""
     if args.extract:
         print(f"extracted {summary.files} files ({summary.data_bytes / 1e6:.3g} MB) of {summary.archive} "
-              f"to {summary.store}")
+              f"to {summary.store}{left}")
     else:
         if summary.archive_bytes > COMMIT_LIMIT_BYTES:
             print(f"note: {summary.archive} is {summary.archive_bytes / 1e6:.3g} MB, above the "
                   f"{COMMIT_LIMIT_BYTES / 1e6:g} MB meant for committing it", file=sys.stderr)
         print(f"archived {summary.files} files ({summary.archive_bytes / 1e6:.3g} MB) of {summary.store} "
-              f"to {summary.archive}")
+              f"to {summary.archive}{left}")
     return 0
 
 

@@ -49,6 +49,8 @@ class ArchiveSummary:
         The size of the archive file in bytes.
     store, archive : pathlib.Path
         The two paths.
+    left_out : tuple of str
+        The run ids of the done runs the archive leaves out (written with unfinished=True).
     """
 
     files: int
@@ -56,6 +58,7 @@ class ArchiveSummary:
     archive_bytes: int
     store: Path
     archive: Path
+    left_out: tuple = ()
 
 
 __all__ = ["ArchiveConflict", "ArchiveDamaged", "ArchiveError", "ArchiveInputError", "ArchiveSummary"]

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from sweeps import store as _store
 from sweeps.archive.errors import ArchiveConflict, ArchiveDamaged, ArchiveError, ArchiveInputError, ArchiveSummary
-from sweeps.archive.members import ARCHIVE_FORMAT, ARCHIVE_FORMAT_VERSION, MANIFEST, ZIP_ERRORS, copy_hashing
+from sweeps.archive.members import ARCHIVE_FORMAT, ARCHIVE_FORMAT_VERSION, LEFT_OUT, MANIFEST, ZIP_ERRORS, copy_hashing
 
 
 def _check_archive_path(archive: Path) -> None:
@@ -80,7 +80,8 @@ def _safe_name(name: str) -> bool:
     return bool(name) and not name.startswith("/") and "\\" not in name and all(p not in ("", ".", "..") for p in parts)
 
 
-def _read_manifest(zf: zipfile.ZipFile, archive: Path) -> dict[str, list]:
+def _read_manifest(zf: zipfile.ZipFile, archive: Path) -> tuple[dict[str, list], tuple[str, ...]]:
+    """({member: [size, sha256]}, the done run ids left out) of the manifest, the members checked against it."""
     names = zf.namelist()
     if MANIFEST not in names:
         raise ArchiveInputError(f"archive {archive}: a zip file without {MANIFEST}: "
@@ -98,6 +99,9 @@ def _read_manifest(zf: zipfile.ZipFile, archive: Path) -> dict[str, list]:
     files = record.get("files")
     if not isinstance(files, dict):
         raise ArchiveDamaged(f"archive {archive}: member {MANIFEST}: no file list")
+    left_out = record.get(LEFT_OUT, [])
+    if not isinstance(left_out, list) or not all(isinstance(rid, str) for rid in left_out):
+        raise ArchiveDamaged(f"archive {archive}: member {MANIFEST}: {LEFT_OUT} is not a list of run ids")
     members = [n for n in names if n != MANIFEST]
     seen = set()
     for name in members:
@@ -111,7 +115,7 @@ def _read_manifest(zf: zipfile.ZipFile, archive: Path) -> dict[str, list]:
     for name in files:
         if name not in seen:
             raise ArchiveDamaged(f"archive {archive}: member {name}: missing (listed in the manifest)")
-    return files
+    return files, tuple(left_out)
 
 
 def extract_archive(archive, store) -> ArchiveSummary:
@@ -131,7 +135,7 @@ def extract_archive(archive, store) -> ArchiveSummary:
     Returns
     -------
     ArchiveSummary
-        The files extracted.
+        The files extracted (and the done runs an unfinished-only archive left out).
 
     Raises
     ------
@@ -160,7 +164,7 @@ def extract_archive(archive, store) -> ArchiveSummary:
     temporary = None
     try:
         with zf:
-            files = _read_manifest(zf, archive)
+            files, left_out = _read_manifest(zf, archive)
             temporary = Path(tempfile.mkdtemp(dir=store.parent, prefix=f".{store.name}.", suffix=".extract"))
             total = 0
             for name, (size, sha) in sorted(files.items()):
@@ -199,7 +203,7 @@ def extract_archive(archive, store) -> ArchiveSummary:
     finally:
         if temporary is not None:
             shutil.rmtree(temporary, ignore_errors=True)
-    return ArchiveSummary(len(files), total, archive.stat().st_size, store, archive)
+    return ArchiveSummary(len(files), total, archive.stat().st_size, store, archive, left_out)
 
 
 def _fsync_folder(folder: Path) -> None:

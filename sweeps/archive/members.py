@@ -14,6 +14,8 @@ from pathlib import Path
 
 #: the member that lists every other member's [size, sha256]
 MANIFEST = "granjam-archive.json"
+#: the manifest's list of the done runs an archive written with unfinished=True left out
+LEFT_OUT = "done_runs_left_out"
 ARCHIVE_FORMAT = "granjam-store-archive"
 ARCHIVE_FORMAT_VERSION = 1
 #: an archive above this size is too large to commit (a note is printed; it is written all the same)
@@ -68,5 +70,5 @@ def copy_hashing(source, target) -> tuple[int, str]:
     return size, digest.hexdigest()
 
 
-__all__ = ["ARCHIVE_FORMAT", "ARCHIVE_FORMAT_VERSION", "BLOCK", "COMMIT_LIMIT_BYTES", "MANIFEST", "MEMBER_TIME",
-           "ZIP_ERRORS", "archived", "copy_hashing", "is_chunk", "store_files"]
+__all__ = ["ARCHIVE_FORMAT", "ARCHIVE_FORMAT_VERSION", "BLOCK", "COMMIT_LIMIT_BYTES", "LEFT_OUT", "MANIFEST",
+           "MEMBER_TIME", "ZIP_ERRORS", "archived", "copy_hashing", "is_chunk", "store_files"]

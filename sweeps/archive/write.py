@@ -1,6 +1,7 @@
 """Writing an archive: `archive_store` puts a whole sweep store into one zip file (members
 sorted, a fixed time stamp, Zarr chunks stored as they are, everything else deflated, the
-manifest last), under the store's lock, and only when every done run's files are intact.
+manifest last), under the store's lock, and only when every done run's files are intact;
+with `unfinished`, a copy of the store without its done runs instead.
 """
 
 from __future__ import annotations
@@ -8,6 +9,8 @@ from __future__ import annotations
 import fcntl
 import json
 import os
+import shutil
+import tempfile
 import zipfile
 from pathlib import Path
 
@@ -16,6 +19,7 @@ from sweeps.archive.errors import ArchiveConflict, ArchiveDamaged, ArchiveError,
 from sweeps.archive.members import (
     ARCHIVE_FORMAT,
     ARCHIVE_FORMAT_VERSION,
+    LEFT_OUT,
     MANIFEST,
     MEMBER_TIME,
     copy_hashing,
@@ -95,9 +99,67 @@ def _check_done_runs(store: Path) -> None:
                                      "--verify, then archive again")
 
 
-def archive_store(store, out, force: bool = False) -> ArchiveSummary:
-    """Write the whole sweep store `store` as one zip file `out` (atomically: a temporary
-    file beside `out`, then a rename).
+def _done_run_files(study: _store.StudyStore) -> tuple[set[str], tuple[str, ...]]:
+    """(store-relative files, run ids) of the store's done runs: their runs/<run_id>/ folders
+    and the series chunks of their cells."""
+    done = tuple(sorted(rid for rid, record in study.records().items() if record.get("status") == "done"))
+    files = set()
+    for rid in done:
+        folders = [study.run_dir(rid)]
+        cell = study.cell_of(*study.run_index[rid])
+        if min(cell) >= 0:
+            folders += [study.cell_chunk_dir(variable, cell) for variable in study.info["series_variables"]]
+        for folder in folders:
+            if folder.is_dir():
+                files |= {f.relative_to(study.path).as_posix() for f in folder.rglob("*") if f.is_file()}
+    return files, done
+
+
+def _unfinished_copy(store: Path, folder: Path) -> tuple[list[str], tuple[str, ...]]:
+    """Copy `store` into the empty folder `folder` without its done runs and its reductions
+    (made from them), the per-run coordinates rewritten to match: the store as it would be
+    had the done runs never run. Returns the copy's files and the done run ids left out."""
+    left, done = _done_run_files(_store.StudyStore(store))
+    for name in store_files(store):
+        if name not in left and not name.startswith("reductions/"):
+            target = folder / name
+            target.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(store / name, target)
+    _store.rewrite_run_coordinates(folder)
+    _store.consolidate(folder)
+    return store_files(folder), done
+
+
+def _write_zip(handle, folder: Path, names: list[str], left_out: tuple[str, ...]) -> int:
+    """Write the files `names` of `folder` as a zip to the open file `handle`, the manifest
+    last; returns their total size."""
+    manifest, total = {}, 0
+    os.fchmod(handle.fileno(), 0o644)  # a file to share and commit, not the temporary file's 0600
+    with zipfile.ZipFile(handle, "w", allowZip64=True) as zf:
+        for name in names:
+            source = folder / name
+            info = zipfile.ZipInfo(name, date_time=MEMBER_TIME)
+            info.compress_type = zipfile.ZIP_STORED if is_chunk(name) else zipfile.ZIP_DEFLATED
+            info.external_attr = 0o644 << 16
+            info.file_size = source.stat().st_size  # zip64 headers where a member needs them
+            with open(source, "rb") as src, zf.open(info, "w") as dst:
+                size, sha = copy_hashing(src, dst)
+            manifest[name] = [size, sha]
+            total += size
+        # no store name or time: the archive is a function of the store's files alone
+        record = {"format": ARCHIVE_FORMAT, "version": ARCHIVE_FORMAT_VERSION, "files": manifest}
+        if left_out:
+            record[LEFT_OUT] = list(left_out)
+        info = zipfile.ZipInfo(MANIFEST, date_time=MEMBER_TIME)
+        info.compress_type = zipfile.ZIP_DEFLATED
+        info.external_attr = 0o644 << 16
+        zf.writestr(info, json.dumps(record, indent=1, sort_keys=True))
+    return total
+
+
+def archive_store(store, out, force: bool = False, unfinished: bool = False) -> ArchiveSummary:
+    """Write the sweep store `store` as one zip file `out` (atomically: a temporary file
+    beside `out`, then a rename).
 
     Parameters
     ----------
@@ -107,11 +169,17 @@ def archive_store(store, out, force: bool = False) -> ArchiveSummary:
         The archive to write; its folder must exist.
     force : bool
         Replace an existing `out`.
+    unfinished : bool
+        Carry only what is not done: leave out the done runs (their series chunks and
+        runs/<run_id>/ folders) and the store's reductions, and rewrite the per-run
+        coordinates to match, so that the archive holds the store as it would be had those
+        runs never run (a study whose done runs travel in its ledger carries its unfinished
+        runs forward in a small file). The manifest names the runs left out.
 
     Returns
     -------
     ArchiveSummary
-        The files archived.
+        The files archived (and the done runs left out).
 
     Raises
     ------
@@ -120,44 +188,29 @@ def archive_store(store, out, force: bool = False) -> ArchiveSummary:
     ArchiveConflict
         A sweep holds the store's lock, or `out` exists and not `force`.
     ArchiveDamaged
-        A done run's files differ from its status record.
+        A done run's files differ from its status record (a whole archive only).
     ArchiveError
         A read or write failed (the message names the path); `out` is unchanged.
     """
     store, out = Path(store), Path(out)
     _check_store(store)
     _check_output(out, store, force)
+    copy = None
     try:
         with _store_lock(store):
-            _check_done_runs(store)
-            names = store_files(store)
+            folder, left_out = store, ()
+            if unfinished:
+                copy = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.", suffix=".unfinished"))
+                names, left_out = _unfinished_copy(store, copy)
+                folder = copy
+            else:
+                _check_done_runs(store)
+                names = store_files(store)
             if MANIFEST in names:
                 raise ArchiveInputError(f"store {store}: holds a file {MANIFEST}, the name of the archive's manifest; "
                                         "move it out of the store")
-            manifest, total = {}, 0
-
-            def write(handle):
-                nonlocal total
-                os.fchmod(handle.fileno(), 0o644)  # a file to share and commit, not the temporary file's 0600
-                with zipfile.ZipFile(handle, "w", allowZip64=True) as zf:
-                    for name in names:
-                        source = store / name
-                        info = zipfile.ZipInfo(name, date_time=MEMBER_TIME)
-                        info.compress_type = zipfile.ZIP_STORED if is_chunk(name) else zipfile.ZIP_DEFLATED
-                        info.external_attr = 0o644 << 16
-                        info.file_size = source.stat().st_size  # zip64 headers where a member needs them
-                        with open(source, "rb") as src, zf.open(info, "w") as dst:
-                            size, sha = copy_hashing(src, dst)
-                        manifest[name] = [size, sha]
-                        total += size
-                    # no store name or time: the archive is a function of the store's files alone
-                    record = {"format": ARCHIVE_FORMAT, "version": ARCHIVE_FORMAT_VERSION, "files": manifest}
-                    info = zipfile.ZipInfo(MANIFEST, date_time=MEMBER_TIME)
-                    info.compress_type = zipfile.ZIP_DEFLATED
-                    info.external_attr = 0o644 << 16
-                    zf.writestr(info, json.dumps(record, indent=1, sort_keys=True))
-
-            _store.write_binary_atomic(out, write)
+            sizes = []
+            _store.write_binary_atomic(out, lambda handle: sizes.append(_write_zip(handle, folder, names, left_out)))
     except _store.StoreLockedError as err:  # its advice names the sweep's --store option: ours follows instead
         raise ArchiveConflict(f"{str(err).split(';')[0]}; archive the store once that sweep has ended") from None
     except _store.StorePathError as err:
@@ -168,7 +221,10 @@ def archive_store(store, out, force: bool = False) -> ArchiveSummary:
         where = err.filename or out
         raise ArchiveError(f"{where}: {err.strerror or err} while archiving {store} to {out}; "
                            f"{out} is unchanged") from None
-    return ArchiveSummary(len(names), total, out.stat().st_size, store, out)
+    finally:
+        if copy is not None:
+            shutil.rmtree(copy, ignore_errors=True)
+    return ArchiveSummary(len(names), sizes[0], out.stat().st_size, store, out, left_out)
 
 
 __all__ = ["archive_store"]

@@ -30,7 +30,12 @@ from sweeps.lock import (  # noqa: F401
 )
 from sweeps.store import codecs as _codecs
 from sweeps.store.codecs import chunk_compressors, new_array, zarr_encoding  # noqa: F401
-from sweeps.store.describe import describe_store, run_coordinate_values, write_run_coordinates  # noqa: F401
+from sweeps.store.describe import (  # noqa: F401
+    describe_store,
+    rewrite_run_coordinates,
+    run_coordinate_values,
+    write_run_coordinates,
+)
 from sweeps.store.files import (  # noqa: F401
     CHECKSUM_FIELD,
     DamagedFileError,

@@ -16,7 +16,7 @@ from sweeps.attributes import COORDINATES, RUN_COORDINATES, root_attrs, shared_p
 from sweeps.store import codecs
 from sweeps.store.files import now_iso
 from sweeps.store.grid import grid_index
-from sweeps.store.layout import CELL_DIMS, _open_root
+from sweeps.store.layout import ATTRS_KEY, CELL_DIMS, _open_root
 from sweeps.store.records import read_status
 
 _STRINGS = {"run_id": "", "status": "missing"}
@@ -73,6 +73,18 @@ def run_coordinate_values(path, info: dict, coords: dict) -> dict:
         for name, value in _run_values(rid, read_status(path, rid)).items():
             out[name][cell] = value
     return out
+
+
+def rewrite_run_coordinates(path) -> None:
+    """Rewrite every per-run coordinate of the store at `path` from its runs' status.json
+    (coordinator only, under its lock; e.g. a copy of a store that leaves runs out). The
+    caller consolidates the metadata afterwards."""
+    root = _open_root(path)
+    info = dict(root.attrs[ATTRS_KEY])
+    coords = {d: root[d][:] for d in CELL_DIMS}
+    for name, values in run_coordinate_values(path, info, coords).items():
+        if name in root:
+            root[name][...] = values
 
 
 def _run_values(run_id: str, record: dict | None) -> dict:

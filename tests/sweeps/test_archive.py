@@ -51,7 +51,7 @@ TIMINGS = ("wall_s", "compile_s", "cpu_s")
 WHERE_AND_WHEN = ("store", "history")
 
 
-def spec_of(seeds=2, n=100, rate_load="1e-2"):
+def spec_of(seeds="2", n=100, rate_load="1e-2"):
     return parse_spec(SPEC.format(seeds=seeds, n=n, rate_load=rate_load), "archive.toml")
 
 
@@ -182,19 +182,7 @@ def test_an_interrupted_sweep_moved_by_archive_resumes_to_the_uninterrupted_resu
     spec = spec_of(seeds=1, n=100, rate_load="1e-4")  # long enough (~5 s) for the stop to land mid-run
     (point,) = spec.points()
     path = tmp_path / "interrupted.zarr"
-    result = {}
-    thread = threading.Thread(target=lambda: result.update(report=run_sweep(spec, store=path, client=dask_client,
-                                                                            progress=False)))
-    thread.start()
-    try:  # the sweep's own stop request (as its Ctrl-C handler makes it): the run checkpoints and stops
-        running = _wait_for(lambda: store.checkpoint_path(path, point.run_id).exists()
-                            and store.read_status(path, point.run_id) is None
-                            and _read_running(path, point.run_id))
-        store.stop_path(path, running["invocation"]).touch()
-    finally:
-        thread.join(timeout=300)
-    assert result["report"].done == 0
-    assert store.read_status(path, point.run_id) is None and store.checkpoint_path(path, point.run_id).exists()
+    assert _interrupt_sweep(spec, path, point, dask_client).done == 0
 
     out = tmp_path / "interrupted.zip"
     assert cli(path, out)[0] == 0
@@ -214,6 +202,77 @@ def test_an_interrupted_sweep_moved_by_archive_resumes_to_the_uninterrupted_resu
     assert store.read_status(reference, point.run_id)["resumed"] is False
     xr.testing.assert_identical(comparable(sweeps.open_results(moved)), comparable(sweeps.open_results(reference)))
     same_configurations(moved, reference, spec.points())
+
+
+def _interrupt_sweep(spec, path, point, client):
+    """Run `spec` on `path` and stop it once `point` has a checkpoint: the sweep's own stop request (as its
+    Ctrl-C handler makes it), so the run checkpoints and stops."""
+    result = {}
+    thread = threading.Thread(target=lambda: result.update(report=run_sweep(spec, store=path, client=client,
+                                                                            progress=False)))
+    thread.start()
+    try:
+        running = _wait_for(lambda: store.checkpoint_path(path, point.run_id).exists()
+                            and store.read_status(path, point.run_id) is None
+                            and _read_running(path, point.run_id))
+        store.stop_path(path, running["invocation"]).touch()
+    finally:
+        thread.join(timeout=300)
+    assert store.read_status(path, point.run_id) is None and store.checkpoint_path(path, point.run_id).exists()
+    return result["report"]
+
+
+@pytest.mark.slow
+def test_an_unfinished_archive_carries_the_checkpointed_run_without_the_done_one(tmp_path, dask_client):
+    both = spec_of(seeds="2", rate_load="1e-4")
+    done_point, open_point = both.points()
+    path = tmp_path / "study.zarr"
+    assert run_sweep(spec_of(seeds="[0]", rate_load="1e-4"), store=path, client=dask_client, progress=False).ok
+    R.write_reductions(path, {"jamming": R.jamming_lines(sweeps.open_results(path))})
+    _interrupt_sweep(both, path, open_point, dask_client)
+    assert store.read_status(path, done_point.run_id)["status"] == "done"
+
+    out, whole = tmp_path / "unfinished.zip", tmp_path / "whole.zip"
+    code, stdout, stderr = cli(path, out, "--unfinished")
+    assert code == 0, stderr
+    assert one_line(stdout).endswith(f"to {out}, 1 done run(s) left out")
+    assert cli(path, whole)[0] == 0
+    with zipfile.ZipFile(out) as zf:
+        members = set(zf.namelist())
+        manifest = json.loads(zf.read(archive.MANIFEST))
+    assert manifest[archive_members.LEFT_OUT] == [done_point.run_id]
+    assert f"checkpoints/{open_point.run_id}.npz" in members
+    assert not any(done_point.run_id in name or name.startswith("reductions/") for name in members)
+    done_cell = "/".join(map(str, store.StudyStore(path).cell_of(done_point.delta, done_point.x_s, done_point.seed)))
+    assert not any(f"/c/{done_cell}/" in name for name in members)  # none of its series chunks
+    assert any(f"n_L/c/{done_cell}/" in name for name in archive.store_files(path))  # which the store has
+    assert out.stat().st_size < whole.stat().st_size
+    again = tmp_path / "again.zip"
+    assert cli(path, again, "--unfinished")[0] == 0 and again.read_bytes() == out.read_bytes()
+
+    plain = xr.open_zarr(zarr.storage.ZipStore(out, mode="r")).load()  # the store as if the done run never ran
+    at_done = plain.sel(seed=done_point.seed).squeeze()
+    assert str(at_done.status.values) == "missing" and np.isnan(at_done.n_L.values).all()
+    assert not np.isnan(xr.open_zarr(str(path), consolidated=True).sel(seed=done_point.seed).n_L.values).all()
+
+    moved = tmp_path / "elsewhere.zarr"
+    code, stdout, stderr = cli("--extract", out, moved)
+    assert code == 0, stderr
+    assert one_line(stdout).endswith("1 done run(s) left out (written with --unfinished): a sweep on the store "
+                                     "computes them again")
+    assert store.read_status(moved, done_point.run_id) is None
+    assert (store.checkpoint_path(moved, open_point.run_id).read_bytes()
+            == store.checkpoint_path(path, open_point.run_id).read_bytes())
+    only_open = spec_of(seeds="[1]", rate_load="1e-4")
+    resumed = run_sweep(only_open, store=moved, client=dask_client, progress=False)
+    assert resumed.ok and resumed.computed == [open_point.run_id]
+    assert store.read_status(moved, open_point.run_id)["resumed"] is True
+
+    reference = tmp_path / "uninterrupted.zarr"
+    assert run_sweep(only_open, store=reference, client=dask_client, progress=False).ok
+    xr.testing.assert_equal(comparable(sweeps.open_results(moved)).sel(seed=[open_point.seed]),
+                            comparable(sweeps.open_results(reference)))
+    same_configurations(moved, reference, only_open.points())
 
 
 def _read_running(path, run_id):
@@ -438,6 +497,7 @@ def test_bad_archives_and_targets_are_refused(done_store, done_archive, tmp_path
     (tmp_path / "empty.zarr").mkdir()
     cases = [
         ([done_archive, tmp_path / "s1.zarr", "--force"], 2, "bad input: --force: only for writing"),
+        ([done_archive, tmp_path / "s1.zarr", "--unfinished"], 2, "bad input: --unfinished: only for writing"),
         ([tmp_path / "missing.zip", tmp_path / "s2.zarr"], 2, "does not exist"),
         ([tmp_path / "notes.txt", tmp_path / "s3.zarr"], 2, "not a zip file"),
         ([path, tmp_path / "s4.zarr"], 2, "is not a file"),
