@@ -29,7 +29,12 @@ results/second_line/, so one protocol and one parameter set per store):
 cheapest runs first, so that each piece finishes as many whole runs as it can) for at most H hours
 and then stops it (SIGTERM, which the sweep takes as a first Ctrl-C): finished runs are in
 the store, running ones resume from their last checkpoint (every 300 s) when the same
-command runs again, so a study of any size is paid in pieces of H hours. Ctrl-C, or `kill
+command runs again, so a study of any size is paid in pieces of H hours. A run that outlives
+the machine travels as its checkpoint: after `reduce` has put the done runs in the ledger,
+`python -m sweeps.archive STORE studies/carry/PIECE.zip --unfinished` writes the unfinished
+runs alone (committed, at most 10 MB, removed once the piece is done), and the next machine
+extracts it (`python -m sweeps.archive --extract studies/carry/PIECE.zip STORE`) and runs
+the same command, narrowed by --x-s and --seeds to the runs the ledger lacks. Ctrl-C, or `kill
 PID` of this runner (SIGTERM; a runner started in the background by a script ignores
 SIGINT), stops the piece the same way and exits 130. `reduce` writes studies/results/second_line_study.{md,json}
 (and the final table as second_line_n6000.csv, `final_csv`):
@@ -382,6 +387,83 @@ def final_table(rows: list[dict], piece: str = FINAL) -> tuple[str, dict]:
     return "\n".join(lines) + f"\n\n{sentence}; paper X*_S ≈ 0.21, X_S° ≈ 0.1\n", ends
 
 
+def cost_against_estimate(rows: list[dict]) -> dict:
+    """The core-hours the study's done runs took against the dry-run's estimate of the same runs.
+
+    Parameters
+    ----------
+    rows : list of dict
+        The study's rows (`study_rows`): per piece and X_S, runs done and core-hours per run
+        (CPU time where the runs recorded it; rows kept from reduces older than the ledger
+        hold the workers' wall time, as their runs predate CPU-time records: an upper bound,
+        one single-threaded worker per core).
+
+    Returns
+    -------
+    dict
+        {"pieces": {piece: totals}, "total": totals}, totals being runs (done), core_h
+        (measured), wall_runs (runs counted at wall time), modelled_runs, estimate_core_h
+        and measured_core_h_modelled (the runs the cost model covers: granjam.cost.estimate_run,
+        the mean over the piece's seeds at that X_S, times the runs done),
+        estimate_over_measured, and remaining_estimate_core_h (the runs not done yet).
+    """
+    from granjam.cost import CostModelError, estimate_run
+
+    def estimate_h(points) -> float | None:
+        try:
+            return float(np.mean([estimate_run(p.params).core_s for p in points])) / 3600.0 if points else None
+        except CostModelError:
+            return None
+
+    keys = ("runs", "core_h", "wall_runs", "modelled_runs", "estimate_core_h", "measured_core_h_modelled",
+            "remaining_estimate_core_h")
+    pieces_out: dict[str, dict] = {}
+    by_cell = {(r["piece"], round(r["delta"], 9), round(r["x_s"], 9)): r for r in rows}
+    for name in dict.fromkeys([*pieces(), *(r["piece"] for r in rows)]):
+        cells: dict[tuple, list] = {}
+        for p in load(name).points():
+            cells.setdefault((name, round(p.delta, 9), round(p.x_s, 9)), []).append(p)
+        piece = dict.fromkeys(keys, 0)
+        for key in dict.fromkeys([*cells, *(k for k in by_cell if k[0] == name)]):
+            r, points = by_cell.get(key), cells.get(key, [])
+            done = r["done"] if r else 0
+            estimate = estimate_h(points)
+            if r is not None:
+                measured = r["core_hours"] * done
+                piece["runs"] += done
+                piece["core_h"] += measured
+                piece["wall_runs"] += done if r.get("source") == "kept" else int(r.get("core_hours_wall_runs", 0))
+                if estimate is not None:
+                    piece["modelled_runs"] += done
+                    piece["estimate_core_h"] += estimate * done
+                    piece["measured_core_h_modelled"] += measured
+            if estimate is not None:
+                piece["remaining_estimate_core_h"] += estimate * max(len(points) - done, 0)
+        if piece["runs"] or piece["remaining_estimate_core_h"]:
+            pieces_out[name] = piece
+
+    def finish(totals: dict) -> dict:
+        out = {k: (round(v, 4) if isinstance(v, float) else v) for k, v in totals.items()}
+        both = totals["measured_core_h_modelled"]
+        out["estimate_over_measured"] = round(totals["estimate_core_h"] / both, 3) if both else None
+        return out
+
+    total = {k: sum(piece[k] for piece in pieces_out.values()) for k in keys}
+    return {"pieces": {name: finish(piece) for name, piece in pieces_out.items()}, "total": finish(total)}
+
+
+def cost_markdown(cost: dict) -> str:
+    """The table of `cost_against_estimate`: one line per piece and the total."""
+    lines = ["| piece | runs done | core-hours | of them at wall time | dry-run estimate (runs modelled) | "
+             "estimate / measured | still to run: estimate |", "|---|---|---|---|---|---|---|"]
+    for name, c in [*cost["pieces"].items(), ("total", cost["total"])]:
+        ratio = "—" if c["estimate_over_measured"] is None else f"{c['estimate_over_measured']:.2f}"
+        lines.append(f"| {name} | {c['runs']} | {c['core_h']:.2f} | {c['wall_runs']} runs | "
+                     f"{c['estimate_core_h']:.2f} ({c['modelled_runs']}) | {ratio} | "
+                     f"{c['remaining_estimate_core_h']:.2f} |")
+    return "\n".join(lines) + "\n"
+
+
 #: columns of the final table's CSV (final_csv)
 FINAL_CSV_COLUMNS = ("x_s", "n", "runs", "n_done", "phi_j_L", "phi_j_L_se", "phi_j_S", "phi_j_S_se",
                      "two_transition_fraction", "paper_phi_j_L", "paper_phi_j_S")
@@ -485,6 +567,7 @@ def main(argv=None) -> int:
     command = "python -m studies.second_line_study " + " ".join(argv if argv is not None else sys.argv[1:])
     results.mkdir(parents=True, exist_ok=True)
     final, ends = final_table(rows)
+    cost = cost_against_estimate(rows)
     write_ledger(
         ledger_path,
         {
@@ -494,6 +577,7 @@ def main(argv=None) -> int:
             "runs": runs,
             "final_piece": FINAL,
             "final_ends": ends,
+            "cost": cost,
         },
     )
     write_text_atomic(
@@ -506,7 +590,11 @@ def main(argv=None) -> int:
         + "\n"
         + "\n".join(f"- {read_ends(rows, p)[0]}" for p in COMPARED if any(r["piece"] == p for r in rows))
         + f"\n\nFinal table ({FINAL}: δ = 0.15, N = 6000, sub-grid values):\n\n"
-        + final,
+        + final
+        + "\nCost: the core-hours of the done runs (CPU time; the runs of kept rows, which predate CPU-time "
+        "records, at their workers' wall time) against the dry-run's estimate of the same runs "
+        "(granjam.cost.estimate_run):\n\n"
+        + cost_markdown(cost),
     )
     if FINAL in pieces():
         write_text_atomic(results / "second_line_n6000.csv", final_csv(rows))
