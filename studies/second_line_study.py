@@ -5,6 +5,7 @@
     python -m studies.second_line_study run final_qsu_n6000 --x-s 0.15 0.2   # only these X_S of it
     python -m studies.second_line_study run final_qsu_n6000 --x-s 0.2 --seeds 2   # and these seeds
     python -m studies.second_line_study reduce                     # tables from whatever is done
+    python -m studies.second_line_study carry final_qsu_n6000      # reduce, then carry its unfinished runs
 
 Every piece of the study is a sweep spec under sweeps/specs/ (one store per spec under
 results/second_line/, so one protocol and one parameter set per store):
@@ -30,11 +31,12 @@ cheapest runs first, so that each piece finishes as many whole runs as it can) f
 and then stops it (SIGTERM, which the sweep takes as a first Ctrl-C): finished runs are in
 the store, running ones resume from their last checkpoint (every 300 s) when the same
 command runs again, so a study of any size is paid in pieces of H hours. A run that outlives
-the machine travels as its checkpoint: after `reduce` has put the done runs in the ledger,
-`python -m sweeps.archive STORE studies/carry/PIECE.zip --unfinished` writes the unfinished
-runs alone (committed, at most 10 MB, removed once the piece is done), and the next machine
-extracts it (`python -m sweeps.archive --extract studies/carry/PIECE.zip STORE`) and runs
-the same command, narrowed by --x-s and --seeds to the runs the ledger lacks. Ctrl-C, or `kill
+the machine travels as its checkpoint: `carry PIECE` (or `run ... --carry`, after the time
+box) reduces, so that the ledger holds every done run, then writes the piece's unfinished
+runs alone to studies/carry/PIECE.zip (`python -m sweeps.archive STORE OUT --unfinished`;
+committed, at most 10 MB) or removes that file when no run is unfinished. `run` on a
+machine without the piece's store extracts that file into it first, so the same command
+continues; narrow it with --x-s and --seeds to the runs the ledger lacks. Ctrl-C, or `kill
 PID` of this runner (SIGTERM; a runner started in the background by a script ignores
 SIGINT), stops the piece the same way and exits 130. `reduce` writes studies/results/second_line_study.{md,json}
 (and the final table as second_line_n6000.csv, `final_csv`):
@@ -492,11 +494,57 @@ def final_csv(rows: list[dict], piece: str = FINAL) -> str:
     return "\n".join(lines) + "\n"
 
 
+#: where a piece's unfinished runs travel between machines (`carry`)
+CARRY = ROOT / "studies" / "carry"
+
+
+def carry_path(name: str, carry: Path = CARRY) -> Path:
+    """The archive that carries piece `name`'s unfinished runs: CARRY/<name>.zip."""
+    return Path(carry) / f"{name}.zip"
+
+
+def pick_up(name: str, base: Path, carry: Path = CARRY) -> str | None:
+    """Where piece `name`'s store is not here and its carry archive is, extract the archive into
+    the store (sweeps.archive.extract_archive; ArchiveError when it is damaged). Returns the
+    line to print, or None when there was nothing to do."""
+    from sweeps.archive import extract_archive
+
+    path, archive = store_path(load(name), base), carry_path(name, carry)
+    if path.exists() or not archive.exists():
+        return None
+    path.parent.mkdir(parents=True, exist_ok=True)
+    summary = extract_archive(archive, path)
+    return (f"{name}: extracted {archive} into {path}: {summary.files} files, the unfinished runs an earlier "
+            "machine carried forward")
+
+
+def carry_forward(name: str, base: Path, carry: Path = CARRY) -> str:
+    """Write piece `name`'s unfinished runs (those with a checkpoint) to its carry archive, the
+    done runs left out (sweeps.archive.archive_store with unfinished=True), or remove the archive
+    when no run is unfinished. Call it after a reduce: the done runs then live in the ledger.
+    Returns the line to print; ArchiveError when the store cannot be archived."""
+    from sweeps.archive import COMMIT_LIMIT_BYTES, archive_store
+
+    path, archive = store_path(load(name), base), carry_path(name, carry)
+    unfinished = sorted(p.stem for p in (path / "checkpoints").glob("*.npz") if "." not in p.stem)
+    if not unfinished:
+        existed = archive.exists()
+        archive.unlink(missing_ok=True)
+        return f"{name}: no unfinished run" + (f"; removed {archive}" if existed else "")
+    archive.parent.mkdir(parents=True, exist_ok=True)
+    summary = archive_store(path, archive, force=True, unfinished=True)
+    line = (f"{name}: {len(unfinished)} unfinished run(s) carried in {archive} ({summary.archive_bytes / 1e6:.3g} MB; "
+            f"{len(summary.left_out)} done run(s) left out, held by the ledger)")
+    if summary.archive_bytes > COMMIT_LIMIT_BYTES:
+        line += f"; above the {COMMIT_LIMIT_BYTES / 1e6:g} MB meant for committing it"
+    return line
+
+
 def main(argv=None) -> int:
     global SPECS
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("action", choices=("list", "run", "reduce"))
-    parser.add_argument("piece", nargs="?", help="spec name under sweeps/specs (run)")
+    parser.add_argument("action", choices=("list", "run", "reduce", "carry"))
+    parser.add_argument("piece", nargs="?", help="spec name under sweeps/specs (run, carry)")
     parser.add_argument("--hours", type=float, default=2.0, help="wall-time budget of one piece (run)")
     parser.add_argument("--workers", type=int, default=None, help="LocalCluster workers (default: one per core)")
     parser.add_argument(
@@ -508,6 +556,10 @@ def main(argv=None) -> int:
     )
     parser.add_argument("--seeds", type=int, nargs="+", default=None,
                         help="with --x-s: only these seeds (run; e.g. the runs the ledger does not hold yet)")
+    parser.add_argument("--carry", action="store_true",
+                        help="run: after the piece stops, `carry` it (reduce, then its unfinished runs to CARRY_DIR)")
+    parser.add_argument("--carry-dir", default=str(CARRY),
+                        help="folder of the archives that carry unfinished runs between machines")
     parser.add_argument("--base", default=str(ROOT), help="directory the specs' relative store paths start from")
     parser.add_argument("--results", default=str(ROOT / "studies" / "results"))
     parser.add_argument("--specs", default=str(SPECS), help="folder of the study's spec files")
@@ -527,10 +579,21 @@ def main(argv=None) -> int:
             s = status(name, base)
             print(f"{name:32s} {s['done']:3d}/{s['runs']:<3d} done   {s['store']}")
         return 0
+    if args.action in ("run", "carry") and args.piece not in pieces():
+        print(f"piece: expected one of {', '.join(pieces())}, got {args.piece!r}", file=sys.stderr)
+        return 2
+    if args.action == "carry":
+        return carry(args, argv, base)
     if args.action == "run":
-        if args.piece not in pieces():
-            print(f"piece: expected one of {', '.join(pieces())}, got {args.piece!r}", file=sys.stderr)
-            return 2
+        from sweeps.archive import ArchiveError
+
+        try:
+            picked = pick_up(args.piece, base, Path(args.carry_dir))
+        except ArchiveError as error:
+            print(f"{args.piece}: {error.label}: {error}", file=sys.stderr)
+            return 5
+        if picked:
+            print(picked, flush=True)
         t0 = time.time()
         with tempfile.TemporaryDirectory() as folder:
             try:
@@ -544,7 +607,34 @@ def main(argv=None) -> int:
         print(f"{args.piece}: exit {code} after {(time.time() - t0) / 3600:.2f} h", flush=True)
         if user:
             return 130  # interrupted by the user
+        if args.carry:
+            carried = carry(args, argv, base)
+            if carried:
+                return carried
         return 0 if code in (0, 130) else code  # the time box ending a piece is the plan, not a failure
+    return reduce(args, argv, base)
+
+
+def carry(args, argv, base: Path) -> int:
+    """The `carry` action: reduce (the done runs into the ledger), then `carry_forward`; the exit code."""
+    from sweeps.archive import ArchiveError
+
+    code = reduce(args, argv, base, quiet=True)
+    if code:
+        print(f"{args.piece}: not carried: the reduce failed (exit {code}), so the done runs may not be in the "
+              "ledger", file=sys.stderr)
+        return code
+    try:
+        print(carry_forward(args.piece, base, Path(args.carry_dir)), flush=True)
+    except ArchiveError as error:
+        print(f"{args.piece}: not carried: {error.label}: {error}", file=sys.stderr)
+        return 5
+    return 0
+
+
+def reduce(args, argv, base: Path, quiet: bool = False) -> int:
+    """The `reduce` action: the ledger, tables and final CSV from the committed records and the
+    stores here; exit 3 (nothing written) on a conflict. `quiet`: no table on standard output."""
     from studies.ledger import LedgerConflict, merge, read_ledger, spec_run_ids, write_ledger
     from sweeps.store import write_text_atomic
 
@@ -564,7 +654,12 @@ def main(argv=None) -> int:
     runs.sort(key=lambda r: (*_study_order(r), r["seed"]))
     rows, kept = study_rows(runs, earlier.get("rows", []), earlier.get("command", "an earlier reduce"))
     notes += kept
-    command = "python -m studies.second_line_study " + " ".join(argv if argv is not None else sys.argv[1:])
+    if args.action == "reduce":
+        command = "python -m studies.second_line_study " + " ".join(argv if argv is not None else sys.argv[1:])
+    else:  # the reduce step of `carry`: the command that makes the same files on its own
+        defaults = {"base": ROOT, "results": ROOT / "studies" / "results", "specs": ROOT / "sweeps" / "specs"}
+        command = "python -m studies.second_line_study reduce" + "".join(
+            f" --{key} {getattr(args, key)}" for key, value in defaults.items() if Path(getattr(args, key)) != value)
     results.mkdir(parents=True, exist_ok=True)
     final, ends = final_table(rows)
     cost = cost_against_estimate(rows)
@@ -600,7 +695,8 @@ def main(argv=None) -> int:
         write_text_atomic(results / "second_line_n6000.csv", final_csv(rows))
     for note in notes:
         print(note, file=sys.stderr)
-    print(markdown(rows))
+    if not quiet:
+        print(markdown(rows))
     return 0
 
 

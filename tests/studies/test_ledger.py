@@ -4,6 +4,7 @@ runs of a store that is gone, and a store that contradicts the ledger is refused
 import json
 import math
 import shutil
+import zipfile
 
 import numpy as np
 import pytest
@@ -125,3 +126,53 @@ def test_the_study_reduce_keeps_a_gone_stores_runs_and_refuses_a_contradiction(f
     third = json.loads((results / "second_line_study.json").read_text())
     assert same(third["runs"], first["runs"])
     assert f"replaced packings run {second['runs'][0]['run_id']}" in (results / "second_line_study.md").read_text()
+
+
+def test_carry_writes_the_unfinished_runs_alone_and_run_picks_them_up(faulty_store, faulty_spec, tmp_path,
+                                                                      monkeypatch):
+    """`carry PIECE` reduces, then archives the unfinished runs without the done ones (the ledger holds
+    those); a machine without the store extracts the archive; no unfinished run left: the archive goes."""
+    from sweeps import archive
+    from sweeps.archive import members as archive_members
+
+    path, spec = faulty_store
+    store = tmp_path / "packings.zarr"
+    shutil.copytree(path, store)
+    failed = next(p.run_id for p in spec.points() if p.seed == 1)  # seed 1 failed: its run is not done
+    sweeps.store.save_checkpoint(store, failed, {"pos": np.arange(6.0).reshape(2, 3)})
+    specs, results, carry = tmp_path / "specs", tmp_path / "results", tmp_path / "carry"
+    specs.mkdir()
+    (specs / "packings.toml").write_text(
+        faulty_spec.replace('name = "packings"', f'name = "packings"\nstore = "{store}"')
+    )
+    study = second_line_study
+    monkeypatch.setattr(study, "SPECS", study.SPECS)
+    options = ["--base", str(tmp_path), "--results", str(results), "--specs", str(specs), "--carry-dir", str(carry)]
+    assert study.main(["carry", "packings", *options]) == 0
+    ledger = json.loads((results / "second_line_study.json").read_text())
+    assert len(ledger["runs"]) == 4 and ledger["command"].startswith("python -m studies.second_line_study reduce ")
+    carried = study.carry_path("packings", carry)
+    with zipfile.ZipFile(carried) as zf:
+        names = set(zf.namelist())
+        left_out = json.loads(zf.read(archive.MANIFEST))[archive_members.LEFT_OUT]
+    assert sorted(left_out) == sorted(r["run_id"] for r in ledger["runs"])  # every done run, all in the ledger
+    assert f"checkpoints/{failed}.npz" in names and not any(rid in n for rid in left_out for n in names)
+
+    shutil.rmtree(store)  # the next machine: no store, the committed archive
+    line = study.pick_up("packings", tmp_path, carry)
+    assert line.startswith(f"packings: extracted {carried} into {store}")
+    assert np.array_equal(sweeps.store.load_checkpoint(store, failed)["pos"], np.arange(6.0).reshape(2, 3))
+    not_done = {rid for rid, r in sweeps.run_records(path).items() if r["status"] != "done"}
+    assert failed in not_done and sweeps.run_records(store).keys() == not_done  # the done runs were left out
+    assert study.pick_up("packings", tmp_path, carry) is None  # a store here is never replaced
+
+    sweeps.store.remove_checkpoint(store, failed)  # the last unfinished run finished
+    assert study.carry_forward("packings", tmp_path, carry) == f"packings: no unfinished run; removed {carried}"
+    assert not carried.exists()
+    assert study.carry_forward("packings", tmp_path, carry) == "packings: no unfinished run"
+
+    shutil.rmtree(store)
+    carried.parent.mkdir(exist_ok=True)
+    carried.write_bytes(b"PK\x03\x04 not a whole archive")  # a damaged carried archive: refused before any run
+    assert study.main(["run", "packings", *options]) == 5
+    assert not store.exists()
