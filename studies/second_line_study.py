@@ -410,6 +410,7 @@ def cost_against_estimate(rows: list[dict]) -> dict:
         estimate_over_measured, and remaining_estimate_core_h (the runs not done yet).
     """
     from granjam.cost import CostModelError, estimate_run
+    from studies.ledger import cell
 
     def estimate_h(points) -> float | None:
         try:
@@ -420,11 +421,11 @@ def cost_against_estimate(rows: list[dict]) -> dict:
     keys = ("runs", "core_h", "wall_runs", "modelled_runs", "estimate_core_h", "measured_core_h_modelled",
             "remaining_estimate_core_h")
     pieces_out: dict[str, dict] = {}
-    by_cell = {(r["piece"], round(r["delta"], 9), round(r["x_s"], 9)): r for r in rows}
+    by_cell = {(r["piece"], *cell(r["delta"], r["x_s"], 0)[:2]): r for r in rows}
     for name in dict.fromkeys([*pieces(), *(r["piece"] for r in rows)]):
         cells: dict[tuple, list] = {}
         for p in load(name).points():
-            cells.setdefault((name, round(p.delta, 9), round(p.x_s, 9)), []).append(p)
+            cells.setdefault((name, *cell(p.delta, p.x_s, 0)[:2]), []).append(p)
         piece = dict.fromkeys(keys, 0)
         for key in dict.fromkeys([*cells, *(k for k in by_cell if k[0] == name)]):
             r, points = by_cell.get(key), cells.get(key, [])

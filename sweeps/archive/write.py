@@ -101,17 +101,15 @@ def _check_done_runs(store: Path) -> None:
 
 def _done_run_files(study: _store.StudyStore) -> tuple[set[str], tuple[str, ...]]:
     """(store-relative files, run ids) of the store's done runs: their runs/<run_id>/ folders
-    and the series chunks of their cells."""
+    and the series chunks of their cells (integrity.run_files)."""
     done = tuple(sorted(rid for rid, record in study.records().items() if record.get("status") == "done"))
     files = set()
     for rid in done:
-        folders = [study.run_dir(rid)]
+        folder = study.run_dir(rid)
+        files |= {f.relative_to(study.path).as_posix() for f in folder.rglob("*") if f.is_file()}
         cell = study.cell_of(*study.run_index[rid])
         if min(cell) >= 0:
-            folders += [study.cell_chunk_dir(variable, cell) for variable in study.info["series_variables"]]
-        for folder in folders:
-            if folder.is_dir():
-                files |= {f.relative_to(study.path).as_posix() for f in folder.rglob("*") if f.is_file()}
+            files |= set(_store.run_files(study.path, rid, cell, study.info["series_variables"]))
     return files, done
 
 
