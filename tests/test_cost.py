@@ -1,7 +1,6 @@
 """The cost model (granjam/cost.py) and `python -m sweeps.run SPEC --dry-run`."""
 
 import json
-import time
 from pathlib import Path
 
 import pytest
@@ -213,9 +212,9 @@ def test_fire_steps_scale_with_the_tolerance_as_the_measured_ratio(monkeypatch):
     assert loose.steps["compress"] == tight.steps["compress"] and loose.steps["load"] == tight.steps["load"]
 
 
-def test_dry_run_writes_nothing_and_its_estimate_is_within_2x_of_the_measured_cost(tmp_path, monkeypatch, capsys):
-    """A benchmark-like check: the dry-run's core-seconds of a tiny spec against the CPU time
-    of its runs done in this process (CPU time: the machine may be shared)."""
+def test_dry_run_writes_nothing_and_prints_the_estimate_it_would_run_by(tmp_path, monkeypatch, capsys):
+    """The dry run's lines and its core-seconds, which are the model's own (`estimate_run`);
+    how close they come to a machine's CPU time is benchmarks/test_cost.py's figure."""
     spec_file = tmp_path / "tiny.toml"
     spec_file.write_text(TINY_SPEC)
     monkeypatch.chdir(tmp_path)
@@ -223,19 +222,11 @@ def test_dry_run_writes_nothing_and_its_estimate_is_within_2x_of_the_measured_co
     out = capsys.readouterr().out
     assert sorted(p.name for p in tmp_path.iterdir()) == ["tiny.toml"]  # no store, no lock, no report
     assert "estimate: 2 run(s) to compute (0 already done)" in out and "on 2 worker(s) (longest first)" in out
+    spec = parse_spec(TINY_SPEC, "tiny.toml")
+    core_h = sum(estimate_run(point.params).core_s for point in spec.points()) / 3600
+    assert f"{core_h:.2f} core-hours" in out
     assert main([str(spec_file), "--dry-run", "--workers", "1", "--order", "cheapest"]) == 0
     assert "on 1 worker(s) (cheapest first)" in capsys.readouterr().out
-    spec = parse_spec(TINY_SPEC, "tiny.toml")
-    run_protocol(RunParams(n=100, delta=0.73, x_s=0.3, phi_0=0.6, phi_max=0.64, phi_step=0.01, rate_compress=1e-2,
-                           rate_load=1e-2, relax_max_time=5.0))  # compile outside the measurement
-    estimated = measured = 0.0
-    for point in spec.points():
-        estimated += estimate_run(point.params).core_s
-        t0 = time.process_time()
-        run_protocol(point.params)
-        measured += time.process_time() - t0
-    print(f"tiny spec: estimated {estimated:.2f} core-s, measured {measured:.2f} CPU-s")
-    assert 0.5 <= estimated / measured <= 2.0
 
 
 def test_dry_run_names_the_runs_its_core_hours_leave_out(tmp_path, monkeypatch, capsys):
