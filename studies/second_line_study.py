@@ -38,7 +38,8 @@ committed, at most 10 MB) or removes that file when no run is unfinished. `run` 
 machine without the piece's store extracts that file into it first, so the same command
 continues; narrow it with --x-s and --seeds to the runs the ledger lacks. Ctrl-C, or `kill
 PID` of this runner (SIGTERM; a runner started in the background by a script ignores
-SIGINT), stops the piece the same way and exits 130. `reduce` writes studies/results/second_line_study.{md,json}
+SIGINT), stops the piece the same way (and carries it, with --carry) and exits 130.
+`reduce` writes studies/results/second_line_study.{md,json}
 (and the final table as second_line_n6000.csv, `final_csv`):
 per store and X_S, phi_J^L and phi_J^S (grid rule and sub-grid value, mean +- standard
 error over the seeds where found), the two-transition fraction and the cost per run
@@ -606,12 +607,17 @@ def main(argv=None) -> int:
                 return 2
             code, user = run_piece(args.piece, args.hours, args.workers, base, spec_path)
         print(f"{args.piece}: exit {code} after {(time.time() - t0) / 3600:.2f} h", flush=True)
-        if user:
-            return 130  # interrupted by the user
-        if args.carry:
-            carried = carry(args, argv, base)
+        if args.carry:  # also after Ctrl-C: a machine about to go is the case --carry is for
+            try:
+                carried = carry(args, argv, base)
+            except KeyboardInterrupt:
+                print(f"{args.piece}: not carried: interrupted; `python -m studies.second_line_study carry "
+                      f"{args.piece}` carries it", file=sys.stderr)
+                return 130
             if carried:
                 return carried
+        if user:
+            return 130  # interrupted by the user
         return 0 if code in (0, 130) else code  # the time box ending a piece is the plan, not a failure
     return reduce(args, argv, base)
 

@@ -176,3 +176,36 @@ def test_carry_writes_the_unfinished_runs_alone_and_run_picks_them_up(faulty_sto
     carried.write_bytes(b"PK\x03\x04 not a whole archive")  # a damaged carried archive: refused before any run
     assert study.main(["run", "packings", *options]) == 5
     assert not store.exists()
+
+
+def test_run_with_carry_carries_after_a_ctrl_c_too(faulty_store, faulty_spec, tmp_path, monkeypatch, capsys):
+    """Ctrl-C during `run --carry` stops the piece, then carries it (exit 130); a second Ctrl-C
+    during the carry leaves one line naming the command that carries it."""
+    path, spec = faulty_store
+    store = tmp_path / "packings.zarr"
+    shutil.copytree(path, store)
+    failed = next(p.run_id for p in spec.points() if p.seed == 1)
+    sweeps.store.save_checkpoint(store, failed, {"pos": np.arange(6.0).reshape(2, 3)})
+    specs, results, carry = tmp_path / "specs", tmp_path / "results", tmp_path / "carry"
+    specs.mkdir()
+    (specs / "packings.toml").write_text(
+        faulty_spec.replace('name = "packings"', f'name = "packings"\nstore = "{store}"')
+    )
+    study = second_line_study
+    monkeypatch.setattr(study, "SPECS", study.SPECS)
+    monkeypatch.setattr(study, "run_piece", lambda *args, **kwargs: (130, True))  # the user's Ctrl-C
+    options = ["--base", str(tmp_path), "--results", str(results), "--specs", str(specs), "--carry-dir", str(carry)]
+    assert study.main(["run", "packings", *options]) == 130
+    assert not study.carry_path("packings", carry).exists()  # without --carry: nothing carried
+    assert study.main(["run", "packings", "--carry", *options]) == 130
+    with zipfile.ZipFile(study.carry_path("packings", carry)) as zf:
+        assert f"checkpoints/{failed}.npz" in zf.namelist()
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(study, "carry_forward", interrupted)
+    capsys.readouterr()
+    assert study.main(["run", "packings", "--carry", *options]) == 130
+    assert capsys.readouterr().err.strip().splitlines()[-1] == (
+        "packings: not carried: interrupted; `python -m studies.second_line_study carry packings` carries it")
