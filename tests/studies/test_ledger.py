@@ -128,13 +128,10 @@ def test_the_study_reduce_keeps_a_gone_stores_runs_and_refuses_a_contradiction(f
     assert f"replaced packings run {second['runs'][0]['run_id']}" in (results / "second_line_study.md").read_text()
 
 
-def test_carry_writes_the_unfinished_runs_alone_and_run_picks_them_up(faulty_store, faulty_spec, tmp_path,
-                                                                      monkeypatch):
-    """`carry PIECE` reduces, then archives the unfinished runs without the done ones (the ledger holds
-    those); a machine without the store extracts the archive; no unfinished run left: the archive goes."""
-    from sweeps import archive
-    from sweeps.archive import members as archive_members
-
+@pytest.fixture
+def carry_scene(faulty_store, faulty_spec, tmp_path, monkeypatch):
+    """A copy of the faulty store as piece "packings" with one unfinished run (a checkpoint of the
+    failed seed 1): (store, that run's id, carry folder, results folder, the study's options)."""
     path, spec = faulty_store
     store = tmp_path / "packings.zarr"
     shutil.copytree(path, store)
@@ -145,9 +142,20 @@ def test_carry_writes_the_unfinished_runs_alone_and_run_picks_them_up(faulty_sto
     (specs / "packings.toml").write_text(
         faulty_spec.replace('name = "packings"', f'name = "packings"\nstore = "{store}"')
     )
-    study = second_line_study
-    monkeypatch.setattr(study, "SPECS", study.SPECS)
+    monkeypatch.setattr(second_line_study, "SPECS", second_line_study.SPECS)
     options = ["--base", str(tmp_path), "--results", str(results), "--specs", str(specs), "--carry-dir", str(carry)]
+    return store, failed, carry, results, options
+
+
+def test_carry_writes_the_unfinished_runs_alone_and_run_picks_them_up(faulty_store, carry_scene, tmp_path):
+    """`carry PIECE` reduces, then archives the unfinished runs without the done ones (the ledger holds
+    those); a machine without the store extracts the archive; no unfinished run left: the archive goes."""
+    from sweeps import archive
+    from sweeps.archive import members as archive_members
+
+    path = faulty_store[0]
+    store, failed, carry, results, options = carry_scene
+    study = second_line_study
     assert study.main(["carry", "packings", *options]) == 0
     ledger = json.loads((results / "second_line_study.json").read_text())
     assert len(ledger["runs"]) == 4 and ledger["command"].startswith("python -m studies.second_line_study reduce ")
@@ -178,23 +186,12 @@ def test_carry_writes_the_unfinished_runs_alone_and_run_picks_them_up(faulty_sto
     assert not store.exists()
 
 
-def test_run_with_carry_carries_after_a_ctrl_c_too(faulty_store, faulty_spec, tmp_path, monkeypatch, capsys):
+def test_run_with_carry_carries_after_a_ctrl_c_too(carry_scene, monkeypatch, capsys):
     """Ctrl-C during `run --carry` stops the piece, then carries it (exit 130); a second Ctrl-C
     during the carry leaves one line naming the command that carries it."""
-    path, spec = faulty_store
-    store = tmp_path / "packings.zarr"
-    shutil.copytree(path, store)
-    failed = next(p.run_id for p in spec.points() if p.seed == 1)
-    sweeps.store.save_checkpoint(store, failed, {"pos": np.arange(6.0).reshape(2, 3)})
-    specs, results, carry = tmp_path / "specs", tmp_path / "results", tmp_path / "carry"
-    specs.mkdir()
-    (specs / "packings.toml").write_text(
-        faulty_spec.replace('name = "packings"', f'name = "packings"\nstore = "{store}"')
-    )
+    store, failed, carry, results, options = carry_scene
     study = second_line_study
-    monkeypatch.setattr(study, "SPECS", study.SPECS)
     monkeypatch.setattr(study, "run_piece", lambda *args, **kwargs: (130, True))  # the user's Ctrl-C
-    options = ["--base", str(tmp_path), "--results", str(results), "--specs", str(specs), "--carry-dir", str(carry)]
     assert study.main(["run", "packings", *options]) == 130
     assert not study.carry_path("packings", carry).exists()  # without --carry: nothing carried
     assert study.main(["run", "packings", "--carry", *options]) == 130
