@@ -63,13 +63,14 @@ def write_report(store_path, out_dir=None, sq_deltas=None, max_x_s: int = MAX_X_
 def _write_report(store_path, out_dir, sq_deltas, max_x_s: int, q_max: float) -> Path:
     t0 = time.perf_counter()
     path = Path(store_path)
-    info = _store.read_store_info(path)
+    study = _store.StudyStore(path)  # one store object: its metadata and run records read once
+    info = study.info
     if info is None:
         raise StoreError(f"{path} is not a granjam sweep store (no {path / 'zarr.json'}); "
                          "run `python -m sweeps.run` to make one")
-    ds = _store.open_results(path)
-    records = _store.run_records(path)
-    jam = jamming_with_fine(path, ds, info["run_params"]["n"])
+    ds = study.open_results()
+    records = study.records()
+    jam = jamming_with_fine(study, ds, info["run_params"]["n"])
     q = R.q_tilde_at_jamming(ds, jam)
     with _store.writing(path / R.REDUCTIONS_DIR):  # before the report folder: a refused write leaves it as it was
         reduction_paths = R.write_reductions(path, {"jamming": jam, "q_tilde": q})
@@ -95,7 +96,7 @@ def _write_report(store_path, out_dir, sq_deltas, max_x_s: int, q_max: float) ->
         q_md += f"\n## At the second transition\n\n{tables['q_phi_j_2']}\n"
     (out / "q_tilde.md").write_text(q_md + f"\n## Every stored ℓ\n\n{tables['q_all']}\n")
 
-    configs = KeptConfigurations(path)
+    configs = KeptConfigurations(study)
     deltas = chosen_deltas([d for d in jam.delta.values if int(jam.n_done.sel(delta=d).sum())], sq_deltas)
     figures = [figure_n_contact(ds, jam, out), figure_derivatives(ds, jam, out), figure_phi_j(jam, out)]
     figures += figures_structure_factor(jam, configs, out, deltas, max_x_s, q_max)
@@ -107,7 +108,7 @@ def _write_report(store_path, out_dir, sq_deltas, max_x_s: int, q_max: float) ->
 
     write_source(out, path, info, cell_notes(records, refinement))
     index = out / "report.md"
-    index.write_text(_index_text(path, info, ds, jam, records, tables, figures, csvs, reduction_paths, out,
+    index.write_text(_index_text(study, info, ds, jam, records, tables, figures, csvs, reduction_paths, out,
                                  deltas, max_x_s, time.perf_counter() - t0))
     return index
 
@@ -131,11 +132,12 @@ def write_source(out: Path, path: Path, info: dict, notes: dict) -> Path:
     return target
 
 
-def _status_section(ds, records) -> tuple[str, dict]:
+def _status_section(ds, study, records) -> tuple[str, dict]:
     status = ds.status.values.ravel()
     run_ids = ds.run_id.values.ravel()
     counts = {"done": 0, "failed": 0, "damaged": 0, "missing": 0}
     missing_rows, failed_rows, damaged_rows = [], [], []
+    damage = None  # {run_id: problems}, checked once where a run without a recorded reason needs it
     cells = [(float(d), float(x), int(s)) for d in ds.delta.values for x in ds.x_s.values for s in ds.seed.values]
     for (delta, x_s, seed), st, rid in zip(cells, status, run_ids):
         if not rid:
@@ -145,11 +147,13 @@ def _status_section(ds, records) -> tuple[str, dict]:
             reason = (records.get(rid) or {}).get("reason", "")
             failed_rows.append([rid, f"{delta:g}", f"{x_s:g}", str(seed), reason.replace("|", "/").replace("\n", " ")])
         elif st == "damaged":
-            reason = ((records.get(rid) or {}).get("reason")
-                      or "; ".join(_store.damaged_runs(ds.attrs.get("store", "")).get(rid, [])))
+            reason = (records.get(rid) or {}).get("reason")
+            if not reason:
+                damage = study.damaged_runs() if damage is None else damage
+                reason = "; ".join(damage.get(rid, []))
             damaged_rows.append([rid, f"{delta:g}", f"{x_s:g}", str(seed), reason.replace("|", "/").replace("\n", " ")])
         elif st != "done":
-            running = _store.running_path(ds.attrs.get("store", ""), rid).exists() if ds.attrs.get("store") else False
+            running = _store.running_path(study.path, rid).exists()
             missing_rows.append([rid, f"{delta:g}", f"{x_s:g}", str(seed),
                                  "running or interrupted" if running else "not run"])
     damaged = f"{counts['damaged']} damaged, " if counts["damaged"] else ""
@@ -192,11 +196,12 @@ def _protocol_words(params: dict) -> str:
     return f"dynamic protocol (rate_load {params.get('rate_load')}, rate_unload {unload:g})"
 
 
-def _index_text(path, info, ds, jam, records, tables, figures, csvs, reduction_paths, out, deltas, max_x_s,
+def _index_text(study, info, ds, jam, records, tables, figures, csvs, reduction_paths, out, deltas, max_x_s,
                 elapsed) -> str:
     from granjam.provenance import code_version
 
-    status_md, counts = _status_section(ds, records)
+    path = study.path
+    status_md, counts = _status_section(ds, study, records)
     cost = compute_cost(records)
     params = info.get("run_params", {})
     lines = [

@@ -40,7 +40,7 @@ from sweeps import reductions as R
 from sweeps import store as _store
 from sweeps.refine import read_refinement
 from sweeps.report.build import SOURCE_FILE, protocol_text
-from sweeps.report.data import jamming_with_fine
+from sweeps.report.data import jamming_with_fine, study_store
 from sweeps.report.diagram import cell_notes
 from sweeps.report.figures import figure_phi_j
 from sweeps.report.tables import cell_stat, md_table, x_star_table
@@ -50,13 +50,14 @@ from sweeps.store import StoreError
 COUNTS = ("n_runs", "n_done", "n_failed", "n_damaged")
 
 
-def store_jamming(path) -> tuple[dict, xr.Dataset]:
-    """(store info, jamming_lines Dataset with fine samples) of one store; StoreError if it is none."""
-    path = Path(path)
-    info = _store.read_store_info(path)
+def store_jamming(store) -> tuple[dict, xr.Dataset]:
+    """(store info, jamming_lines Dataset with fine samples) of one store (a path or a
+    sweeps.store.StudyStore); StoreError if it is none."""
+    study = study_store(store)
+    info = study.info
     if info is None:
-        raise StoreError(f"{path} is not a granjam sweep store (no {path / 'zarr.json'})")
-    return info, jamming_with_fine(path, _store.open_results(path), info["run_params"]["n"])
+        raise StoreError(f"{study.path} is not a granjam sweep store (no {study.path / 'zarr.json'})")
+    return info, jamming_with_fine(study, study.open_results(), info["run_params"]["n"])
 
 
 def is_report_folder(path) -> bool:
@@ -256,9 +257,10 @@ def combined_diagram(stores, out_dir) -> Path:
         if is_report_folder(path):  # a committed report standing in for its store
             info, jam, cell_text = report_jamming(path)
         else:
-            info, jam = store_jamming(path)
+            study = _store.StudyStore(path)
+            info, jam = store_jamming(study)
             # the store's own cell notes (range does not bracket, refined point: sweeps/report/diagram.py)
-            cell_text = cell_notes(_store.run_records(Path(path)), read_refinement(Path(path)))
+            cell_text = cell_notes(study.records(), read_refinement(Path(path)))
         parts.append((str(path), info, jam))
         notes.update({(str(path), _key(*key)): text for key, text in cell_text.items()})
     joined, owner = join_stores(parts)

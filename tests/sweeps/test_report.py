@@ -253,3 +253,28 @@ def test_report_counts_damaged_runs_and_averages_only_intact_seeds(study, tmp_pa
         )
     assert cell["n_done"] == "1" and cell["n_damaged"] == "1"
     assert float(cell["phi_j_L_mean"]) == pytest.approx(float(seed0["phi_j_L"]), abs=1e-12)  # the intact seed alone
+
+
+def test_report_reads_the_store_attributes_and_each_run_record_once(study, tmp_path, monkeypatch):
+    """One store object for the whole report (sweeps.store.StudyStore): the store's attributes
+    (zarr.json) and every run's status.json are read once, however many tables and figures use them."""
+    from collections import Counter
+
+    path, the_spec = study
+    reads = Counter()
+    read_info, load_status = store.template.read_store_info, store.records.load_status
+
+    def counted_info(where):
+        reads["zarr.json"] += 1
+        return read_info(where)
+
+    def counted_status(where, run_id):
+        reads[run_id] += 1
+        return load_status(where, run_id)
+
+    monkeypatch.setattr(store.template, "read_store_info", counted_info)
+    monkeypatch.setattr(store.records, "load_status", counted_status)
+    write_report(path, tmp_path / "report")
+    run_ids = [p.run_id for p in the_spec.points()]
+    assert reads["zarr.json"] == 1
+    assert {rid: reads[rid] for rid in run_ids} == {rid: 1 for rid in run_ids}
