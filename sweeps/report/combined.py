@@ -100,7 +100,8 @@ def report_jamming(folder) -> tuple[dict, xr.Dataset, dict]:
                      coords={"delta": deltas, "x_s": x_values})
     jam["n_runs"] = jam["n_runs"].fillna(0)
     notes = {_key(n["delta"], n["x_s"]): list(n["notes"]) for n in source.get("cell_notes", [])}
-    return {"run_params": source["run_params"], "store": source.get("store")}, jam, notes
+    store = source.get("store")  # a name; reports written before that rule hold a relative path
+    return {"run_params": source["run_params"], "store": Path(store).name if store else store}, jam, notes
 
 
 def _cell_part(jam: xr.Dataset) -> xr.Dataset:

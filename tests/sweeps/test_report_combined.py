@@ -199,12 +199,16 @@ def test_a_committed_report_folder_stands_in_for_its_store(stores, tmp_path, das
     assert x_star == [
         line for line in from_stores.read_text().split("## X*_S and X°_S")[1].splitlines() if line.startswith("| 0.5")
     ]
-    # the folder keeps standing in once its store is gone
+    # the folder keeps standing in once its store is gone, and names it (not a path it once kept)
+    import json
     import shutil
 
     shutil.rmtree(path)
+    source = json.loads((folder / "report.json").read_text())
+    (folder / "report.json").write_text(json.dumps({**source, "store": f"results/{path.name}"}))
     again = combined_diagram([folder, high], tmp_path / "again")
     assert _table_cells(again.read_text(), str(folder)) == _table_cells(from_folder.read_text(), str(folder))
+    assert f"{folder} (the report of `{path.name}`)" in again.read_text()
     capsys.readouterr()
     assert main([str(folder), str(high), "--out", str(tmp_path / "cli")]) == 0
     assert capsys.readouterr().out.startswith("combined diagram of 2 sources (1 store, 1 report folder): ")
