@@ -218,8 +218,11 @@ class StudyStore:
                 value = record.record.get(name)
                 if value is not None:
                     meta[name][cell] = value
-        checked = integrity._CheckedStore(zarr.storage.LocalStore(str(self.path), read_only=True), expected,
-                                          frozenset(blocked), str(self.path), frozenset(info["series_variables"]))
+        # the chunks are read where the Dask graph runs, maybe on a cluster's workers, whose working
+        # directory is not this process's: their store is the absolute path (messages keep the given one)
+        local = zarr.storage.LocalStore(str(self.path.resolve()), read_only=True)
+        checked = integrity._CheckedStore(local, expected, frozenset(blocked), str(self.path),
+                                          frozenset(info["series_variables"]))
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", category=RuntimeWarning)
             ds = xr.open_zarr(checked, consolidated=True, zarr_format=3)

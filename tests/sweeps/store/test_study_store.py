@@ -188,3 +188,14 @@ def test_grid_index_agrees_with_the_former_isclose_on_every_shipped_spec_coordin
     for p in spec.points():
         for dim, v in zip(store.CELL_DIMS, p.key):
             assert store.grid_index(axes[dim], v) == _isclose_index(axes[dim], v) >= 0, (dim, v)
+
+
+def test_a_store_opened_by_a_relative_path_is_read_by_workers_elsewhere(tmp_path, monkeypatch, dask_client):
+    """The series are read lazily, on a Dask cluster's workers where one is current; a relative
+    store path must not be resolved against their working directory, which is not the caller's."""
+    path, _ = small_store(tmp_path)
+    here = store.open_results(path).load()
+    monkeypatch.chdir(path.parent)  # the test's cluster started elsewhere: its workers' folder is not this one
+    with dask_client.as_current():
+        there = store.open_results(path.name).load()
+    xr.testing.assert_identical(here.drop_attrs(), there.drop_attrs())
