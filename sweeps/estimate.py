@@ -35,7 +35,9 @@ class SpecEstimate:
     order (granjam.cost.run_order) of the wall-time estimate; compile_s: CPU seconds of the
     one compilation before the runs (0 when the cache is warm or the workers are not this
     machine's); cache: "warm", "cold", "unknown" (counted as cold) or "remote" (a
-    --scheduler cluster's workers, which warm up on their own)."""
+    --scheduler cluster's workers, which warm up on their own); resuming: how many of the runs
+    to compute hold a checkpoint in the store (counted whole: what share of a run's cost a
+    checkpoint holds is not known, and a quasi-static run's slow minimisations come late)."""
 
     rows: list
     workers: int
@@ -45,6 +47,7 @@ class SpecEstimate:
     notes: list = field(default_factory=list)
     compile_s: float = 0.0
     cache: str = "warm"
+    resuming: int = 0
 
     @property
     def todo(self) -> list:
@@ -117,6 +120,8 @@ def estimate_spec(spec, workers: int, store=None, order: str = "longest", local:
         notes.append(f"no {protocol} calibration near {points_text(points)} "
                      f"(measured: {measured_points(protocol)}; studies/calibration/qs_cost_table.py adds rows)")
     out = SpecEstimate(rows=rows, workers=workers, order=order, notes=notes)
+    out.resuming = sum(1 for point, _, is_done in rows
+                       if not is_done and _store.checkpoint_path(path, point.run_id).exists())
     if not local:
         out.cache = "remote"
     else:
@@ -186,6 +191,8 @@ def summary_line(est: SpecEstimate) -> str:
     line = (f"estimate: {len(todo)} run(s) to compute ({len(est.rows) - len(todo)} already done), "
             f"{est.core_s / 3600:.2f} core-hours (CPU time){scope}, wall {hms(est.wall_s)} on {est.workers} worker(s) "
             f"({'in grid order' if est.order == 'grid' else est.order + ' first'}){compiling}")
+    if est.resuming:
+        line += f"; {est.resuming} of them resume from a checkpoint (counted whole)"
     if est.refine_runs:
         wall = (est.runs_core_s + est.refine_core_s) / est.workers + (est.compile_s if todo else 0.0)
         line += (f"; refinement: up to {est.refine_runs} more run(s), ~{est.refine_core_s / 3600:.2f} core-hours "

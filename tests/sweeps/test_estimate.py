@@ -80,3 +80,19 @@ def test_a_scheduler_clusters_compilation_is_the_workers_own():
     assert est.cache == "remote" and est.compile_s == 0.0
     assert est.core_s == pytest.approx(sum(estimate_run(p.params).core_s for p in spec.points()))
     assert "the workers' own compilation not counted (python -m cluster.warmup warms them)" in summary_line(est)
+
+
+def test_the_estimate_names_the_runs_that_resume_from_a_checkpoint(tmp_path):
+    """A run with a checkpoint in the store is still to compute, counted whole, and the line says how many."""
+    from sweeps import store as _store
+
+    spec = parse_spec(SPEC, "estimate.toml")
+    path = tmp_path / "estimate.zarr"
+    fresh = estimate_spec(spec, workers=2, store=path, local=False)
+    resumed = spec.points()[1].run_id
+    _store.checkpoint_path(path, resumed).parent.mkdir(parents=True)
+    _store.checkpoint_path(path, resumed).write_bytes(b"")
+    est = estimate_spec(spec, workers=2, store=path, local=False)
+    assert fresh.resuming == 0 and "resume" not in summary_line(fresh)
+    assert est.resuming == 1 and est.core_s == fresh.core_s
+    assert "; 1 of them resume from a checkpoint (counted whole)" in summary_line(est)
