@@ -387,11 +387,19 @@ def test_finished_runs_are_durable_when_the_coordinator_dies(tmp_path, dask_clus
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )
+    def started(point):
+        return store.running_path(path, point.run_id).exists() or store.read_status(path, point.run_id)
+
     try:
-        _wait_for(lambda: all(store.running_path(path, p.run_id).exists() for p in spec.points()))
+        # the CLI's start (imports, the scheduler, the submission) is slow on a loaded machine:
+        # wait while it lives, for every run to have started on a worker
+        _wait_for(lambda: cli.poll() is not None or all(started(p) for p in spec.points()), timeout=300)
+        assert cli.poll() is None, f"the CLI exited ({cli.returncode}) before its runs started"
+        running = [p.run_id for p in spec.points() if store.running_path(path, p.run_id).exists()]
     finally:
         cli.kill()
         cli.wait()
+    assert running, "both runs were done before the CLI was killed: nothing was left to the workers"
     assert store.lock_path(path).exists()  # left behind by the killed coordinator
     _wait_for(lambda: all(store.read_status(path, p.run_id) for p in spec.points()), timeout=120)
     assert all(store.read_status(path, p.run_id)["status"] == "done" for p in spec.points())
