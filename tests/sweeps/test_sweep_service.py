@@ -387,6 +387,7 @@ def test_finished_runs_are_durable_when_the_coordinator_dies(tmp_path, dask_clus
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )
+
     def started(point):
         return store.running_path(path, point.run_id).exists() or store.read_status(path, point.run_id)
 
