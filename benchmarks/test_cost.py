@@ -9,6 +9,7 @@ machine does not count); the kernels compile in a warm-up run outside the timing
 
 from __future__ import annotations
 
+import statistics
 import time
 
 import pytest
@@ -39,7 +40,7 @@ def test_estimate_against_cpu_time(benchmark, figures):
         cpu_s.append(time.process_time() - t0)
 
     benchmark.pedantic(runs, rounds=ROUNDS, iterations=1)
-    measured = sorted(cpu_s)[len(cpu_s) // 2]
+    measured = statistics.median(cpu_s)
     figures("estimated_core_s", estimated, "s")
     figures("measured_cpu_s", measured, "s")
     figures("estimate_over_cpu", estimated / measured, "")
